@@ -1,0 +1,170 @@
+"""Demonstrations of mixed quality: the one data type the package passes around."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+
+from mixioc.core.errors import MixiocError
+from mixioc.core.io import atomic_write_npz, read_npz
+
+FORMAT_NAME = "mixioc-demonstrations"
+FORMAT_VERSION = 1
+
+
+def _float_matrix(name: str, value) -> np.ndarray:
+    try:
+        array = np.asarray(value)
+    except Exception as error:  # ragged nested lists, for one
+        raise MixiocError(f"{name} is not a rectangular array: {error}") from None
+    if array.dtype == object or not (np.issubdtype(array.dtype, np.floating)
+                                     or np.issubdtype(array.dtype, np.integer)):
+        raise MixiocError(f"{name} must be a numeric array, got dtype {array.dtype}")
+    if array.ndim == 1:
+        array = array[:, None]
+    if array.ndim != 2:
+        raise MixiocError(f"{name} must have shape (n, d), got {array.shape}")
+    array = array.astype(np.float32 if array.dtype != np.float64 else np.float64)
+    if not np.all(np.isfinite(array)):
+        bad = int(np.argwhere(~np.all(np.isfinite(array), axis=1))[0, 0])
+        raise MixiocError(f"{name} contains NaN or inf (first at row {bad})")
+    return array
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Demonstrations:
+    """State-control pairs, each labelled optimal or sub-optimal.
+
+    Attributes:
+        states: x, shape (n, d_x).
+        controls: u, shape (n, d_u), the control applied at `states`.
+        optimal: shape (n,), bool; True for pairs from the expert (D+), False for D-.
+        episode_ids: shape (n,), int, which episode each pair came from; None if unknown.
+        next_states: shape (n, d_x), the state one step later, where known (needed only to
+            learn dynamics); None if unknown.
+        metadata: free-form JSON-serialisable facts (task, units, how the data were made).
+    """
+
+    states: np.ndarray
+    controls: np.ndarray
+    optimal: np.ndarray
+    episode_ids: np.ndarray | None = None
+    next_states: np.ndarray | None = None
+    metadata: dict = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        states = _float_matrix("states", self.states)
+        controls = _float_matrix("controls", self.controls)
+        n = states.shape[0]
+        if n == 0:
+            raise MixiocError("demonstrations are empty: states has no rows")
+        if controls.shape[0] != n:
+            raise MixiocError(f"states has {n} rows but controls has {controls.shape[0]}")
+        optimal = np.asarray(self.optimal)
+        if optimal.dtype != np.bool_:
+            raise MixiocError(f"optimal must be a boolean array, got dtype {optimal.dtype}")
+        if optimal.shape != (n,):
+            raise MixiocError(f"optimal must have shape ({n},), got {optimal.shape}")
+        episode_ids = self.episode_ids
+        if episode_ids is not None:
+            episode_ids = np.asarray(episode_ids)
+            if not np.issubdtype(episode_ids.dtype, np.integer):
+                raise MixiocError(f"episode_ids must be integers, got dtype {episode_ids.dtype}")
+            if episode_ids.shape != (n,):
+                raise MixiocError(f"episode_ids must have shape ({n},), got {episode_ids.shape}")
+            episode_ids = episode_ids.astype(np.int64)
+        next_states = self.next_states
+        if next_states is not None:
+            next_states = _float_matrix("next_states", next_states)
+            if next_states.shape != states.shape:
+                raise MixiocError(f"next_states has shape {next_states.shape}, "
+                                  f"states has {states.shape}")
+        try:
+            json.dumps(self.metadata)
+        except TypeError as error:
+            raise MixiocError(f"metadata must be JSON-serialisable: {error}") from None
+        for name, value in [("states", states), ("controls", controls), ("optimal", optimal),
+                            ("episode_ids", episode_ids), ("next_states", next_states)]:
+            if value is not None:
+                value = np.array(value)  # a private copy: the container is immutable
+                value.setflags(write=False)
+            object.__setattr__(self, name, value)
+
+    @property
+    def n(self) -> int:
+        return self.states.shape[0]
+
+    @property
+    def state_dim(self) -> int:
+        return self.states.shape[1]
+
+    @property
+    def control_dim(self) -> int:
+        return self.controls.shape[1]
+
+    @property
+    def n_optimal(self) -> int:
+        return int(self.optimal.sum())
+
+    @property
+    def n_suboptimal(self) -> int:
+        return self.n - self.n_optimal
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __repr__(self) -> str:
+        return (f"Demonstrations(n={self.n}, optimal={self.n_optimal}, "
+                f"suboptimal={self.n_suboptimal}, d_x={self.state_dim}, d_u={self.control_dim})")
+
+    def subset(self, rows) -> Demonstrations:
+        """The pairs at `rows` (a boolean mask or an index array)."""
+        rows = np.asarray(rows)
+
+        def pick(array):
+            return None if array is None else array[rows]
+
+        return Demonstrations(self.states[rows], self.controls[rows], self.optimal[rows],
+                              pick(self.episode_ids), pick(self.next_states), dict(self.metadata))
+
+    def optimal_only(self) -> Demonstrations:
+        if self.n_optimal == 0:
+            raise MixiocError("demonstrations have no optimal pairs")
+        return self.subset(self.optimal)
+
+    def relabelled_optimal(self) -> Demonstrations:
+        """Every pair marked optimal: what a method that ignores quality sees."""
+        return dataclasses.replace(self, optimal=np.ones(self.n, dtype=bool))
+
+    # --- the on-disk format (docs/DATA_FORMAT.md) ---------------------------------------------
+
+    def save(self, path) -> None:
+        """Write an npz file atomically; see docs/DATA_FORMAT.md for the schema."""
+        arrays = {"states": self.states, "controls": self.controls, "optimal": self.optimal}
+        if self.episode_ids is not None:
+            arrays["episode_ids"] = self.episode_ids
+        if self.next_states is not None:
+            arrays["next_states"] = self.next_states
+        header = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "metadata": self.metadata}
+        atomic_write_npz(path, header, arrays)
+
+    @classmethod
+    def load(cls, path) -> Demonstrations:
+        header, arrays = read_npz(path, FORMAT_NAME, FORMAT_VERSION, what="demonstration file")
+        for name in ("states", "controls", "optimal"):
+            if name not in arrays:
+                raise MixiocError(f"demonstration file {path} has no '{name}' array")
+        return cls(arrays["states"], arrays["controls"], arrays["optimal"],
+                   arrays.get("episode_ids"), arrays.get("next_states"),
+                   header.get("metadata", {}))
+
+
+def check_against_system(demos: Demonstrations, state_dim: int, control_dim: int) -> None:
+    """Refuse demonstrations whose dimensions disagree with the system's."""
+    if demos.state_dim != state_dim:
+        raise MixiocError(f"demonstrations have d_x = {demos.state_dim}, the system {state_dim}")
+    if demos.control_dim != control_dim:
+        raise MixiocError(f"demonstrations have d_u = {demos.control_dim}, but the system's G "
+                          f"and R have d_u = {control_dim}")

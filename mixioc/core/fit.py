@@ -1,0 +1,401 @@
+"""Fitting: IOCfDMQ (eq. 14), IOCfOD with a network or SE kernels (eqs. 7-11), label-blind
+IOCfOD and behaviour cloning.
+
+A network fit is `make_train(system, config)(key, batch, input_map, output_scale, hyper)`: one
+pure function, jit-compiled as a whole (a `lax.while_loop` of `lax.scan` chunks of Adam steps
+that stops once a chunk no longer improves the loss), so that seeds, hyper-parameter grids and
+even different data sets of one padded size are one `jax.vmap`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from mixioc.core.data import Demonstrations, check_against_system
+from mixioc.core.errors import MixiocError
+from mixioc.core.losses import Batch, behaviour_cloning_loss, iocfdmq_loss
+from mixioc.core.model import FittedModel
+from mixioc.core.system import ControlAffineSystem
+from mixioc.core.value import InputMap, KernelValue, MLPPolicy, MLPValue, make_input_map
+
+METHODS = ("iocfdmq", "iocfod", "iocfod-kernel", "label-blind", "bc")
+"""iocfdmq: the paper's method. iocfod: the same network on optimal pairs only. iocfod-kernel:
+the original SE-kernel least squares of [16]. label-blind: every pair treated as optimal.
+bc: an MLP regressing u on x over the optimal pairs."""
+
+HYPER_PARAMETERS = ("learning_rate", "lambda_minus", "margin", "lambda_value")
+"""The fields of FitConfig that a compiled fit takes as traced inputs (and so can vmap over)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class FitConfig:
+    """Everything a fit needs besides the system, the data and the seed."""
+
+    hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer widths of the value (or BC) network; the paper's is (64, 64)."""
+    activations: tuple[str, ...] = ("tanh", "cosh")
+    """One activation per hidden layer; the paper's value network uses tanh then cosh."""
+    periodic_features: bool = True
+    """Feed periodic state dimensions (system.periods) as (cos, sin); the paper feeds raw x."""
+    saturated: bool = True
+    """With bounds, match the clipped policy (see losses.py); False is the paper's raw form."""
+    learning_rate: float = 3e-3
+    """Adam's peak step size; a cosine schedule decays it to 2% over max_steps."""
+    lambda_minus: float = 1.0
+    """Weight of the hinge L- (eq. 14)."""
+    margin: float = 1.0
+    """epsilon, the hinge margin, in units of control_scale^2."""
+    lambda_value: float = 1e-4
+    """lambda, the weight of B = mean (V / output_scale)^2 (eq. 14)."""
+    max_steps: int = 4000
+    """Most full-batch optimiser steps."""
+    check_every: int = 100
+    """Steps per compiled chunk; convergence is tested between chunks."""
+    tolerance: float = 2e-3
+    """Stop once a chunk lowers the mean loss by less than this fraction."""
+    loss_floor: float = 1e-5
+    """Stop once the mean loss (in control-scale units) is below this: a fit that good has
+    nothing left to gain."""
+    kernel_centers: int = 256
+    """IOCfOD-kernel: most kernel centres, drawn from the optimal states."""
+    kernel_width: float = 0.5
+    """IOCfOD-kernel: sigma of eq. 8 in normalised-state units."""
+    kernel_ridge: float = 1e-6
+    """IOCfOD-kernel: ridge on alpha, relative to the mean diagonal of the normal equations."""
+    bc_activations: tuple[str, ...] = ("tanh", "tanh")
+    """Behaviour cloning's hidden activations."""
+
+    def replace(self, **changes) -> FitConfig:
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise MixiocError(f"unknown fit setting(s) {sorted(unknown)}")
+        return dataclasses.replace(self, **changes)
+
+    def hyper(self) -> dict[str, jax.Array]:
+        return {name: jnp.float32(getattr(self, name)) for name in HYPER_PARAMETERS}
+
+    def validate(self) -> None:
+        positive = ["learning_rate", "margin", "kernel_width", "max_steps", "check_every"]
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise MixiocError(f"{name} must be positive, got {getattr(self, name)}")
+        for name in ["lambda_minus", "lambda_value", "kernel_ridge", "tolerance", "loss_floor"]:
+            if not getattr(self, name) >= 0:
+                raise MixiocError(f"{name} must be non-negative, got {getattr(self, name)}")
+        if len(self.activations) != len(self.hidden):
+            raise MixiocError(f"hidden {self.hidden} needs one activation per layer, "
+                              f"got {self.activations}")
+
+
+# --- scales and batches ------------------------------------------------------------------------
+
+
+def data_scales(system: ControlAffineSystem, states: np.ndarray, controls: np.ndarray,
+                periodic_features: bool = True) -> tuple[InputMap, float, float]:
+    """(input_map, control_scale c, value_scale s) from the training data.
+
+    c is the RMS demonstrated control. s makes an O(1) gradient of the network in normalised
+    coordinates produce controls of size c: with M(x) = R^-1 G(x)^T diag(dz/dx), the policy is
+    s M(x) grad_z net, so s = c / mean_x (||M(x)||_F / sqrt(d_u)).
+    """
+    input_map = make_input_map(states, system.periods, periodic_features)
+    control_scale = float(np.sqrt(np.mean(np.square(controls))))
+    if not control_scale > 1e-12:
+        control_scale = 1.0
+    gain = jnp.asarray(input_map.input_gain(), jnp.float32)
+    inverse = jnp.asarray(system.control_cost_inverse, jnp.float32)
+
+    def sensitivity(x):
+        m = (inverse @ system.control_matrix(x).T) * gain[None, :]
+        return jnp.sqrt(jnp.sum(m**2) / m.shape[0])
+
+    sample = jnp.asarray(states[:: max(1, len(states) // 512)], jnp.float32)
+    typical = float(jnp.mean(jax.vmap(sensitivity)(sample)))
+    if not typical > 1e-12:
+        raise MixiocError("G(x) is zero at every demonstrated state: controls cannot inform V")
+    return input_map, control_scale, control_scale / typical
+
+
+def make_batch(demos: Demonstrations, method: str, control_scale: float,
+               pad_to: int | None = None) -> Batch:
+    """The pairs and their weights as a method sees them; zero-weight padding up to `pad_to`."""
+    optimal = demos.optimal.astype(np.float32)
+    if method == "iocfdmq":
+        positive, negative = optimal, 1.0 - optimal
+    elif method in ("iocfod", "bc", "iocfod-kernel"):
+        positive, negative = optimal, np.zeros_like(optimal)
+    elif method == "label-blind":
+        positive, negative = np.ones_like(optimal), np.zeros_like(optimal)
+    else:
+        raise MixiocError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+    states, controls = demos.states.astype(np.float32), demos.controls.astype(np.float32)
+    if pad_to is not None and pad_to > demos.n:
+        extra = pad_to - demos.n
+        states = np.concatenate([states, np.repeat(states[:1], extra, 0)])
+        controls = np.concatenate([controls, np.repeat(controls[:1], extra, 0)])
+        positive, negative = (np.concatenate([w, np.zeros(extra, np.float32)])
+                              for w in (positive, negative))
+    return Batch(jnp.asarray(states), jnp.asarray(controls), jnp.asarray(positive),
+                 jnp.asarray(negative), jnp.float32(control_scale))
+
+
+def training_pairs(demos: Demonstrations, method: str) -> Demonstrations:
+    """The pairs whose states and controls set the normalisation for `method`."""
+    if method in ("iocfod", "iocfod-kernel", "bc"):
+        return demos.optimal_only()
+    if demos.n_optimal == 0:
+        raise MixiocError("demonstrations have no optimal pairs")
+    return demos
+
+
+# --- the compiled fit -------------------------------------------------------------------------
+
+
+def _optimise(loss_fn, params, static, hyper, config: FitConfig, progress):
+    """Adam on `loss_fn(model, hyper) -> (loss, parts)` until converged or max_steps.
+
+    Returns (params, steps_taken, final_loss). A chunk whose loss turns non-finite is undone
+    and ends the fit, so a diverging setting returns its last finite model.
+    """
+    optimiser = optax.scale_by_adam()
+    opt_state = optimiser.init(params)
+    total = config.max_steps
+
+    def step(carry, _):
+        params, opt_state, count = carry
+        model = eqx.combine(params, static)
+        (loss, _), grads = eqx.filter_value_and_grad(loss_fn, has_aux=True)(model, hyper)
+        grads = eqx.filter(grads, eqx.is_inexact_array)
+        updates, opt_state = optimiser.update(grads, opt_state, params)
+        fraction = jnp.minimum(count / total, 1.0)
+        rate = hyper["learning_rate"] * (0.02 + 0.98 * 0.5 * (1.0 + jnp.cos(jnp.pi * fraction)))
+        params = jax.tree_util.tree_map(lambda p, u: p - rate * u, params, updates)
+        return (params, opt_state, count + 1), loss
+
+    def chunk(carry):
+        params, opt_state, count, previous, _, _ = carry
+        (new_params, new_state, new_count), losses = jax.lax.scan(
+            step, (params, opt_state, count), None, length=config.check_every)
+        current = jnp.mean(losses[-max(1, config.check_every // 4):])
+        finite = jnp.isfinite(current)
+        keep = lambda new, old: jax.tree_util.tree_map(  # noqa: E731
+            lambda a, b: jnp.where(finite, a, b), new, old)
+        if progress is not None:
+            jax.debug.callback(progress, new_count, current)
+        improved = previous - current > config.tolerance * jnp.abs(previous)
+        going = finite & (current > config.loss_floor) & (
+            improved | (new_count < 2 * config.check_every))
+        return (keep(new_params, params), keep(new_state, opt_state), new_count,
+                jnp.where(finite, current, previous), going, jnp.where(finite, current, previous))
+
+    def more(carry):
+        return carry[4] & (carry[2] < total)
+
+    start = (params, opt_state, jnp.int32(0), jnp.float32(jnp.inf), jnp.bool_(True),
+             jnp.float32(jnp.inf))
+    params, _, count, _, _, last = jax.lax.while_loop(more, chunk, start)
+    return params, count, last
+
+
+def make_train(system: ControlAffineSystem, config: FitConfig, method: str = "iocfdmq",
+               progress: Callable | None = None):
+    """Return train(key, batch, input_map, output_scale, hyper) -> (model, steps, loss).
+
+    Pure and jit-able; vmap it over keys (seeds), hyper dicts (a grid) or whole batches.
+    """
+    if method in ("iocfdmq", "iocfod", "label-blind"):
+        def initial(key, input_map, output_scale):
+            return MLPValue(input_map, output_scale, key, config.hidden, config.activations)
+
+        def loss_fn(model, batch, hyper):
+            return iocfdmq_loss(model, system, batch, hyper["lambda_minus"], hyper["margin"],
+                                hyper["lambda_value"], config.saturated)
+    elif method == "bc":
+        def initial(key, input_map, output_scale):
+            return MLPPolicy(input_map, system.control_dim, output_scale, key, config.hidden,
+                             config.bc_activations)
+
+        def loss_fn(model, batch, hyper):
+            return behaviour_cloning_loss(model, batch)
+    else:
+        raise MixiocError(f"method {method!r} has no iterative fit; choose from "
+                          "iocfdmq, iocfod, label-blind, bc")
+
+    def train(key, batch: Batch, input_map: InputMap, output_scale, hyper):
+        model = initial(key, input_map, output_scale)
+        params, static = eqx.partition(model, eqx.is_inexact_array)
+        params, steps, loss = _optimise(lambda m, h: loss_fn(m, batch, h), params, static,
+                                        hyper, config, progress)
+        return eqx.combine(params, static), steps, loss
+
+    return train
+
+
+@eqx.filter_jit
+def _run(train, key, batch, input_map, output_scale, hyper):
+    return train(key, batch, input_map, output_scale, hyper)
+
+
+def _compiled_train(system, config, method):
+    # One compiled program per (system, config, method): repeated fits reuse it.
+    cache_key = (system, config, method)
+    if cache_key not in _TRAIN_CACHE:
+        _TRAIN_CACHE[cache_key] = make_train(system, config, method)
+    return _TRAIN_CACHE[cache_key]
+
+
+_TRAIN_CACHE: dict = {}
+
+
+# --- the kernel baseline, in closed form ---------------------------------------------------------
+
+
+def kernel_design(system: ControlAffineSystem, model: KernelValue, states) -> jax.Array:
+    """Phi with phi(x_i) = Phi_i alpha: rows R^-1 G(x_i)^T grad_x k(x_i, c_j), shape
+    (n, d_u, M) (eqs. 10, 11)."""
+    inverse = jnp.asarray(system.control_cost_inverse, jnp.float32)
+
+    def rows(x):
+        jacobian = jax.jacfwd(model.features)(x)  # (M, d_x)
+        return inverse @ (system.control_matrix(x).T @ jacobian.T)
+
+    return jax.jit(jax.vmap(rows))(jnp.asarray(states, jnp.float32))
+
+
+def fit_kernel(system: ControlAffineSystem, demos: Demonstrations, key, config: FitConfig,
+               input_map: InputMap, control_scale: float) -> KernelValue:
+    """IOCfOD [16]: regularised least squares for alpha over the optimal pairs (eq. 9).
+
+    With bounds and `saturated`, pairs at a bound whose prediction already passes it are
+    dropped and the solve repeated (a few rounds): they are satisfied by clipping.
+    """
+    states, controls = demos.states, demos.controls
+    take = min(config.kernel_centers, len(states))
+    chosen = np.asarray(jax.random.choice(key, len(states), (take,), replace=False))
+    centers = jax.vmap(input_map)(jnp.asarray(states[np.sort(chosen)], jnp.float32))
+    model = KernelValue(input_map, centers, jnp.zeros(take, jnp.float32), config.kernel_width)
+    design = np.asarray(kernel_design(system, model, states), np.float64) / control_scale
+    target = np.asarray(controls, np.float64) / control_scale
+    use = np.ones(controls.shape, dtype=bool)
+    rounds = 4 if (system.bounded and config.saturated) else 1
+    for _ in range(rounds):
+        a = design[use]  # (rows, M)
+        normal = a.T @ a
+        ridge = config.kernel_ridge * max(np.trace(normal) / take, 1e-12)
+        alpha = np.linalg.solve(normal + ridge * np.eye(take), a.T @ target[use])
+        if rounds == 1:
+            break
+        predicted = np.einsum("nkm,m->nk", design, alpha) * control_scale
+        low, high = system.control_bounds
+        tolerance = 1e-4 * (high - low)
+        satisfied = ((controls >= high - tolerance) & (predicted >= high)) | (
+            (controls <= low + tolerance) & (predicted <= low))
+        use = ~satisfied
+    return eqx.tree_at(lambda m: m.alpha, model, jnp.asarray(alpha, jnp.float32))
+
+
+# --- the one-call API ---------------------------------------------------------------------------
+
+
+def _prepare(system, demos, method, config):
+    if not isinstance(system, ControlAffineSystem):
+        raise MixiocError("system must be a mixioc.ControlAffineSystem")
+    if not isinstance(demos, Demonstrations):
+        raise MixiocError("demos must be mixioc.Demonstrations")
+    if method not in METHODS:
+        raise MixiocError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+    config.validate()
+    check_against_system(demos, system.state_dim, system.control_dim)
+    pairs = training_pairs(demos, method)
+    return pairs, data_scales(system, pairs.states, pairs.controls, config.periodic_features)
+
+
+def fit(system: ControlAffineSystem, demos: Demonstrations, method: str = "iocfdmq",
+        seed: int = 0, config: FitConfig | None = None, **overrides) -> FittedModel:
+    """Fit one model; `overrides` replace fields of `config` (default `FitConfig()`)."""
+    config = (config or FitConfig()).replace(**overrides)
+    pairs, (input_map, control_scale, value_scale) = _prepare(system, demos, method, config)
+    key = jax.random.key(seed)
+    started = time.perf_counter()
+    if method == "iocfod-kernel":
+        value = fit_kernel(system, pairs, key, config, input_map, control_scale)
+        info = {"steps": 0}
+        return FittedModel(method, system, value, None, config, _finish(info, started))
+    output_scale = control_scale if method == "bc" else value_scale
+    batch = make_batch(pairs if method != "iocfdmq" else demos, method, control_scale)
+    train = _compiled_train(system, config, method)
+    model, steps, loss = _run(train, key, batch, input_map, jnp.float32(output_scale),
+                              config.hyper())
+    info = {"steps": int(steps), "loss": float(loss)}
+    if method == "bc":
+        return FittedModel(method, system, None, model, config, _finish(info, started))
+    return FittedModel(method, system, model, None, config, _finish(info, started))
+
+
+def _finish(info, started):
+    info["fit_seconds"] = time.perf_counter() - started
+    return info
+
+
+def fit_many(system: ControlAffineSystem, demos: Demonstrations, method: str = "iocfdmq",
+             seeds=(0,), grid: dict[str, list[float]] | None = None,
+             config: FitConfig | None = None) -> list[list[FittedModel]]:
+    """Fit every (seed, grid point) in one vmapped, compiled program.
+
+    `grid` maps names in HYPER_PARAMETERS to lists of equal length (zip them yourself for a
+    product). Returns models[seed_index][grid_index].
+    """
+    config = config or FitConfig()
+    if method in ("iocfod-kernel",):
+        raise MixiocError("fit_many batches the network methods; call fit for iocfod-kernel")
+    pairs, (input_map, control_scale, value_scale) = _prepare(system, demos, method, config)
+    grid = dict(grid or {})
+    unknown = set(grid) - set(HYPER_PARAMETERS)
+    if unknown:
+        raise MixiocError(f"grid may vary only {HYPER_PARAMETERS}, not {sorted(unknown)}")
+    lengths = {len(v) for v in grid.values()} or {1}
+    if len(lengths) != 1:
+        raise MixiocError("every list in grid must have the same length")
+    points = lengths.pop()
+    hyper = {name: jnp.full((points,), getattr(config, name), jnp.float32)
+             for name in HYPER_PARAMETERS}
+    hyper.update({name: jnp.asarray(values, jnp.float32) for name, values in grid.items()})
+    output_scale = control_scale if method == "bc" else value_scale
+    batch = make_batch(pairs if method != "iocfdmq" else demos, method, control_scale)
+    train = _compiled_train(system, config, method)
+    keys = jax.vmap(jax.random.key)(jnp.asarray(seeds))
+    over_grid = jax.vmap(train, in_axes=(None, None, None, None, 0))
+    over_seeds = jax.vmap(over_grid, in_axes=(0, None, None, None, None))
+    started = time.perf_counter()
+    models, steps, losses = eqx.filter_jit(over_seeds)(keys, batch, input_map,
+                                                       jnp.float32(output_scale), hyper)
+    elapsed = (time.perf_counter() - started) / (len(seeds) * points)
+    result = []
+    for s in range(len(seeds)):
+        row = []
+        for g in range(points):
+            one = jax.tree_util.tree_map(lambda a, s=s, g=g: a[s, g] if eqx.is_array(a) else a,
+                                         models)
+            chosen = config.replace(**{name: float(hyper[name][g]) for name in HYPER_PARAMETERS})
+            info = {"steps": int(steps[s, g]), "loss": float(losses[s, g]),
+                    "fit_seconds": elapsed}
+            value, bc = (None, one) if method == "bc" else (one, None)
+            row.append(FittedModel(method, system, value, bc, chosen, info))
+        result.append(row)
+    return result
+
+
+def policy_error(model: FittedModel, demos: Demonstrations) -> float:
+    """RMS of u - policy(x) over the optimal pairs of `demos`, in control units: the held-out
+    criterion for choosing hyper-parameters from data alone."""
+    optimal = demos.optimal_only()
+    predicted = model.policy(optimal.states)
+    return float(np.sqrt(np.mean(np.sum((optimal.controls - predicted) ** 2, axis=-1))))

@@ -1,0 +1,129 @@
+"""The objective of eq. 14 as pure functions: L+ (eq. 9), the hinge L- and B = sum V^2.
+
+Two departures from the paper, both documented and both switchable:
+
+* Means instead of sums, and residuals in units of `control_scale` (the RMS demonstrated
+  control), so that lambda^-, lambda and the margin epsilon keep their meaning across systems
+  and data sizes. With c = control_scale this is the paper's eq. 14 with
+  lambda^-_paper = lambda^- n+ / (c^2 n-), epsilon_paper = c^2 epsilon, lambda_paper likewise.
+* With box bounds, `saturated=True` compares demonstrations with the *clipped* policy, which is
+  what the HJB optimum is. A demonstrated control at a bound is violated only by a prediction
+  that falls short of it; a prediction past the bound on the demonstration's side is exact.
+  `saturated=False` is the paper's raw R^-1 G^T grad V.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from mixioc.core.policy import batched_raw_policy
+from mixioc.core.system import ControlAffineSystem
+from mixioc.core.value import AbstractValueModel
+
+_AT_BOUND = 1e-4
+"""A control within this fraction of the box width of a bound counts as at the bound."""
+
+
+class Batch(eqx.Module):
+    """Training pairs with per-pair weights; padding rows have both weights zero.
+
+    states (n, d_x), controls (n, d_u), positive_weight (n,) for D+, negative_weight (n,) for
+    D-, and control_scale, the scalar c that makes residuals unit-free.
+    """
+
+    states: jax.Array
+    controls: jax.Array
+    positive_weight: jax.Array
+    negative_weight: jax.Array
+    control_scale: jax.Array
+
+
+def _bound_masks(controls, bounds):
+    low, high = (jnp.asarray(b, controls.dtype) for b in bounds)
+    tolerance = _AT_BOUND * (high - low)
+    return controls >= high - tolerance, controls <= low + tolerance, low, high
+
+
+def optimal_residual(predicted, controls, bounds=None, saturated: bool = True):
+    """u - phi(x) per pair, shape (n, d_u); saturated form at the bounds (see module doc).
+
+    Where the demonstration is at the upper bound the residual is max(high - phi, 0): zero once
+    the raw policy reaches the bound, since clipping then gives exactly the demonstration. For
+    interior demonstrations it is the raw difference, which keeps a gradient even when phi is
+    beyond the box (the clipped difference would have none there).
+    """
+    residual = controls - predicted
+    if bounds is None or not saturated:
+        return residual
+    at_high, at_low, low, high = _bound_masks(controls, bounds)
+    residual = jnp.where(at_high, jnp.maximum(high - predicted, 0.0), residual)
+    return jnp.where(at_low, jnp.minimum(low - predicted, 0.0), residual)
+
+
+def suboptimal_distance(predicted, controls, bounds=None, saturated: bool = True):
+    """||u - phi(x)||^2 per pair, shape (n,), in its saturated form at the bounds.
+
+    For a sub-optimal control at a bound, the closed-loop control equals it whenever the raw
+    policy is past that bound. The per-coordinate distance is then signed: s = phi - low (or
+    high - phi), contributing sign(s) s^2, so a policy stuck on the wrong side is pushed back
+    across the bound instead of seeing a flat zero.
+    """
+    difference = controls - predicted
+    if bounds is None or not saturated:
+        return jnp.sum(difference**2, axis=-1)
+    at_high, at_low, low, high = _bound_masks(controls, bounds)
+    signed = jnp.where(at_high, high - predicted, jnp.where(at_low, predicted - low, difference))
+    per_coordinate = jnp.where(at_high | at_low, jnp.sign(signed) * signed**2, difference**2)
+    return jnp.sum(per_coordinate, axis=-1)
+
+
+def positive_loss(residual, weight):
+    """L+ (eq. 9) as a weighted mean of ||u - phi(x)||^2 over D+."""
+    return jnp.sum(weight * jnp.sum(residual**2, axis=-1)) / jnp.maximum(jnp.sum(weight), 1e-12)
+
+
+def negative_loss(distance, weight, margin):
+    """L- (the hinge before eq. 14): weighted mean of 1/2 [epsilon - ||u - phi(x)||^2]_+ over D-.
+
+    Zero exactly when every sub-optimal pair is at least `margin` away from the policy.
+    """
+    hinge = 0.5 * jnp.maximum(margin - distance, 0.0)
+    return jnp.sum(weight * hinge) / jnp.maximum(jnp.sum(weight), 1e-12)
+
+
+def value_regulariser(values, weight):
+    """B (before eq. 14): weighted mean of V^2 over all of D, fixing V's free constant."""
+    return jnp.sum(weight * values**2) / jnp.maximum(jnp.sum(weight), 1e-12)
+
+
+def iocfdmq_loss(value: AbstractValueModel, system: ControlAffineSystem, batch: Batch,
+                 lambda_minus, margin, lambda_value, saturated: bool = True):
+    """Eq. 14: L+ + lambda^- L- + lambda B, in control-scale units. Returns (total, parts).
+
+    `value_scale` normalises B: V is divided by the model's output scale when it has one, so
+    that B measures the network's own output and lambda is unit-free.
+    """
+    values, predicted = batched_raw_policy(system, value, batch.states)
+    scale = batch.control_scale
+    bounds = system.control_bounds if system.bounded else None
+    residual = optimal_residual(predicted, batch.controls, bounds, saturated) / scale
+    distance = suboptimal_distance(predicted, batch.controls, bounds, saturated) / scale**2
+    values = values / getattr(value, "output_scale", 1.0)
+    everywhere = jnp.maximum(batch.positive_weight, batch.negative_weight)
+    parts = {
+        "positive": positive_loss(residual, batch.positive_weight),
+        "negative": negative_loss(distance, batch.negative_weight, margin),
+        "regulariser": value_regulariser(values, everywhere),
+    }
+    total = parts["positive"] + lambda_minus * parts["negative"] + lambda_value * parts[
+        "regulariser"]
+    return total, parts
+
+
+def behaviour_cloning_loss(policy_net, batch: Batch):
+    """Weighted mean squared error of the cloned control over D+, in control-scale units."""
+    predicted = jax.vmap(policy_net)(batch.states)
+    residual = (batch.controls - predicted) / batch.control_scale
+    return positive_loss(residual, batch.positive_weight), {}

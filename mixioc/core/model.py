@@ -1,0 +1,238 @@
+"""A fitted model: the policy, value and reward of one fit, batched, numpy in and numpy out."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mixioc.core import policy as closed_form
+from mixioc.core.builtin import SYSTEMS
+from mixioc.core.errors import MixiocError
+from mixioc.core.io import atomic_write_npz, read_npz
+from mixioc.core.system import ControlAffineSystem
+from mixioc.core.value import InputMap, KernelValue, MLPPolicy, MLPValue
+
+FORMAT_NAME = "mixioc-model"
+FORMAT_VERSION = 1
+
+
+@eqx.filter_jit
+def _batched_policy(system, value, cloned, states):
+    if cloned is not None:
+        return system.clip(jax.vmap(cloned)(states))
+    return closed_form.batched_policy(system, value, states)
+
+
+@eqx.filter_jit
+def _batched_value(value, states):
+    return jax.vmap(value)(states)
+
+
+@eqx.filter_jit
+def _batched_reward(system, value, states):
+    return jax.vmap(lambda x: closed_form.reward(system, value, x))(states)
+
+
+class FittedModel:
+    """What `mixioc.fit` returns.
+
+    Attributes:
+        method: the method that produced it (see `mixioc.METHODS`).
+        system: the `ControlAffineSystem` it was fit on.
+        value_model: V (an `AbstractValueModel`), or None for behaviour cloning.
+        cloned_policy: the behaviour-cloning network, or None.
+        config: the `FitConfig` used.
+        info: facts of the fit: steps taken, final loss, fit_seconds.
+    """
+
+    def __init__(self, method, system, value_model, cloned_policy, config, info):
+        self.method = method
+        self.system = system
+        self.value_model = value_model
+        self.cloned_policy = cloned_policy
+        self.config = config
+        self.info = dict(info)
+
+    def __repr__(self) -> str:
+        return (f"FittedModel(method={self.method!r}, system={self.system.name!r}, "
+                f"d_x={self.system.state_dim}, d_u={self.system.control_dim})")
+
+    def _states(self, states) -> jax.Array:
+        array = np.asarray(states, dtype=np.float32)
+        single = array.ndim == 1
+        if single:
+            array = array[None]
+        if array.ndim != 2 or array.shape[1] != self.system.state_dim:
+            raise MixiocError(f"states must have shape (n, {self.system.state_dim}), "
+                              f"got {np.shape(states)}")
+        if not np.all(np.isfinite(array)):
+            raise MixiocError("states contain NaN or inf")
+        return jnp.asarray(array), single
+
+    def _needs_value(self, what: str):
+        if self.value_model is None:
+            raise MixiocError(f"a {self.method} model has no value function, so no {what}")
+
+    def policy_fn(self):
+        """The policy as a JAX function of a batch of states (n, d_x) -> (n, d_u), for
+        compiled rollouts."""
+        system, value, cloned = self.system, self.value_model, self.cloned_policy
+        return lambda states: _batched_policy(system, value, cloned, states)
+
+    def policy(self, states) -> np.ndarray:
+        """Controls, shape (n, d_u): clip(R^-1 G^T grad V) (eq. 5), or the cloned policy."""
+        array, single = self._states(states)
+        out = np.asarray(_batched_policy(self.system, self.value_model, self.cloned_policy,
+                                         array))
+        return out[0] if single else out
+
+    def value(self, states) -> np.ndarray:
+        """V(x), shape (n,)."""
+        self._needs_value("value")
+        array, single = self._states(states)
+        out = np.asarray(_batched_value(self.value_model, array))
+        return out[0] if single else out
+
+    def reward(self, states) -> np.ndarray:
+        """The recovered state reward q(x), shape (n,) (eq. 6, bounded form with a box)."""
+        self._needs_value("reward")
+        array, single = self._states(states)
+        out = np.asarray(_batched_reward(self.system, self.value_model, array))
+        return out[0] if single else out
+
+    # --- files ------------------------------------------------------------------------------
+
+    def _network(self):
+        return self.cloned_policy if self.value_model is None else self.value_model
+
+    def save(self, path) -> None:
+        """One npz file, written atomically. `mixioc.load` reads it back."""
+        network = self._network()
+        leaves = jax.tree_util.tree_leaves(eqx.filter(network, eqx.is_array))
+        header = {
+            "format": FORMAT_NAME,
+            "version": FORMAT_VERSION,
+            "method": self.method,
+            "config": dataclasses.asdict(self.config),
+            "info": self.info,
+            "system": _describe_system(self.system),
+            "network": _describe_network(network),
+        }
+        arrays = {f"leaf_{i}": np.asarray(leaf) for i, leaf in enumerate(leaves)}
+        atomic_write_npz(path, header, arrays)
+
+
+def _describe_system(system: ControlAffineSystem) -> dict:
+    bounds = system.control_bounds
+    return {
+        "name": system.name,
+        "state_dim": system.state_dim,
+        "control_dim": system.control_dim,
+        "control_cost": system.control_cost.tolist(),
+        "tau": system.tau,
+        "control_bounds": None if bounds is None else [bounds[0].tolist(), bounds[1].tolist()],
+    }
+
+
+def _describe_network(network) -> dict:
+    periods = list(network.input_map.periods)
+    if isinstance(network, MLPValue):
+        return {"kind": "mlp-value", "periods": periods, "hidden": _hidden(network.net),
+                "activations": list(network.net.activations)}
+    if isinstance(network, MLPPolicy):
+        return {"kind": "mlp-policy", "periods": periods, "hidden": _hidden(network.net),
+                "activations": list(network.net.activations),
+                "control_dim": network.net.layers[-1].out_features}
+    if isinstance(network, KernelValue):
+        return {"kind": "kernel-value", "periods": periods, "centers": list(network.centers.shape),
+                "width": network.width, "beta": network.beta}
+    raise MixiocError(f"cannot save a {type(network).__name__}")
+
+
+def _hidden(net) -> list[int]:
+    return [layer.out_features for layer in net.layers[:-1]]
+
+
+def _skeleton(description: dict, state_dim: int):
+    periods = tuple(float(p) for p in description["periods"])
+    if len(periods) != state_dim:
+        raise MixiocError("model file's network does not match its system's state dimension")
+    input_map = InputMap(jnp.zeros(state_dim), jnp.ones(state_dim), periods)
+    key = jax.random.key(0)
+    kind = description.get("kind")
+    if kind == "mlp-value":
+        return MLPValue(input_map, 1.0, key, tuple(description["hidden"]),
+                        tuple(description["activations"]))
+    if kind == "mlp-policy":
+        return MLPPolicy(input_map, int(description["control_dim"]), 1.0, key,
+                         tuple(description["hidden"]), tuple(description["activations"]))
+    if kind == "kernel-value":
+        m, d = description["centers"]
+        return KernelValue(input_map, jnp.zeros((m, d)), jnp.zeros(m), float(description["width"]),
+                           float(description["beta"]))
+    raise MixiocError(f"model file has an unknown network kind {kind!r}")
+
+
+def load(path, system: ControlAffineSystem | None = None) -> FittedModel:
+    """Read a model written by `FittedModel.save`.
+
+    A model of a built-in system (`mixioc.SYSTEMS`) rebuilds it; for your own system pass
+    `system=`, which must agree with the one saved (dimensions, R, tau, bounds).
+    """
+    from mixioc.core.fit import FitConfig  # fit imports this module
+
+    header, arrays = read_npz(path, FORMAT_NAME, FORMAT_VERSION, what="model file")
+    try:
+        saved = header["system"]
+        config = FitConfig(**{k: tuple(v) if isinstance(v, list) else v
+                              for k, v in header["config"].items()})
+        description = header["network"]
+        method = header["method"]
+        info = header.get("info", {})
+    except (KeyError, TypeError) as error:
+        raise MixiocError(f"model file {path} has an incomplete header ({error})") from None
+    if system is None:
+        if saved.get("name") not in SYSTEMS:
+            raise MixiocError(f"model file {path} was fit on a user-defined system "
+                              f"({saved.get('name')!r}); pass it as load(path, system=...)")
+        system = SYSTEMS[saved["name"]]()
+    _check_same_system(system, saved, path)
+    skeleton = _skeleton(description, system.state_dim)
+    dynamic, static = eqx.partition(skeleton, eqx.is_array)
+    leaves, treedef = jax.tree_util.tree_flatten(dynamic)
+    if len(arrays) != len(leaves):
+        raise MixiocError(f"model file {path} holds {len(arrays)} arrays, expected {len(leaves)}")
+    loaded = []
+    for i, leaf in enumerate(leaves):
+        array = arrays.get(f"leaf_{i}")
+        if array is None or array.shape != leaf.shape:
+            raise MixiocError(f"model file {path}: array {i} is missing or has the wrong shape")
+        if not np.all(np.isfinite(array)):
+            raise MixiocError(f"model file {path}: array {i} contains NaN or inf")
+        loaded.append(jnp.asarray(array, leaf.dtype))
+    network = eqx.combine(jax.tree_util.tree_unflatten(treedef, loaded), static)
+    value, cloned = (None, network) if description["kind"] == "mlp-policy" else (network, None)
+    return FittedModel(method, system, value, cloned, config, info)
+
+
+def _check_same_system(system: ControlAffineSystem, saved: dict, path) -> None:
+    problems = []
+    if system.state_dim != saved.get("state_dim") or system.control_dim != saved.get(
+            "control_dim"):
+        problems.append("dimensions")
+    elif not np.allclose(system.control_cost, np.asarray(saved.get("control_cost"))):
+        problems.append("R")
+    if not np.isclose(system.tau, saved.get("tau", np.nan)):
+        problems.append("tau")
+    bounds = system.control_bounds
+    saved_bounds = saved.get("control_bounds")
+    if (bounds is None) != (saved_bounds is None) or (
+            bounds is not None and not np.allclose(np.asarray(bounds), np.asarray(saved_bounds))):
+        problems.append("control bounds")
+    if problems:
+        raise MixiocError(f"model file {path} was fit on a system with other "
+                          f"{', '.join(problems)} than the one given")

@@ -1,0 +1,210 @@
+"""Value models V(x) (and the behaviour-cloning policy network), as small Equinox modules.
+
+Scale. The paper's pendulum has R^-1 = 500, so the policy R^-1 G^T grad V is O(1) only when
+grad V is O(1e-3): a network with default initialisation starts orders of magnitude off.
+Every model here therefore reads a *normalised* state z = (x - shift) / scale (angles of periodic
+dimensions enter as cos and sin) and multiplies its output by a fixed `output_scale`, chosen from
+the data (see `mixioc.core.fit.data_scales`) so that O(1) gradients of the network in z give
+controls of the demonstrated size. These normalisers are constants: gradients never reach them.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+ACTIVATIONS = {
+    "tanh": jnp.tanh,
+    "cosh": jnp.cosh,
+    "softplus": jax.nn.softplus,
+    "silu": jax.nn.silu,
+    "gelu": jax.nn.gelu,
+}
+"""Hidden-layer activations by name. The paper's value network uses tanh then cosh."""
+
+
+class InputMap(eqx.Module):
+    """x (d_x,) -> z: (x - shift) / scale, with each periodic dimension as (cos, sin)."""
+
+    shift: jax.Array
+    scale: jax.Array
+    periods: tuple[float, ...] = eqx.field(static=True)
+
+    @property
+    def feature_dim(self) -> int:
+        return sum(2 if p > 0 else 1 for p in self.periods)
+
+    def __call__(self, state: jax.Array) -> jax.Array:
+        shift = jax.lax.stop_gradient(self.shift)
+        scale = jax.lax.stop_gradient(self.scale)
+        features = []
+        for i, period in enumerate(self.periods):
+            if period > 0:
+                angle = state[i] * (2.0 * math.pi / period)
+                features += [jnp.cos(angle), jnp.sin(angle)]
+            else:
+                features.append((state[i] - shift[i]) / scale[i])
+        return jnp.stack(features)
+
+    def batched(self, states: jax.Array, tangents: jax.Array):
+        """z for a batch, and its forward-mode tangents: states (n, d_x), tangents (n, k, d_x)
+        -> (z (n, d_z), dz (n, k, d_z)). One pass for all k directions."""
+        shift = jax.lax.stop_gradient(self.shift)
+        scale = jax.lax.stop_gradient(self.scale)
+        features, derivatives = [], []
+        for i, period in enumerate(self.periods):
+            x, t = states[:, i], tangents[:, :, i]
+            if period > 0:
+                frequency = 2.0 * math.pi / period
+                cos, sin = jnp.cos(frequency * x), jnp.sin(frequency * x)
+                features += [cos, sin]
+                derivatives += [-frequency * sin[:, None] * t, frequency * cos[:, None] * t]
+            else:
+                features.append((x - shift[i]) / scale[i])
+                derivatives.append(t / scale[i])
+        return jnp.stack(features, axis=-1), jnp.stack(derivatives, axis=-1)
+
+    def input_gain(self) -> np.ndarray:
+        """|dz/dx| per state dimension, for sizing the output scale."""
+        scale = np.asarray(self.scale, dtype=np.float64)
+        return np.array([2.0 * math.pi / p if p > 0 else 1.0 / s
+                         for p, s in zip(self.periods, scale, strict=True)])
+
+
+def make_input_map(states: np.ndarray, periods: tuple[float, ...],
+                   periodic_features: bool = True) -> InputMap:
+    """Normalise by the data's mean and standard deviation (floored, for constant dimensions)."""
+    states = np.asarray(states, dtype=np.float64)
+    shift = states.mean(axis=0)
+    spread = states.std(axis=0)
+    scale = np.where(spread > 1e-6 * (1.0 + np.abs(shift)), spread, 1.0)
+    used = tuple(periods) if periodic_features else (0.0,) * states.shape[1]
+    return InputMap(jnp.asarray(shift, jnp.float32), jnp.asarray(scale, jnp.float32), used)
+
+
+class AbstractValueModel(eqx.Module):
+    """V(x) for one state (d_x,) -> scalar. The policy of eq. 5 is derived from it once, in
+    `mixioc.core.policy`, for every concrete model."""
+
+    @abc.abstractmethod
+    def __call__(self, state: jax.Array) -> jax.Array:
+        raise NotImplementedError
+
+    def values_and_derivatives(self, states: jax.Array, directions: jax.Array):
+        """V and its derivatives along k directions per state, by forward mode.
+
+        states (n, d_x), directions (n, k, d_x) -> (V (n,), dV (n, k)). The policy needs only
+        the d_u directions of G's columns, never the full gradient. This generic version
+        vmaps `jax.jvp`; models override it with a batched pass.
+        """
+        def one(state, columns):
+            value, derivatives = jax.vmap(lambda c: jax.jvp(self, (state,), (c,)))(columns)
+            return value[0], derivatives
+
+        return jax.vmap(one)(states, directions)
+
+
+class _MLP(eqx.Module):
+    layers: tuple[eqx.nn.Linear, ...]
+    activations: tuple[str, ...] = eqx.field(static=True)
+
+    def __init__(self, in_size: int, hidden: tuple[int, ...], out_size: int,
+                 activations: tuple[str, ...], key: jax.Array):
+        if len(activations) != len(hidden):
+            raise ValueError(f"{len(hidden)} hidden layers need as many activations, "
+                             f"got {activations}")
+        unknown = [a for a in activations if a not in ACTIVATIONS]
+        if unknown:
+            raise ValueError(f"unknown activation(s) {unknown}; choose from {sorted(ACTIVATIONS)}")
+        sizes = (in_size, *hidden, out_size)
+        keys = jax.random.split(key, len(sizes) - 1)
+        self.layers = tuple(eqx.nn.Linear(a, b, key=k)
+                            for a, b, k in zip(sizes[:-1], sizes[1:], keys, strict=True))
+        self.activations = tuple(activations)
+
+    def __call__(self, z: jax.Array) -> jax.Array:
+        for layer, name in zip(self.layers[:-1], self.activations, strict=True):
+            z = ACTIVATIONS[name](layer(z))
+        return self.layers[-1](z)
+
+    def batched_with_tangents(self, z: jax.Array, dz: jax.Array):
+        """z (n, d_in), dz (n, k, d_in) -> (out (n, d_out), dout (n, k, d_out)), as plain
+        matrix products: on a CPU this is several times faster than vmapping jvp."""
+        for layer, name in zip(self.layers[:-1], self.activations, strict=True):
+            pre = z @ layer.weight.T + layer.bias
+            z, slope = jax.jvp(ACTIVATIONS[name], (pre,), (jnp.ones_like(pre),))
+            dz = (dz @ layer.weight.T) * slope[:, None, :]
+        last = self.layers[-1]
+        return z @ last.weight.T + last.bias, dz @ last.weight.T
+
+
+class MLPValue(AbstractValueModel):
+    """V(x) = output_scale * MLP(z); the paper's network is two hidden layers of 64, tanh and
+    cosh."""
+
+    input_map: InputMap
+    net: _MLP
+    output_scale: jax.Array
+
+    def __init__(self, input_map: InputMap, output_scale, key: jax.Array,
+                 hidden: tuple[int, ...] = (64, 64),
+                 activations: tuple[str, ...] = ("tanh", "cosh")):
+        self.input_map = input_map
+        self.net = _MLP(input_map.feature_dim, tuple(hidden), 1, tuple(activations), key)
+        self.output_scale = jnp.asarray(output_scale, jnp.float32)
+
+    def __call__(self, state: jax.Array) -> jax.Array:
+        return jax.lax.stop_gradient(self.output_scale) * self.net(self.input_map(state))[0]
+
+    def values_and_derivatives(self, states: jax.Array, directions: jax.Array):
+        scale = jax.lax.stop_gradient(self.output_scale)
+        z, dz = self.input_map.batched(states, directions)
+        out, dout = self.net.batched_with_tangents(z, dz)
+        return scale * out[:, 0], scale * dout[:, :, 0]
+
+
+class KernelValue(AbstractValueModel):
+    """V(x) = sum_j beta exp(-||z - c_j||^2 / (2 sigma^2)) alpha_j  (eqs. 7, 8), in normalised
+    coordinates z; the IOCfOD baseline of [16]. Linear in alpha, so it is fit in closed form."""
+
+    input_map: InputMap
+    centers: jax.Array
+    """Kernel centres in z coordinates, shape (M, d_z)."""
+    alpha: jax.Array
+    """Coefficients, shape (M,)."""
+    width: float = eqx.field(static=True)
+    """sigma of eq. 8, in z units."""
+    beta: float = eqx.field(static=True, default=1.0)
+
+    def features(self, state: jax.Array) -> jax.Array:
+        """k_SE(z, c_j) for every centre, shape (M,)."""
+        z = self.input_map(state)
+        squared = jnp.sum((z - jax.lax.stop_gradient(self.centers)) ** 2, axis=-1)
+        return self.beta * jnp.exp(-squared / (2.0 * self.width**2))
+
+    def __call__(self, state: jax.Array) -> jax.Array:
+        return self.features(state) @ self.alpha
+
+
+class MLPPolicy(eqx.Module):
+    """Behaviour cloning: u = output_scale * MLP(z), clipped to the bounds by the caller."""
+
+    input_map: InputMap
+    net: _MLP
+    output_scale: jax.Array
+
+    def __init__(self, input_map: InputMap, control_dim: int, output_scale, key: jax.Array,
+                 hidden: tuple[int, ...] = (64, 64),
+                 activations: tuple[str, ...] = ("tanh", "tanh")):
+        self.input_map = input_map
+        self.net = _MLP(input_map.feature_dim, tuple(hidden), control_dim, tuple(activations),
+                        key)
+        self.output_scale = jnp.asarray(output_scale, jnp.float32)
+
+    def __call__(self, state: jax.Array) -> jax.Array:
+        return jax.lax.stop_gradient(self.output_scale) * self.net(self.input_map(state))

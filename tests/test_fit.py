@@ -1,0 +1,95 @@
+import numpy as np
+import pytest
+
+import mixioc
+from mixioc import MixiocError
+
+
+def _fitted_gain(model, rng):
+    states = rng.normal(size=(500, 3))
+    controls = model.policy(states)
+    return -np.linalg.lstsq(states, controls, rcond=None)[0].T
+
+
+@pytest.mark.parametrize("method", ["iocfod", "iocfdmq"])
+def test_lq_fit_recovers_riccati_gain(lq_problem, method):
+    # d_x = 3, d_u = 2; IOCfDMQ also sees flipped (clearly sub-optimal) controls.
+    rng = np.random.default_rng(1)
+    states = rng.normal(size=(600, 3))
+    optimal = rng.random(600) > 0.1
+    controls = -states @ lq_problem["K"].T
+    controls[~optimal] *= -1.0
+    demos = mixioc.Demonstrations(states, controls, optimal)
+    model = mixioc.fit(lq_problem["system"], demos, method=method, seed=0)
+    error = np.abs(_fitted_gain(model, rng) - lq_problem["K"]).max() / np.abs(lq_problem["K"]).max()
+    assert error < 0.02, error  # reached about 0.001-0.003
+
+
+def test_label_blind_is_ruined_by_flipped_pairs(lq_problem):
+    rng = np.random.default_rng(1)
+    states = rng.normal(size=(600, 3))
+    optimal = rng.random(600) > 0.3
+    controls = -states @ lq_problem["K"].T
+    controls[~optimal] *= -1.0
+    demos = mixioc.Demonstrations(states, controls, optimal)
+    blind = mixioc.fit(lq_problem["system"], demos, method="label-blind", seed=0)
+    error = np.abs(_fitted_gain(blind, rng) - lq_problem["K"]).max() / np.abs(lq_problem["K"]).max()
+    assert error > 0.3, error  # the flipped 30% pull the gain towards zero (about 0.6)
+
+
+def test_behaviour_cloning_fits_linear_policy(lq_problem, lq_demos):
+    model = mixioc.fit(lq_problem["system"], lq_demos, method="bc", seed=0)
+    rng = np.random.default_rng(2)
+    error = np.abs(_fitted_gain(model, rng) - lq_problem["K"]).max() / np.abs(lq_problem["K"]).max()
+    assert error < 0.03, error
+    with pytest.raises(MixiocError, match="no value function"):
+        model.value(np.zeros((1, 3)))
+
+
+def test_reward_recovered_on_fully_actuated_lq():
+    # With G = I every direction of grad V is identified, so q = -x'Qx is recovered up to
+    # the constant that B fixes; correlation over fresh states reached about 0.999.
+    a = np.array([[0.0, 1.0], [-1.0, -0.2]])
+    q = np.diag([1.0, 0.5])
+    r = np.eye(2)
+    _, gain = mixioc.discounted_lqr(a, np.eye(2), q, r, 4.0)
+    system = mixioc.linear_system(a, np.eye(2), r, 4.0)
+    rng = np.random.default_rng(3)
+    states = rng.normal(size=(600, 2))
+    model = mixioc.fit(system, mixioc.Demonstrations(states, -states @ gain.T,
+                                                     np.ones(600, bool)), method="iocfod")
+    test = rng.normal(size=(300, 2))
+    truth = -np.einsum("ni,ij,nj->n", test, q, test)
+    assert np.corrcoef(model.reward(test), truth)[0, 1] > 0.99
+
+
+def test_same_seed_same_model_and_fit_many_matches_fit(lq_problem, lq_demos):
+    config = mixioc.FitConfig(max_steps=300)
+    one = mixioc.fit(lq_problem["system"], lq_demos, method="iocfod", seed=3, config=config)
+    two = mixioc.fit(lq_problem["system"], lq_demos, method="iocfod", seed=3, config=config)
+    states = np.random.default_rng(0).normal(size=(20, 3))
+    np.testing.assert_array_equal(one.policy(states), two.policy(states))
+    many = mixioc.fit_many(lq_problem["system"], lq_demos, method="iocfod", seeds=[3, 4],
+                           grid={"learning_rate": [3e-3, 1e-3]}, config=config)
+    assert len(many) == 2 and len(many[0]) == 2
+    np.testing.assert_allclose(many[0][0].policy(states), one.policy(states), rtol=1e-4,
+                               atol=1e-4)
+    assert not np.allclose(many[1][0].policy(states), one.policy(states))
+
+
+def test_fit_refuses_bad_input(lq_problem, lq_demos):
+    system = lq_problem["system"]
+    no_optimal = mixioc.Demonstrations(lq_demos.states, lq_demos.controls,
+                                       np.zeros(lq_demos.n, bool))
+    with pytest.raises(MixiocError, match="no optimal pairs"):
+        mixioc.fit(system, no_optimal, method="iocfdmq")
+    wrong_du = mixioc.Demonstrations(lq_demos.states, lq_demos.controls[:, :1],
+                                     lq_demos.optimal)
+    with pytest.raises(MixiocError, match="d_u"):
+        mixioc.fit(system, wrong_du)
+    with pytest.raises(MixiocError, match="unknown method"):
+        mixioc.fit(system, lq_demos, method="gail")
+    with pytest.raises(MixiocError, match="unknown fit setting"):
+        mixioc.fit(system, lq_demos, learning_rat=1.0)
+    with pytest.raises(MixiocError, match="margin must be positive"):
+        mixioc.fit(system, lq_demos, margin=-1.0)
