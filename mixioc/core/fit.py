@@ -59,8 +59,10 @@ class FitConfig:
     """Most full-batch optimiser steps."""
     check_every: int = 100
     """Steps per compiled chunk; convergence is tested between chunks."""
-    tolerance: float = 2e-3
-    """Stop once a chunk lowers the mean loss by less than this fraction."""
+    tolerance: float = 1e-3
+    """A chunk counts as an improvement if it lowers the best mean loss by this fraction."""
+    patience: int = 4
+    """Stop after this many chunks in a row without improvement."""
     loss_floor: float = 1e-5
     """Stop once the mean loss (in control-scale units) is below this: a fit that good has
     nothing left to gain."""
@@ -83,7 +85,8 @@ class FitConfig:
         return {name: jnp.float32(getattr(self, name)) for name in HYPER_PARAMETERS}
 
     def validate(self) -> None:
-        positive = ["learning_rate", "margin", "kernel_width", "max_steps", "check_every"]
+        positive = ["learning_rate", "margin", "kernel_width", "max_steps", "check_every",
+                    "patience"]
         for name in positive:
             if not getattr(self, name) > 0:
                 raise MixiocError(f"{name} must be positive, got {getattr(self, name)}")
@@ -162,8 +165,9 @@ def training_pairs(demos: Demonstrations, method: str) -> Demonstrations:
 def _optimise(loss_fn, params, static, hyper, config: FitConfig, progress):
     """Adam on `loss_fn(model, hyper) -> (loss, parts)` until converged or max_steps.
 
-    Returns (params, steps_taken, final_loss). A chunk whose loss turns non-finite is undone
-    and ends the fit, so a diverging setting returns its last finite model.
+    Returns (params, steps_taken, final_loss). The fit stops after `patience` chunks without
+    a relative improvement of `tolerance` on the best chunk loss. A chunk whose loss turns
+    non-finite is undone and ends the fit, so a diverging setting returns its last finite model.
     """
     optimiser = optax.scale_by_adam()
     opt_state = optimiser.init(params)
@@ -181,44 +185,59 @@ def _optimise(loss_fn, params, static, hyper, config: FitConfig, progress):
         return (params, opt_state, count + 1), loss
 
     def chunk(carry):
-        params, opt_state, count, previous, _, _ = carry
+        params, opt_state, count, best, stale, last = carry
         (new_params, new_state, new_count), losses = jax.lax.scan(
             step, (params, opt_state, count), None, length=config.check_every)
         current = jnp.mean(losses[-max(1, config.check_every // 4):])
         finite = jnp.isfinite(current)
-        keep = lambda new, old: jax.tree_util.tree_map(  # noqa: E731
-            lambda a, b: jnp.where(finite, a, b), new, old)
+
+        def keep(new, old):
+            return jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), new, old)
+
         if progress is not None:
             jax.debug.callback(progress, new_count, current)
-        improved = previous - current > config.tolerance * jnp.abs(previous)
-        going = finite & (current > config.loss_floor) & (
-            improved | (new_count < 2 * config.check_every))
+        improved = current < best * (1.0 - config.tolerance)  # losses are non-negative
+        stale = jnp.where(improved, 0, stale + 1)
+        stale = jnp.where(finite, stale, config.patience)  # a diverged chunk ends the fit
         return (keep(new_params, params), keep(new_state, opt_state), new_count,
-                jnp.where(finite, current, previous), going, jnp.where(finite, current, previous))
+                jnp.where(improved & finite, current, best), stale,
+                jnp.where(finite, current, last))
 
     def more(carry):
-        return carry[4] & (carry[2] < total)
+        _, _, count, best, stale, _ = carry
+        return (count < total) & (stale < config.patience) & (best > config.loss_floor)
 
-    start = (params, opt_state, jnp.int32(0), jnp.float32(jnp.inf), jnp.bool_(True),
+    start = (params, opt_state, jnp.int32(0), jnp.float32(jnp.inf), jnp.int32(0),
              jnp.float32(jnp.inf))
     params, _, count, _, _, last = jax.lax.while_loop(more, chunk, start)
     return params, count, last
+
+
+def family(method: str) -> str:
+    """'value' for the methods that fit V by eq. 14 (they differ only in the batch weights),
+    'bc' for behaviour cloning, 'kernel' for the closed-form baseline."""
+    if method in ("iocfdmq", "iocfod", "label-blind"):
+        return "value"
+    if method in ("bc", "iocfod-kernel"):
+        return "bc" if method == "bc" else "kernel"
+    raise MixiocError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
 
 
 def make_train(system: ControlAffineSystem, config: FitConfig, method: str = "iocfdmq",
                progress: Callable | None = None):
     """Return train(key, batch, input_map, output_scale, hyper) -> (model, steps, loss).
 
-    Pure and jit-able; vmap it over keys (seeds), hyper dicts (a grid) or whole batches.
+    Pure and jit-able; vmap it over keys (seeds), hyper dicts (a grid) or whole batches. The
+    value methods share one train function: which pairs count as D+ and D- is in the batch.
     """
-    if method in ("iocfdmq", "iocfod", "label-blind"):
+    if family(method) == "value":
         def initial(key, input_map, output_scale):
             return MLPValue(input_map, output_scale, key, config.hidden, config.activations)
 
         def loss_fn(model, batch, hyper):
             return iocfdmq_loss(model, system, batch, hyper["lambda_minus"], hyper["margin"],
                                 hyper["lambda_value"], config.saturated)
-    elif method == "bc":
+    elif family(method) == "bc":
         def initial(key, input_map, output_scale):
             return MLPPolicy(input_map, system.control_dim, output_scale, key, config.hidden,
                              config.bc_activations)
@@ -245,10 +264,12 @@ def _run(train, key, batch, input_map, output_scale, hyper):
 
 
 def _compiled_train(system, config, method):
-    # One compiled program per (system, config, method): repeated fits reuse it.
-    cache_key = (system, config, method)
+    # One train function per (system, static config, family): repeated fits, and every value
+    # method, reuse one compiled program. Hyper-parameters are traced, so they are not keyed.
+    static = config.replace(**{name: 0.0 for name in HYPER_PARAMETERS})
+    cache_key = (system, static, family(method))
     if cache_key not in _TRAIN_CACHE:
-        _TRAIN_CACHE[cache_key] = make_train(system, config, method)
+        _TRAIN_CACHE[cache_key] = make_train(system, static, method)
     return _TRAIN_CACHE[cache_key]
 
 

@@ -1,0 +1,120 @@
+"""Many fits of one method and one data size as one compiled program, and their evaluation as
+one batched rollout. The sweeps are built from these two functions."""
+
+from __future__ import annotations
+
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mixioc.core.data import Demonstrations
+from mixioc.core.errors import MixiocError
+from mixioc.core.fit import (
+    HYPER_PARAMETERS,
+    FitConfig,
+    _compiled_train,
+    data_scales,
+    family,
+    fit_kernel,
+    make_batch,
+    training_pairs,
+)
+from mixioc.core.model import FittedModel
+from mixioc.core.policy import batched_policy
+from mixioc.core.system import ControlAffineSystem
+
+_STACKED_RUNS: dict = {}
+
+
+def _stack(trees):
+    return jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *trees)
+
+
+def _stacked_run(train):
+    if train not in _STACKED_RUNS:
+        _STACKED_RUNS[train] = eqx.filter_jit(jax.vmap(train))
+    return _STACKED_RUNS[train]
+
+
+class StackedPolicy(eqx.Module):
+    """F fitted policies of one kind, stacked on a leading axis; called on (F * E, d_x) states
+    (E episodes per model, model-major) it returns (F * E, d_u) controls in one pass."""
+
+    system: ControlAffineSystem
+    value_models: eqx.Module | None
+    cloned: eqx.Module | None
+    count: int = eqx.field(static=True)
+
+    def __call__(self, states):
+        grouped = states.reshape(self.count, -1, states.shape[-1])
+        if self.cloned is not None:
+            controls = jax.vmap(lambda net, x: self.system.clip(jax.vmap(net)(x)))(
+                self.cloned, grouped)
+        else:
+            controls = jax.vmap(lambda v, x: batched_policy(self.system, v, x))(
+                self.value_models, grouped)
+        return controls.reshape(states.shape[0], -1)
+
+
+def fit_stack(system: ControlAffineSystem, demos: list[Demonstrations], methods: list[str],
+              seeds: list[int], configs: list[FitConfig]):
+    """Fit methods[i] on demos[i] with seeds[i] and configs[i], all in one vmapped program.
+
+    The methods must be of one family (`mixioc.core.fit.family`), the configs may differ only
+    in the traced hyper-parameters, and every fit must have the same number of training pairs.
+    Returns (StackedPolicy, list of per-fit info dicts).
+    """
+    started = time.perf_counter()
+    kinds = {family(m) for m in methods}
+    if len(kinds) != 1:
+        raise MixiocError(f"one stack holds one family of methods, got {sorted(set(methods))}")
+    kind = kinds.pop()
+    statics = {c.replace(**{name: 0.0 for name in HYPER_PARAMETERS}) for c in configs}
+    if len(statics) != 1:
+        raise MixiocError("configs of one stack may differ only in hyper-parameters")
+    pairs = [training_pairs(d, m) for d, m in zip(demos, methods, strict=True)]
+    base = configs[0]
+    scales = [data_scales(system, p.states, p.controls, base.periodic_features) for p in pairs]
+    keys = [jax.random.key(s) for s in seeds]
+    if kind == "kernel":
+        models = [fit_kernel(system, p, k, c, im, cs)
+                  for p, k, c, (im, cs, _) in zip(pairs, keys, configs, scales, strict=True)]
+        stacked = StackedPolicy(system, _stack(models), None, len(models))
+        info = [{"steps": 0} for _ in models]
+    else:
+        batches = [make_batch(d if m == "iocfdmq" else p, m, sc[1])
+                   for d, p, m, sc in zip(demos, pairs, methods, scales, strict=True)]
+        if len({b.states.shape for b in batches}) != 1:
+            raise MixiocError("every fit of one stack needs the same number of training pairs")
+        output_scales = [cs if kind == "bc" else vs for _, cs, vs in scales]
+        train = _compiled_train(system, base, methods[0])
+        models, steps, losses = _stacked_run(train)(
+            jnp.stack(keys), _stack(batches), _stack([s[0] for s in scales]),
+            jnp.asarray(output_scales, jnp.float32), _stack([c.hyper() for c in configs]))
+        stacked = (StackedPolicy(system, None, models, len(seeds)) if kind == "bc"
+                   else StackedPolicy(system, models, None, len(seeds)))
+        info = [{"steps": int(s), "loss": float(v)} for s, v in zip(steps, losses, strict=True)]
+    jax.block_until_ready(stacked)
+    elapsed = (time.perf_counter() - started) / len(seeds)
+    for item in info:
+        item["fit_seconds"] = elapsed
+    return stacked, info
+
+
+def unstack(stacked: StackedPolicy, index: int, method: str, config: FitConfig,
+            info: dict) -> FittedModel:
+    """One fit of a stack as an ordinary `FittedModel` (to save, or to use alone)."""
+    def pick(tree):
+        return None if tree is None else jax.tree_util.tree_map(
+            lambda a: a[index] if eqx.is_array(a) else a, tree)
+
+    return FittedModel(method, stacked.system, pick(stacked.value_models),
+                       pick(stacked.cloned), config, info)
+
+
+def episode_returns(rewards: jax.Array, count: int) -> np.ndarray:
+    """Per-model returns (count, E) from rollout rewards (count * E, T)."""
+    return np.asarray(rewards.sum(axis=1)).reshape(count, -1)

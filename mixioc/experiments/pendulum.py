@@ -1,0 +1,291 @@
+"""The paper's Fig. 1: average return against the number of demonstrated pairs on the pendulum.
+
+`run_sweep(config, out_dir)` fits every (method, mix, N, seed) cell, evaluates each fit on the
+same 100 test episodes, and writes results.csv, a Fig.-1-style PNG and a markdown table. The
+seeds of one (method, mix, N) cell are fit in one vmapped program and evaluated in one batched
+rollout. Finished cells are kept in results.csv (written atomically after each cell), so an
+interrupted sweep started again resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import io
+import json
+from pathlib import Path
+
+import jax
+import numpy as np
+from tqdm.auto import tqdm
+
+from mixioc.core.builtin import pendulum_system
+from mixioc.core.errors import MixiocError
+from mixioc.core.fit import HYPER_PARAMETERS, FitConfig, family
+from mixioc.core.io import atomic_write_text
+from mixioc.experiments.batched import episode_returns, fit_stack
+from mixioc.tasks import pendulum
+
+COLUMNS = ("method", "suboptimal_fraction", "n_pairs", "seed", "average_return",
+           "normalized_score", "fit_seconds")
+
+TEST_KEY = 10_000
+"""Seed of the test episodes' start states; no fit or search ever sees them."""
+VALIDATION_KEY = 20_000
+"""Seed of the validation start states used by the hyper-parameter search."""
+
+CHOSEN_HYPERPARAMETERS = Path(__file__).with_name("pendulum_hyperparameters.json")
+"""Hyper-parameters chosen by `search` (on validation starts), read by the default config."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+    """One reproduction of Fig. 1."""
+
+    n_pairs: tuple[int, ...] = (25, 50, 100, 200, 400, 800, 1600)
+    """Numbers of demonstrated pairs N (optimal plus sub-optimal), log-spaced."""
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    """Seeds; each draws its own demonstrations and network initialisation."""
+    suboptimal_fractions: tuple[float, ...] = (0.05, 0.1, 0.3)
+    """Mixes for IOCfDMQ and label-blind IOCfOD (the paper's 95/5, 90/10, 70/30)."""
+    methods: tuple[str, ...] = ("iocfdmq", "iocfod", "iocfod-kernel", "label-blind", "bc")
+    """Methods; iocfod, iocfod-kernel and bc see N optimal pairs (the 100/0 mix)."""
+    episodes: int = 100
+    """Test episodes per fit (200 steps from Pendulum-v1 starts)."""
+    bounded: bool = True
+    """Torque in [-2, 2] as in gymnasium; False is the unbounded task."""
+    mode: str = "rollout"
+    """Sub-optimal pairs: 'rollout' of the flipped policy, or 'label-flip' at expert states."""
+    expert_grid: int = 201
+    """HJB grid points per dimension for the expert."""
+    fit: FitConfig = FitConfig()
+    """Settings shared by every fit (the static part; hyper-parameters come from `hyper`)."""
+    hyper: tuple[tuple[str, tuple[tuple[str, float], ...]], ...] = ()
+    """Per-method hyper-parameters, ((method, ((name, value), ...)), ...); empty: defaults."""
+
+    def cells(self) -> list[tuple[str, float, int]]:
+        """(method, suboptimal_fraction, n_pairs) for every cell of the figure."""
+        cells = []
+        for method in self.methods:
+            fractions = self.suboptimal_fractions if method in ("iocfdmq", "label-blind") \
+                else (0.0,)
+            cells += [(method, f, n) for f in fractions for n in self.n_pairs]
+        return cells
+
+    def fit_config(self, method: str) -> FitConfig:
+        chosen = dict(dict(self.hyper).get(method, ()))
+        return self.fit.replace(**{k: v for k, v in chosen.items() if k in HYPER_PARAMETERS})
+
+    def digest(self) -> str:
+        return hashlib.sha256(json.dumps(dataclasses.asdict(self), sort_keys=True,
+                                         default=str).encode()).hexdigest()[:12]
+
+
+def chosen_hyper(bounded: bool = True) -> tuple:
+    """The search's choices from pendulum_hyperparameters.json, as `SweepConfig.hyper`."""
+    if not CHOSEN_HYPERPARAMETERS.is_file():
+        return ()
+    table = json.loads(CHOSEN_HYPERPARAMETERS.read_text())
+    chosen = table.get("bounded" if bounded else "unbounded", {}).get("chosen", {})
+    return tuple((m, tuple(sorted(v.items()))) for m, v in sorted(chosen.items()))
+
+
+def default_config(quick: bool = False, bounded: bool = True, **changes) -> SweepConfig:
+    """The full reproduction, or a quick one (three N, two seeds, fewer test episodes)."""
+    config = SweepConfig(bounded=bounded, hyper=chosen_hyper(bounded))
+    if quick:
+        config = dataclasses.replace(config, n_pairs=(50, 200, 800), seeds=(0, 1), episodes=50,
+                                     suboptimal_fractions=(0.05, 0.3))
+    return dataclasses.replace(config, **changes)
+
+
+# --- demonstrations and references ---------------------------------------------------------
+
+
+def demonstrations(expert, config: SweepConfig, fraction: float, n_pairs: int, seed: int):
+    """The demonstration set of one cell; the same (fraction, N, seed) always gives the same."""
+    key = jax.random.fold_in(jax.random.fold_in(jax.random.key(seed), n_pairs),
+                             round(fraction * 1000))
+    return pendulum.make_demonstrations(expert, key, n_pairs, fraction, mode=config.mode,
+                                        bounded=config.bounded)
+
+
+def references(expert, episodes: int, bounded: bool, key: int = TEST_KEY) -> dict:
+    """Expert, zero-torque and random returns on the test starts (mean and std)."""
+    start = jax.random.key(key)
+    out = {}
+    for name, returns in [
+        ("expert", pendulum.evaluate(expert.policy, start, episodes, bounded)),
+        ("zero", pendulum.evaluate(pendulum.zero_policy, start, episodes, bounded)),
+        ("random", pendulum.evaluate_random(start, episodes, bounded)),
+    ]:
+        out[name] = {"mean": float(np.mean(returns)), "std": float(np.std(returns))}
+    return out
+
+
+def evaluate_group(expert, config: SweepConfig, fits, n_pairs: int, start_key: int,
+                   episodes: int):
+    """Fit every (method, fraction, seed, FitConfig) of `fits` on N pairs in one vmapped
+    program (one family of methods), then run `episodes` episodes per fit from the starts of
+    `start_key` in one batched rollout. Returns (mean return per fit, info per fit)."""
+    demos = [demonstrations(expert, config, f, n_pairs, s) for _, f, s, _ in fits]
+    stacked, info = fit_stack(pendulum_system(bounded=config.bounded), demos,
+                              [m for m, *_ in fits], [s for _, _, s, _ in fits],
+                              [c for *_, c in fits])
+    starts = pendulum.sample_start_states(jax.random.key(start_key), episodes)
+    tiled = np.tile(np.asarray(starts), (stacked.count, 1))
+    rewards = pendulum.rollout(stacked, tiled, bounded=config.bounded).rewards
+    return episode_returns(rewards, stacked.count).mean(axis=1), info
+
+
+def groups(config: SweepConfig) -> list[tuple[int, str, list[tuple[str, float]]]]:
+    """The sweep's units of work: (N, family, [(method, fraction), ...]), each one program."""
+    out = []
+    for n_pairs in config.n_pairs:
+        by_family: dict[str, list] = {}
+        for method, fraction, n in config.cells():
+            if n == n_pairs:
+                by_family.setdefault(family(method), []).append((method, fraction))
+        out += [(n_pairs, kind, cells) for kind, cells in by_family.items()]
+    return out
+
+
+# --- the sweep -----------------------------------------------------------------------------
+
+
+def _read_rows(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    try:
+        with path.open(newline="") as stream:
+            rows = list(csv.DictReader(stream))
+    except (OSError, csv.Error, UnicodeDecodeError) as error:
+        raise MixiocError(f"{path} is unreadable ({error}); move it away to start afresh") from None
+    if rows and set(rows[0]) != set(COLUMNS):
+        raise MixiocError(f"{path} has columns {sorted(rows[0])}, not a sweep's results")
+    return rows
+
+
+def _write_rows(path: Path, rows: list[dict]) -> None:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(sorted(rows, key=_row_order))
+    atomic_write_text(path, buffer.getvalue())
+
+
+def _row_order(row):
+    return (row["method"], float(row["suboptimal_fraction"]), int(row["n_pairs"]),
+            int(row["seed"]))
+
+
+def _cell_key(method, fraction, n_pairs, seed):
+    return (method, f"{float(fraction):.2f}", int(n_pairs), int(seed))
+
+
+def run_sweep(config: SweepConfig, out_dir, progress: bool = True, expert=None) -> dict:
+    """Run (or resume) the sweep into `out_dir`; returns the summary written to summary.json."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = out / "sweep.json"
+    described = {"digest": config.digest(), "config": dataclasses.asdict(config)}
+    if manifest.is_file():
+        try:
+            previous = json.loads(manifest.read_text())
+        except (OSError, json.JSONDecodeError):
+            previous = None
+        if previous and previous.get("digest") != config.digest():
+            raise MixiocError(f"{out} holds a sweep with other settings; use another --out or "
+                              "delete it")
+    atomic_write_text(manifest, json.dumps(described, indent=2, default=str))
+    expert = expert or pendulum.solve_expert(bounded=config.bounded, grid=config.expert_grid)
+    refs = references(expert, config.episodes, config.bounded)
+    results_path = out / "results.csv"
+    rows = _read_rows(results_path)
+    done = {_cell_key(r["method"], r["suboptimal_fraction"], r["n_pairs"], r["seed"])
+            for r in rows}
+    spread = refs["expert"]["mean"] - refs["random"]["mean"]
+    work = groups(config)
+    bar = tqdm(total=len(config.cells()) * len(config.seeds), disable=not progress,
+               desc="pendulum sweep", unit="fit")
+    for n_pairs, kind, cells in work:
+        fits = [(m, f, s, config.fit_config(m)) for m, f in cells for s in config.seeds
+                if _cell_key(m, f, n_pairs, s) not in done]
+        if not fits:
+            bar.update(len(cells) * len(config.seeds))
+            continue
+        bar.set_postfix_str(f"N={n_pairs} {kind}")
+        returns, info = evaluate_group(expert, config, fits, n_pairs, TEST_KEY, config.episodes)
+        for (method, fraction, seed, _), value, facts in zip(fits, returns, info, strict=True):
+            rows.append({"method": method, "suboptimal_fraction": f"{fraction:.2f}",
+                         "n_pairs": n_pairs, "seed": seed, "average_return": f"{value:.4f}",
+                         "normalized_score": f"{(value - refs['random']['mean']) / spread:.4f}",
+                         "fit_seconds": f"{facts['fit_seconds']:.3f}"})
+            done.add(_cell_key(method, fraction, n_pairs, seed))
+        _write_rows(results_path, rows)
+        bar.update(len(cells) * len(config.seeds))
+    bar.close()
+    summary = summarise(rows, refs, config)
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    atomic_write_text(out / "table.md", markdown_table(summary))
+    from mixioc.experiments.plots import plot_returns  # matplotlib only when plotting
+
+    plot_returns(summary, out / "fig1_pendulum.png", bounded=config.bounded)
+    return summary
+
+
+def label(method: str, fraction: float) -> str:
+    names = {"iocfdmq": "IOCfDMQ", "iocfod": "IOCfOD (net)", "iocfod-kernel": "IOCfOD (kernel)",
+             "label-blind": "label-blind IOCfOD", "bc": "BC"}
+    if method in ("iocfdmq", "label-blind"):
+        return f"{names[method]} {100 - 100 * fraction:.0f}/{100 * fraction:.0f}"
+    return names[method]
+
+
+def summarise(rows: list[dict], refs: dict, config: SweepConfig) -> dict:
+    """Mean and std over seeds of every (method, mix, N)."""
+    groups: dict = {}
+    for r in rows:
+        key = (r["method"], float(r["suboptimal_fraction"]))
+        groups.setdefault(key, {}).setdefault(int(r["n_pairs"]), []).append(
+            (float(r["average_return"]), float(r["normalized_score"]), float(r["fit_seconds"])))
+    lines = []
+    for (method, fraction), by_n in sorted(groups.items()):
+        points = []
+        for n in sorted(by_n):
+            values = np.array(by_n[n])
+            points.append({"n_pairs": n, "mean": float(values[:, 0].mean()),
+                           "std": float(values[:, 0].std()), "seeds": len(values),
+                           "normalized": float(values[:, 1].mean()),
+                           "fit_seconds": float(values[:, 2].mean())})
+        lines.append({"method": method, "suboptimal_fraction": fraction,
+                      "label": label(method, fraction), "points": points})
+    return {"references": refs, "lines": lines, "bounded": config.bounded, "mode": config.mode,
+            "episodes": config.episodes, "seeds": list(config.seeds)}
+
+
+def markdown_table(summary: dict) -> str:
+    """Rows: method and mix; columns: N; cells: mean +- std return (normalised score)."""
+    ns = sorted({p["n_pairs"] for line in summary["lines"] for p in line["points"]})
+    refs = summary["references"]
+    head = "| method | " + " | ".join(f"N={n}" for n in ns) + " |"
+    lines = [head, "|" + "---|" * (len(ns) + 1)]
+    for line in summary["lines"]:
+        by_n = {p["n_pairs"]: p for p in line["points"]}
+        cells = [f"{by_n[n]['mean']:.1f} ± {by_n[n]['std']:.1f} ({by_n[n]['normalized']:.2f})"
+                 if n in by_n else "" for n in ns]
+        lines.append(f"| {line['label']} | " + " | ".join(cells) + " |")
+    task = "bounded" if summary["bounded"] else "unbounded"
+    lines.append("")
+    lines.append(f"Pendulum ({task} torque), sub-optimal pairs by {summary['mode']}; average "
+                 f"return over {summary['episodes']} test episodes, mean ± std over "
+                 f"{len(summary['seeds'])} seeds; (normalised score). Expert "
+                 f"{refs['expert']['mean']:.1f} ± {refs['expert']['std']:.1f}, zero torque "
+                 f"{refs['zero']['mean']:.1f} ± {refs['zero']['std']:.1f}, random "
+                 f"{refs['random']['mean']:.1f} ± {refs['random']['std']:.1f}.")
+    return "\n".join(lines) + "\n"
+
+
+def log_spaced(low: int, high: int, count: int) -> tuple[int, ...]:
+    return tuple(int(round(v)) for v in np.geomspace(low, high, count))

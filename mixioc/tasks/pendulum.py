@@ -1,0 +1,313 @@
+"""The paper's pendulum task (Sec. V-A), simulated exactly as gymnasium's Pendulum-v1.
+
+State [theta, theta_dot], theta from upright, wrapped to [-pi, pi); one control, the torque.
+One step of length dt = 0.05 (gymnasium's semi-implicit Euler):
+
+    theta_dot' = clip(theta_dot + (3 g / (2 l) sin(theta) + 3 / (m l^2) u) dt, -8, 8)
+    theta'     = theta + theta_dot' dt,
+
+with u clipped to [-2, 2] unless `bounded=False` (the speed clip stays). The reward is the
+paper's, r = -(theta / pi)^2 - 0.1 theta_dot^2 - 0.001 u^2, on the state before the step and the
+applied control, as gymnasium computes its own. The expert is the grid HJB solution of this
+discrete problem (`mixioc.core.hjb`); it does not use gymnasium.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from functools import partial
+from pathlib import Path
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mixioc.core.builtin import PENDULUM_DT, pendulum_system
+from mixioc.core.data import Demonstrations
+from mixioc.core.errors import MixiocError
+from mixioc.core.hjb import HJBSolution, solve_hjb
+
+GRAVITY = 10.0
+MASS = 1.0
+LENGTH = 1.0
+MAX_SPEED = 8.0
+MAX_TORQUE = 2.0
+EPISODE_STEPS = 200
+"""Pendulum-v1 truncates episodes at 200 steps."""
+UNBOUNDED_CONTROL_BOX = 30.0
+"""Torque box the HJB solver searches for the unbounded pendulum. It does not bind: from
+Pendulum-v1 starts the unbounded expert's largest torque is about 19 (and boxes of 30 and 60 give
+the same return)."""
+
+_EXPERT_SOLVER_SETTINGS = dict(control_levels=41, refine_iterations=16, evaluation_sweeps=200,
+                               max_iterations=100, tolerance=1e-3, coarse_levels=2)
+_EXPERT_CACHE_VERSION = 1
+_SYSTEMS = {True: pendulum_system(bounded=True), False: pendulum_system(bounded=False)}
+
+
+def wrap_angle(theta: jax.Array) -> jax.Array:
+    """theta into [-pi, pi), as gymnasium's angle_normalize."""
+    # Only out-of-range angles go through the shift by pi, which costs float32 digits near 0.
+    inside = (theta >= -math.pi) & (theta < math.pi)
+    return jnp.where(inside, theta, jnp.mod(theta + math.pi, 2.0 * math.pi) - math.pi)
+
+
+def state_reward(states: jax.Array) -> jax.Array:
+    """q(x) = -(theta / pi)^2 - 0.1 theta_dot^2, states (..., 2) -> (...)."""
+    theta = wrap_angle(states[..., 0])
+    return -((theta / math.pi) ** 2) - 0.1 * states[..., 1] ** 2
+
+
+def reward(states: jax.Array, controls: jax.Array, bounded: bool = True) -> jax.Array:
+    """The paper's per-step reward q(x) - 0.001 u^2 for the applied (clipped if bounded) control.
+
+    states (..., 2), controls (..., 1) -> (...).
+    """
+    applied = _applied(controls, bounded)
+    return state_reward(states) - 0.001 * applied[..., 0] ** 2
+
+
+def _applied(controls: jax.Array, bounded: bool) -> jax.Array:
+    return jnp.clip(controls, -MAX_TORQUE, MAX_TORQUE) if bounded else controls
+
+
+def _step(states: jax.Array, controls: jax.Array, bounded: bool = True) -> jax.Array:
+    theta, speed = states[..., 0], states[..., 1]
+    torque = _applied(controls, bounded)[..., 0]
+    acceleration = 3.0 * GRAVITY / (2.0 * LENGTH) * jnp.sin(theta) + 3.0 / (
+        MASS * LENGTH**2) * torque
+    new_speed = jnp.clip(speed + acceleration * PENDULUM_DT, -MAX_SPEED, MAX_SPEED)
+    new_theta = wrap_angle(theta + new_speed * PENDULUM_DT)
+    return jnp.stack([new_theta, new_speed], axis=-1)
+
+
+@partial(jax.jit, static_argnames="bounded")
+def step(states: jax.Array, controls: jax.Array, bounded: bool = True) -> jax.Array:
+    """One Pendulum-v1 step: states (..., 2), controls (..., 1) -> next states (..., 2)."""
+    return _step(jnp.asarray(states, jnp.float32), jnp.asarray(controls, jnp.float32), bounded)
+
+
+def _step_bounded(state, control):
+    return _step(state, control, True)
+
+
+def _step_unbounded(state, control):
+    return _step(state, control, False)
+
+
+def sample_start_states(key: jax.Array, n: int) -> jax.Array:
+    """Pendulum-v1's reset: theta ~ U[-pi, pi), theta_dot ~ U[-1, 1); shape (n, 2)."""
+    low = jnp.array([-math.pi, -1.0], jnp.float32)
+    return jax.random.uniform(key, (n, 2), jnp.float32, low, -low)
+
+
+class Rollout(NamedTuple):
+    """Batched episodes: states (n, T, 2) before each step, controls (n, T, 1) as applied,
+    rewards (n, T)."""
+
+    states: jax.Array
+    controls: jax.Array
+    rewards: jax.Array
+
+
+@eqx.filter_jit
+def _rollout(policy_fn, start_states, steps: int, bounded: bool) -> Rollout:
+    def one_step(states, _):
+        controls = _applied(policy_fn(states), bounded)
+        rewards = reward(states, controls, bounded)
+        return _step(states, controls, bounded), (states, controls, rewards)
+
+    _, (states, controls, rewards) = jax.lax.scan(one_step, start_states, length=steps)
+    return Rollout(jnp.swapaxes(states, 0, 1), jnp.swapaxes(controls, 0, 1), rewards.T)
+
+
+def rollout(policy_fn, start_states: jax.Array, steps: int = EPISODE_STEPS,
+            bounded: bool = True) -> Rollout:
+    """Run all episodes at once in one compiled `lax.scan` over `steps`.
+
+    Args:
+        policy_fn: states (n, 2) -> controls (n, 1), JAX-traceable, called once per step on
+            the whole batch (e.g. `HJBSolution.policy`).
+        start_states: shape (n, 2).
+        steps: episode length.
+        bounded: clip the torque to [-2, 2].
+    """
+    start_states = jnp.asarray(start_states, jnp.float32)
+    if start_states.ndim != 2 or start_states.shape[1] != 2 or start_states.shape[0] == 0:
+        raise MixiocError(f"start_states must have shape (n, 2), n >= 1, got "
+                          f"{start_states.shape}")
+    if int(steps) != steps or steps < 1:
+        raise MixiocError(f"steps must be a positive integer, got {steps}")
+    return _rollout(policy_fn, start_states, int(steps), bool(bounded))
+
+
+def evaluate(policy_fn, key: jax.Array, episodes: int = 100, bounded: bool = True,
+             steps: int = EPISODE_STEPS) -> np.ndarray:
+    """Undiscounted returns of `policy_fn` from Pendulum-v1's random starts, shape (episodes,)."""
+    rewards = rollout(policy_fn, sample_start_states(key, episodes), steps, bounded).rewards
+    return np.asarray(rewards.sum(axis=1))
+
+
+@partial(jax.jit, static_argnames=("episodes", "bounded", "steps"))
+def _random_returns(key, episodes: int, bounded: bool, steps: int):
+    start_key, torque_key = jax.random.split(key)
+    torques = jax.random.uniform(torque_key, (steps, episodes, 1), jnp.float32, -MAX_TORQUE,
+                                 MAX_TORQUE)
+
+    def one_step(states, controls):
+        return _step(states, controls, bounded), reward(states, controls, bounded)
+
+    _, rewards = jax.lax.scan(one_step, sample_start_states(start_key, episodes), torques)
+    return rewards.sum(axis=0)
+
+
+def evaluate_random(key: jax.Array, episodes: int = 100, bounded: bool = True,
+                    steps: int = EPISODE_STEPS) -> np.ndarray:
+    """Returns of torques drawn i.i.d. from U[-2, 2] each step (gymnasium's action space),
+    shape (episodes,)."""
+    return np.asarray(_random_returns(key, int(episodes), bool(bounded), int(steps)))
+
+
+def zero_policy(states: jax.Array) -> jax.Array:
+    """Zero torque, states (n, 2) -> (n, 1)."""
+    return jnp.zeros(states.shape[:-1] + (1,), states.dtype)
+
+
+# --- the expert --------------------------------------------------------------------------------
+
+def _expert_settings(bounded: bool, grid: int) -> dict:
+    box = MAX_TORQUE if bounded else UNBOUNDED_CONTROL_BOX
+    return dict(task="pendulum", cache_version=_EXPERT_CACHE_VERSION, bounded=bool(bounded),
+                counts=[int(grid), int(grid)], lows=[-math.pi, -MAX_SPEED],
+                highs=[math.pi, MAX_SPEED], control_box=[-box, box], dt=PENDULUM_DT,
+                **_EXPERT_SOLVER_SETTINGS)
+
+
+def default_cache_dir() -> Path:
+    """$MIXIOC_CACHE, else ~/.cache/mixioc."""
+    return Path(os.environ.get("MIXIOC_CACHE") or Path.home() / ".cache" / "mixioc")
+
+
+def solve_expert(bounded: bool = True, grid: int = 201,
+                 cache_dir: str | os.PathLike | None = None, use_cache: bool = True
+                 ) -> HJBSolution:
+    """The optimal policy of Sec. V-A: the HJB solution on a grid x grid mesh over
+    theta in [-pi, pi) and theta_dot in [-8, 8], with the Pendulum-v1 step.
+
+    Cached in `cache_dir` (default `default_cache_dir()`) under a name hashing every solver
+    setting; an unreadable cache file is recomputed and overwritten.
+    """
+    if int(grid) != grid or grid < 2:
+        raise MixiocError(f"grid must be an integer >= 2, got {grid}")
+    settings = _expert_settings(bounded, grid)
+    system = _SYSTEMS[bool(bounded)]
+    step_fn = _step_bounded if bounded else _step_unbounded
+    digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
+    path = Path(cache_dir if cache_dir is not None else default_cache_dir()) / (
+        f"pendulum-expert-{digest}.npz")
+    if use_cache and path.is_file():
+        try:
+            return HJBSolution.load(path, system, state_reward, step_fn)
+        except MixiocError:
+            pass  # a corrupt or foreign file: recompute below and overwrite it
+    solver_settings = {k: settings[k] for k in _EXPERT_SOLVER_SETTINGS}
+    box = settings["control_box"]
+    solution = solve_hjb(system, state_reward, PENDULUM_DT, settings["lows"], settings["highs"],
+                         settings["counts"], step=step_fn, control_box=(box[0], box[1]),
+                         **solver_settings)
+    if use_cache:
+        solution.save(path)
+    return solution
+
+
+# --- demonstrations ----------------------------------------------------------------------------
+
+def _flipped(expert: HJBSolution):
+    def policy(states):
+        return -expert.policy(states)
+
+    return policy
+
+
+def _draw_pairs(key, policy_fn, n: int, episode_steps: int, pool_episodes: int | None,
+                bounded: bool, first_episode: int):
+    """n (state, control) pairs drawn uniformly without replacement from a pool of episodes."""
+    episodes = pool_episodes or max(10, math.ceil(2 * n / episode_steps))
+    if episodes * episode_steps < n:
+        raise MixiocError(f"a pool of {episodes} episodes of {episode_steps} steps holds fewer "
+                          f"than the {n} pairs asked for")
+    start_key, pick_key = jax.random.split(key)
+    trajectories = rollout(policy_fn, sample_start_states(start_key, episodes), episode_steps,
+                           bounded)
+    cells = np.sort(np.asarray(jax.random.choice(pick_key, episodes * episode_steps, (n,),
+                                                 replace=False)))
+    episode, time = np.divmod(cells, episode_steps)
+    states = np.asarray(trajectories.states)[episode, time]
+    controls = np.asarray(trajectories.controls)[episode, time]
+    return states, controls, episode + first_episode, episodes
+
+
+def make_demonstrations(expert: HJBSolution, key: jax.Array, n_pairs: int,
+                        suboptimal_fraction: float, mode: str = "rollout",
+                        episode_steps: int = EPISODE_STEPS, pool_episodes: int | None = None,
+                        bounded: bool = True) -> Demonstrations:
+    """Demonstrations of mixed quality for Sec. V-A.
+
+    Optimal pairs (x, u*(x)) come from expert rollouts from Pendulum-v1 starts; the
+    round(n_pairs * suboptimal_fraction) sub-optimal ones flip the optimal control, u = -u*(x)
+    (the paper's choice), either
+      - "rollout": along rollouts of the flipped policy, or
+      - "label-flip": at states the expert visits (a separate pool of expert episodes).
+
+    Each kind draws its pairs uniformly without replacement from all (episode, step) cells of
+    its own pool of `pool_episodes` episodes of `episode_steps` steps (default
+    max(10, ceil(2 n / episode_steps)) episodes for n pairs, so a pool is at most half used and
+    pairs spread over many starts). Rows: optimal pairs first, then sub-optimal, each sorted by
+    (episode, step); episode ids are unique across both pools. `next_states` is the simulator
+    step from each pair. The result depends on `key` only.
+    """
+    if mode not in ("rollout", "label-flip"):
+        raise MixiocError(f"mode must be 'rollout' or 'label-flip', got {mode!r}")
+    if int(n_pairs) != n_pairs or n_pairs < 1:
+        raise MixiocError(f"n_pairs must be a positive integer, got {n_pairs}")
+    if not 0.0 <= suboptimal_fraction <= 1.0:
+        raise MixiocError(f"suboptimal_fraction must be in [0, 1], got {suboptimal_fraction}")
+    if int(episode_steps) != episode_steps or episode_steps < 1:
+        raise MixiocError(f"episode_steps must be a positive integer, got {episode_steps}")
+    n_pairs, episode_steps = int(n_pairs), int(episode_steps)
+    n_suboptimal = round(n_pairs * suboptimal_fraction)
+    n_optimal = n_pairs - n_suboptimal
+    optimal_key, suboptimal_key = jax.random.split(key)
+    parts, first_episode = [], 0
+    if n_optimal:
+        states, controls, ids, used = _draw_pairs(optimal_key, expert.policy, n_optimal,
+                                                  episode_steps, pool_episodes, bounded, 0)
+        parts.append((states, controls, ids, True))
+        first_episode = used
+    if n_suboptimal:
+        flipped = _flipped(expert)
+        if mode == "rollout":
+            states, controls, ids, _ = _draw_pairs(suboptimal_key, flipped, n_suboptimal,
+                                                   episode_steps, pool_episodes, bounded,
+                                                   first_episode)
+        else:
+            states, _, ids, _ = _draw_pairs(suboptimal_key, expert.policy, n_suboptimal,
+                                            episode_steps, pool_episodes, bounded, first_episode)
+            controls = np.asarray(_applied(flipped(jnp.asarray(states)), bounded))
+        parts.append((states, controls, ids, False))
+    states = np.concatenate([p[0] for p in parts])
+    controls = np.concatenate([p[1] for p in parts])
+    return Demonstrations(
+        states=states, controls=controls,
+        optimal=np.concatenate([np.full(len(p[0]), p[3]) for p in parts]),
+        episode_ids=np.concatenate([p[2] for p in parts]).astype(np.int64),
+        next_states=np.asarray(step(states, controls, bounded)),
+        metadata=dict(task="pendulum", mode=mode, bounded=bool(bounded),
+                      suboptimal_fraction=float(suboptimal_fraction),
+                      episode_steps=episode_steps),
+    )
