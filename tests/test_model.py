@@ -38,7 +38,7 @@ def test_policy_respects_bounds_and_stays_finite_far_away(pendulum_demos):
 def test_user_system_needs_system_on_load(tmp_path, lq_problem, lq_demos):
     model = mixioc.fit(lq_problem["system"], lq_demos, method="iocfod", max_steps=100)
     model.save(tmp_path / "m.npz")
-    with pytest.raises(MixiocError, match="pass it as load"):
+    with pytest.raises(MixiocError, match="system=..."):
         mixioc.load(tmp_path / "m.npz")
     back = mixioc.load(tmp_path / "m.npz", system=lq_problem["system"])
     np.testing.assert_array_equal(back.policy(lq_demos.states), model.policy(lq_demos.states))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax.numpy as jnp
@@ -15,12 +16,14 @@ PENDULUM_GAMMA = 0.99
 """Per-step discount; tau follows from exp(-dt / tau) = gamma."""
 
 
+@functools.cache
 def pendulum_system(bounded: bool = True, gravity: float = 10.0, mass: float = 1.0,
                     length: float = 1.0) -> ControlAffineSystem:
     """The paper's pendulum (Sec. V-A): state [theta, theta_dot], theta from upright.
 
     theta_ddot = -(3 g / (2 l)) sin(theta + pi) + 3 / (m l^2) u, reward
     -(theta / pi)^2 - 0.1 theta_dot^2 - 0.001 u^2, so R = 0.002; torque in [-2, 2] if bounded.
+    Cached: the same arguments give the same object, so compiled fits are reused.
     """
     gain = 3.0 / (mass * length**2)
     stiffness = 3.0 * gravity / (2.0 * length)

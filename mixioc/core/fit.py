@@ -55,8 +55,8 @@ class FitConfig:
     """epsilon, the hinge margin, in units of control_scale^2."""
     lambda_value: float = 1e-4
     """lambda, the weight of B = mean (V / output_scale)^2 (eq. 14)."""
-    max_steps: int = 4000
-    """Most full-batch optimiser steps."""
+    max_steps: int = 2000
+    """Most full-batch optimiser steps (on the pendulum 4000 did no better than 2000)."""
     check_every: int = 100
     """Steps per compiled chunk; convergence is tested between chunks."""
     tolerance: float = 1e-3

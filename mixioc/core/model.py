@@ -198,7 +198,8 @@ def load(path, system: ControlAffineSystem | None = None) -> FittedModel:
     if system is None:
         if saved.get("name") not in SYSTEMS:
             raise MixiocError(f"model file {path} was fit on a user-defined system "
-                              f"({saved.get('name')!r}); pass it as load(path, system=...)")
+                              f"({saved.get('name')!r}), not one of mixioc.SYSTEMS; load it "
+                              "from Python with mixioc.load(path, system=...)")
         system = SYSTEMS[saved["name"]]()
     _check_same_system(system, saved, path)
     skeleton = _skeleton(description, system.state_dim)

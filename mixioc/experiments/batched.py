@@ -73,7 +73,7 @@ def fit_stack(system: ControlAffineSystem, demos: list[Demonstrations], methods:
         raise MixiocError(f"one stack holds one family of methods, got {sorted(set(methods))}")
     kind = kinds.pop()
     statics = {c.replace(**{name: 0.0 for name in HYPER_PARAMETERS}) for c in configs}
-    if len(statics) != 1:
+    if kind != "kernel" and len(statics) != 1:
         raise MixiocError("configs of one stack may differ only in hyper-parameters")
     pairs = [training_pairs(d, m) for d, m in zip(demos, methods, strict=True)]
     base = configs[0]

@@ -22,7 +22,7 @@ from tqdm.auto import tqdm
 
 from mixioc.core.builtin import pendulum_system
 from mixioc.core.errors import MixiocError
-from mixioc.core.fit import HYPER_PARAMETERS, FitConfig, family
+from mixioc.core.fit import FitConfig, family
 from mixioc.core.io import atomic_write_text
 from mixioc.experiments.batched import episode_returns, fit_stack
 from mixioc.tasks import pendulum
@@ -74,8 +74,8 @@ class SweepConfig:
         return cells
 
     def fit_config(self, method: str) -> FitConfig:
-        chosen = dict(dict(self.hyper).get(method, ()))
-        return self.fit.replace(**{k: v for k, v in chosen.items() if k in HYPER_PARAMETERS})
+        """The shared settings with `method`'s chosen hyper-parameters."""
+        return self.fit.replace(**dict(dict(self.hyper).get(method, ())))
 
     def digest(self) -> str:
         return hashlib.sha256(json.dumps(dataclasses.asdict(self), sort_keys=True,
@@ -105,6 +105,8 @@ def default_config(quick: bool = False, bounded: bool = True, **changes) -> Swee
 
 def demonstrations(expert, config: SweepConfig, fraction: float, n_pairs: int, seed: int):
     """The demonstration set of one cell; the same (fraction, N, seed) always gives the same."""
+    if not 0.0 <= fraction <= 1.0:
+        raise MixiocError(f"suboptimal fraction must be in [0, 1], got {fraction}")
     key = jax.random.fold_in(jax.random.fold_in(jax.random.key(seed), n_pairs),
                              round(fraction * 1000))
     return pendulum.make_demonstrations(expert, key, n_pairs, fraction, mode=config.mode,
@@ -289,3 +291,81 @@ def markdown_table(summary: dict) -> str:
 
 def log_spaced(low: int, high: int, count: int) -> tuple[int, ...]:
     return tuple(int(round(v)) for v in np.geomspace(low, high, count))
+
+
+# --- the hyper-parameter search --------------------------------------------------------------
+
+SEARCH_GRIDS = {
+    "iocfod": [{"learning_rate": lr, "lambda_value": lv}
+               for lr in (1e-3, 3e-3, 1e-2) for lv in (1e-4, 1e-2)],
+    "label-blind": [{"learning_rate": lr, "lambda_value": lv}
+                    for lr in (1e-3, 3e-3, 1e-2) for lv in (1e-4, 1e-2)],
+    "iocfdmq": [{"lambda_minus": lm, "margin": mg}
+                for lm in (0.1, 1.0, 10.0) for mg in (0.25, 1.0, 4.0)],
+    "bc": [{"learning_rate": lr} for lr in (1e-3, 3e-3, 1e-2)],
+    "iocfod-kernel": [{"kernel_width": w, "kernel_ridge": r}
+                      for w in (0.25, 0.5, 1.0) for r in (1e-6, 1e-3)],
+}
+"""Brute-force grids per method. IOCfDMQ's grid varies only its own two settings, on top of the
+learning rate and lambda that IOCfOD's search chose (the same network and optimiser)."""
+
+SEARCH_SEEDS = (1000, 1001)
+"""Demonstration seeds of the search: disjoint from the sweep's seeds."""
+
+
+def search(config: SweepConfig, n_pairs=(50, 200, 800), seeds=SEARCH_SEEDS, episodes: int = 50,
+           progress: bool = True, expert=None) -> dict:
+    """Choose each method's hyper-parameters by the mean return on validation starts.
+
+    Every grid point is fit on fresh demonstration seeds and scored on `episodes` episodes from
+    VALIDATION_KEY starts, averaged over `n_pairs`, seeds and (for mixed methods) the sweep's
+    mixes; the test starts are never used. Returns {"chosen": {method: settings}, "table": [...]}.
+    """
+    expert = expert or pendulum.solve_expert(bounded=config.bounded, grid=config.expert_grid)
+    order = [m for m in ("iocfod", "iocfdmq", "label-blind", "bc", "iocfod-kernel")
+             if m in config.methods]
+    chosen: dict[str, dict] = {}
+    table = []
+    bar = tqdm(total=sum(len(SEARCH_GRIDS[m]) for m in order) * len(n_pairs), disable=not progress,
+               desc="pendulum search", unit="setting")
+    for method in order:
+        base = dict(chosen.get("iocfod", {})) if method == "iocfdmq" else {}
+        fractions = config.suboptimal_fractions if method in ("iocfdmq", "label-blind") \
+            else (0.0,)
+        points = [{**base, **point} for point in SEARCH_GRIDS[method]]
+        scores = np.zeros(len(points))
+        for n in n_pairs:
+            fits = [(method, f, s, config.fit.replace(**point))
+                    for point in points for f in fractions for s in seeds]
+            returns, _ = evaluate_group(expert, config, fits, n, VALIDATION_KEY, episodes)
+            per_point = returns.reshape(len(points), -1).mean(axis=1)
+            scores += per_point / len(n_pairs)
+            for point, value in zip(points, per_point, strict=True):
+                table.append({"method": method, "n_pairs": n, **point,
+                              "validation_return": float(value)})
+            bar.update(len(points))
+        chosen[method] = points[int(np.argmax(scores))]
+    bar.close()
+    return {"chosen": chosen, "table": table}
+
+
+def run_search(bounded: bool = True, path=None, progress: bool = True, **search_options) -> dict:
+    """Run `search` and record its choices (and its whole table and cost) in `path` (default
+    the package's pendulum_hyperparameters.json, which `default_config` reads)."""
+    import time
+
+    path = Path(path) if path is not None else CHOSEN_HYPERPARAMETERS
+    started = time.perf_counter()
+    config = dataclasses.replace(default_config(bounded=bounded), hyper=())
+    result = search(config, progress=progress, **search_options)
+    result["seconds"] = time.perf_counter() - started
+    result["command"] = "mixioc search pendulum" + ("" if bounded else " --unbounded")
+    table = {}
+    if path.is_file():
+        try:
+            table = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            table = {}
+    table["bounded" if bounded else "unbounded"] = result
+    atomic_write_text(path, json.dumps(table, indent=1) + "\n")
+    return result

@@ -155,7 +155,8 @@ def evaluate(policy_fn, key: jax.Array, episodes: int = 100, bounded: bool = Tru
 
 @partial(jax.jit, static_argnames=("episodes", "bounded", "steps"))
 def _random_returns(key, episodes: int, bounded: bool, steps: int):
-    start_key, torque_key = jax.random.split(key)
+    # The starts are those `evaluate` draws from the same key, so baselines share test states.
+    start_key, torque_key = key, jax.random.fold_in(key, 1)
     torques = jax.random.uniform(torque_key, (steps, episodes, 1), jnp.float32, -MAX_TORQUE,
                                  MAX_TORQUE)
 
@@ -168,8 +169,8 @@ def _random_returns(key, episodes: int, bounded: bool, steps: int):
 
 def evaluate_random(key: jax.Array, episodes: int = 100, bounded: bool = True,
                     steps: int = EPISODE_STEPS) -> np.ndarray:
-    """Returns of torques drawn i.i.d. from U[-2, 2] each step (gymnasium's action space),
-    shape (episodes,)."""
+    """Returns of torques drawn i.i.d. from U[-2, 2] each step (gymnasium's action space), from
+    the same start states as `evaluate(policy, key, episodes)`; shape (episodes,)."""
     return np.asarray(_random_returns(key, int(episodes), bool(bounded), int(steps)))
 
 

@@ -1,0 +1,97 @@
+"""The pendulum sweep: its cells, its files, resuming and determinism, at tiny budgets."""
+
+import csv
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+import mixioc
+from mixioc.experiments import pendulum as sweep
+
+
+def _tiny(**changes):
+    config = sweep.SweepConfig(n_pairs=(30, 40), seeds=(0, 1), suboptimal_fractions=(0.1,),
+                               episodes=4, expert_grid=51,
+                               fit=mixioc.FitConfig(max_steps=100, check_every=50))
+    return dataclasses.replace(config, **changes)
+
+
+def _rows(path):
+    with open(path, newline="") as stream:
+        return list(csv.DictReader(stream))
+
+
+def _without_timing(rows):
+    return [{k: v for k, v in r.items() if k != "fit_seconds"} for r in rows]
+
+
+def test_groups_cover_every_cell_once():
+    config = sweep.default_config()
+    covered = [(m, f, n) for n, _, cells in sweep.groups(config) for m, f in cells]
+    assert sorted(covered) == sorted(config.cells())
+    # 3 mixes x (iocfdmq, label-blind) + iocfod + kernel + bc, for each of 7 N
+    assert len(config.cells()) == 9 * 7
+
+
+def test_tiny_sweep_writes_its_files_and_resumes(tmp_path, monkeypatch):
+    config = _tiny()
+    summary = sweep.run_sweep(config, tmp_path, progress=False)
+    rows = _rows(tmp_path / "results.csv")
+    assert list(rows[0]) == list(sweep.COLUMNS)
+    assert len(rows) == len(config.cells()) * len(config.seeds)
+    for name in ("fig1_pendulum.png", "table.md", "summary.json", "sweep.json"):
+        assert (tmp_path / name).stat().st_size > 0
+    assert "IOCfDMQ 90/10" in (tmp_path / "table.md").read_text()
+    assert summary["references"]["expert"]["mean"] > summary["references"]["random"]["mean"]
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a finished cell was fitted again")
+
+    monkeypatch.setattr(sweep, "evaluate_group", refuse)
+    sweep.run_sweep(config, tmp_path, progress=False)
+    assert _rows(tmp_path / "results.csv") == rows
+
+
+def test_sweep_refuses_a_folder_of_another_configuration(tmp_path):
+    sweep.run_sweep(_tiny(n_pairs=(30,), methods=("bc",)), tmp_path, progress=False)
+    with pytest.raises(mixioc.MixiocError, match="other settings"):
+        sweep.run_sweep(_tiny(n_pairs=(30,), methods=("iocfod",)), tmp_path, progress=False)
+
+
+_CHILD = """
+import dataclasses, sys, mixioc
+from mixioc.experiments import pendulum as sweep
+config = sweep.SweepConfig(n_pairs=(30, 40, 50), seeds=(0,), suboptimal_fractions=(0.1,),
+                           episodes=4, expert_grid=51, methods=("iocfdmq", "iocfod", "bc"),
+                           fit=mixioc.FitConfig(max_steps=100, check_every=50))
+sweep.run_sweep(config, sys.argv[1], progress=False)
+"""
+
+
+@pytest.mark.slow
+def test_sweep_killed_mid_way_resumes_to_the_same_table(tmp_path):
+    env = dict(os.environ, MIXIOC_CACHE=str(tmp_path / "cache"))
+    killed = tmp_path / "killed"
+    process = subprocess.Popen([sys.executable, "-c", _CHILD, str(killed)], env=env)
+    deadline = time.time() + 120
+    while time.time() < deadline and process.poll() is None:
+        if (killed / "results.csv").exists() and len(_rows(killed / "results.csv")) >= 1:
+            break
+        time.sleep(0.05)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    partial = _rows(killed / "results.csv")
+    assert 0 < len(partial) < 9, len(partial)  # killed after some cells, before all
+    subprocess.run([sys.executable, "-c", _CHILD, str(killed)], env=env, check=True)
+    whole = tmp_path / "whole"
+    subprocess.run([sys.executable, "-c", _CHILD, str(whole)], env=env, check=True)
+    resumed, uninterrupted = _rows(killed / "results.csv"), _rows(whole / "results.csv")
+    assert len(resumed) == 9
+    # Same seed, same machine: every measured figure is bit-identical; only wall time differs.
+    assert _without_timing(resumed) == _without_timing(uninterrupted)
+    assert not list(killed.glob(".*.tmp"))
