@@ -95,3 +95,22 @@ def test_sweep_killed_mid_way_resumes_to_the_same_table(tmp_path):
     # Same seed, same machine: every measured figure is bit-identical; only wall time differs.
     assert _without_timing(resumed) == _without_timing(uninterrupted)
     assert not list(killed.glob(".*.tmp"))
+
+
+def test_search_runs_every_method_and_records_choices(tmp_path, monkeypatch):
+    grids = {"iocfod": [{"learning_rate": 1e-3}, {"learning_rate": 3e-3}],
+             "iocfdmq": [{"lambda_minus": 0.1}, {"lambda_minus": 1.0}],
+             "label-blind": [{"learning_rate": 3e-3}],
+             "bc": [{"learning_rate": 3e-3}],
+             "iocfod-kernel": [{"kernel_width": 0.5}, {"kernel_width": 1.0}]}
+    monkeypatch.setattr(sweep, "SEARCH_GRIDS", grids)
+    monkeypatch.setattr(sweep, "default_config", lambda bounded=True: _tiny(bounded=bounded))
+    path = tmp_path / "chosen.json"
+    result = sweep.run_search(path=path, progress=False, n_pairs=(30,), seeds=(5,), episodes=3)
+    assert set(result["chosen"]) == set(grids)
+    # IOCfDMQ searches on top of IOCfOD's choice (same network and optimiser)
+    assert result["chosen"]["iocfdmq"]["learning_rate"] == result["chosen"]["iocfod"][
+        "learning_rate"]
+    assert len(result["table"]) == sum(len(g) for g in grids.values())
+    recorded = __import__("json").loads(path.read_text())
+    assert recorded["bounded"]["chosen"] == result["chosen"]

@@ -93,3 +93,23 @@ def test_fit_refuses_bad_input(lq_problem, lq_demos):
         mixioc.fit(system, lq_demos, learning_rat=1.0)
     with pytest.raises(MixiocError, match="margin must be positive"):
         mixioc.fit(system, lq_demos, margin=-1.0)
+
+
+def test_fit_trains_only_the_network_not_its_normalisers(lq_problem, lq_demos):
+    from mixioc.core.fit import _prepare
+
+    _, (input_map, _, value_scale) = _prepare(lq_problem["system"], lq_demos, "iocfod",
+                                              mixioc.FitConfig())
+    model = mixioc.fit(lq_problem["system"], lq_demos, method="iocfod", max_steps=200)
+    assert float(model.value_model.output_scale) == np.float32(value_scale)
+    np.testing.assert_array_equal(model.value_model.input_map.shift, input_map.shift)
+    np.testing.assert_array_equal(model.value_model.input_map.scale, input_map.scale)
+
+
+def test_bad_network_settings_refused(lq_problem, lq_demos):
+    with pytest.raises(MixiocError, match="unknown activation"):
+        mixioc.fit(lq_problem["system"], lq_demos, activations=("relu", "tanh"))
+    with pytest.raises(MixiocError, match="one of activations per layer"):
+        mixioc.fit(lq_problem["system"], lq_demos, hidden=(32,))
+    with pytest.raises(MixiocError, match="kernel_centers"):
+        mixioc.fit(lq_problem["system"], lq_demos, method="iocfod-kernel", kernel_centers=0)

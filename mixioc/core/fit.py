@@ -3,8 +3,8 @@ IOCfOD and behaviour cloning.
 
 A network fit is `make_train(system, config)(key, batch, input_map, output_scale, hyper)`: one
 pure function, jit-compiled as a whole (a `lax.while_loop` of `lax.scan` chunks of Adam steps
-that stops once a chunk no longer improves the loss), so that seeds, hyper-parameter grids and
-even different data sets of one padded size are one `jax.vmap`.
+that stops once the loss stops improving), so that seeds, hyper-parameter grids and different
+data sets of one size are one `jax.vmap`.
 """
 
 from __future__ import annotations
@@ -24,14 +24,21 @@ from mixioc.core.errors import MixiocError
 from mixioc.core.losses import Batch, behaviour_cloning_loss, iocfdmq_loss
 from mixioc.core.model import FittedModel
 from mixioc.core.system import ControlAffineSystem
-from mixioc.core.value import InputMap, KernelValue, MLPPolicy, MLPValue, make_input_map
+from mixioc.core.value import (
+    ACTIVATIONS,
+    InputMap,
+    KernelValue,
+    MLPPolicy,
+    MLPValue,
+    make_input_map,
+)
 
 METHODS = ("iocfdmq", "iocfod", "iocfod-kernel", "label-blind", "bc")
 """iocfdmq: the paper's method. iocfod: the same network on optimal pairs only. iocfod-kernel:
 the original SE-kernel least squares of [16]. label-blind: every pair treated as optimal.
 bc: an MLP regressing u on x over the optimal pairs."""
 
-HYPER_PARAMETERS = ("learning_rate", "lambda_minus", "margin", "lambda_value")
+HYPER_PARAMETERS = ("learning_rate", "lambda_minus", "margin", "lambda_value", "output_gain")
 """The fields of FitConfig that a compiled fit takes as traced inputs (and so can vmap over)."""
 
 
@@ -55,6 +62,9 @@ class FitConfig:
     """epsilon, the hinge margin, in units of control_scale^2."""
     lambda_value: float = 1e-4
     """lambda, the weight of B = mean (V / output_scale)^2 (eq. 14)."""
+    output_gain: float = 1.0
+    """Multiplies the data-derived value scale s (see data_scales): larger lets the raw policy
+    reach well past the control bounds, as a bang-bang optimum does."""
     max_steps: int = 2000
     """Most full-batch optimiser steps (on the pendulum 4000 did no better than 2000)."""
     check_every: int = 100
@@ -86,16 +96,28 @@ class FitConfig:
 
     def validate(self) -> None:
         positive = ["learning_rate", "margin", "kernel_width", "max_steps", "check_every",
-                    "patience"]
+                    "patience", "output_gain"]
         for name in positive:
             if not getattr(self, name) > 0:
                 raise MixiocError(f"{name} must be positive, got {getattr(self, name)}")
         for name in ["lambda_minus", "lambda_value", "kernel_ridge", "tolerance", "loss_floor"]:
             if not getattr(self, name) >= 0:
                 raise MixiocError(f"{name} must be non-negative, got {getattr(self, name)}")
-        if len(self.activations) != len(self.hidden):
-            raise MixiocError(f"hidden {self.hidden} needs one activation per layer, "
-                              f"got {self.activations}")
+        if not 0 <= self.tolerance < 1:
+            raise MixiocError(f"tolerance must be in [0, 1), got {self.tolerance}")
+        if int(self.kernel_centers) < 1:
+            raise MixiocError(f"kernel_centers must be at least 1, got {self.kernel_centers}")
+        if not self.hidden or any(int(width) < 1 for width in self.hidden):
+            raise MixiocError(f"hidden must be positive layer widths, got {self.hidden}")
+        for name in ("activations", "bc_activations"):
+            names = getattr(self, name)
+            if len(names) != len(self.hidden):
+                raise MixiocError(f"hidden {self.hidden} needs one of {name} per layer, "
+                                  f"got {names}")
+            unknown = [a for a in names if a not in ACTIVATIONS]
+            if unknown:
+                raise MixiocError(f"unknown activation(s) {unknown} in {name}; choose from "
+                                  f"{', '.join(sorted(ACTIVATIONS))}")
 
 
 # --- scales and batches ------------------------------------------------------------------------
@@ -127,9 +149,8 @@ def data_scales(system: ControlAffineSystem, states: np.ndarray, controls: np.nd
     return input_map, control_scale, control_scale / typical
 
 
-def make_batch(demos: Demonstrations, method: str, control_scale: float,
-               pad_to: int | None = None) -> Batch:
-    """The pairs and their weights as a method sees them; zero-weight padding up to `pad_to`."""
+def make_batch(demos: Demonstrations, method: str, control_scale: float) -> Batch:
+    """The pairs and their per-pair weights as a method sees them."""
     optimal = demos.optimal.astype(np.float32)
     if method == "iocfdmq":
         positive, negative = optimal, 1.0 - optimal
@@ -140,12 +161,6 @@ def make_batch(demos: Demonstrations, method: str, control_scale: float,
     else:
         raise MixiocError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
     states, controls = demos.states.astype(np.float32), demos.controls.astype(np.float32)
-    if pad_to is not None and pad_to > demos.n:
-        extra = pad_to - demos.n
-        states = np.concatenate([states, np.repeat(states[:1], extra, 0)])
-        controls = np.concatenate([controls, np.repeat(controls[:1], extra, 0)])
-        positive, negative = (np.concatenate([w, np.zeros(extra, np.float32)])
-                              for w in (positive, negative))
     return Batch(jnp.asarray(states), jnp.asarray(controls), jnp.asarray(positive),
                  jnp.asarray(negative), jnp.float32(control_scale))
 
@@ -162,8 +177,8 @@ def training_pairs(demos: Demonstrations, method: str) -> Demonstrations:
 # --- the compiled fit -------------------------------------------------------------------------
 
 
-def _optimise(loss_fn, params, static, hyper, config: FitConfig, progress):
-    """Adam on `loss_fn(model, hyper) -> (loss, parts)` until converged or max_steps.
+def _optimise(loss_fn, params, rebuild, hyper, config: FitConfig, progress):
+    """Adam on `loss_fn(rebuild(params), hyper) -> (loss, parts)` until converged or max_steps.
 
     Returns (params, steps_taken, final_loss). The fit stops after `patience` chunks without
     a relative improvement of `tolerance` on the best chunk loss. A chunk whose loss turns
@@ -175,9 +190,8 @@ def _optimise(loss_fn, params, static, hyper, config: FitConfig, progress):
 
     def step(carry, _):
         params, opt_state, count = carry
-        model = eqx.combine(params, static)
-        (loss, _), grads = eqx.filter_value_and_grad(loss_fn, has_aux=True)(model, hyper)
-        grads = eqx.filter(grads, eqx.is_inexact_array)
+        (loss, _), grads = jax.value_and_grad(
+            lambda p: loss_fn(rebuild(p), hyper), has_aux=True)(params)
         updates, opt_state = optimiser.update(grads, opt_state, params)
         fraction = jnp.minimum(count / total, 1.0)
         rate = hyper["learning_rate"] * (0.02 + 0.98 * 0.5 * (1.0 + jnp.cos(jnp.pi * fraction)))
@@ -249,11 +263,16 @@ def make_train(system: ControlAffineSystem, config: FitConfig, method: str = "io
                           "iocfdmq, iocfod, label-blind, bc")
 
     def train(key, batch: Batch, input_map: InputMap, output_scale, hyper):
-        model = initial(key, input_map, output_scale)
-        params, static = eqx.partition(model, eqx.is_inexact_array)
-        params, steps, loss = _optimise(lambda m, h: loss_fn(m, batch, h), params, static,
+        model = initial(key, input_map, output_scale * hyper["output_gain"])
+        # Only the network trains: the input map and the output scale are fixed normalisers.
+        params, static = eqx.partition(model.net, eqx.is_inexact_array)
+
+        def rebuild(p):
+            return eqx.tree_at(lambda m: m.net, model, eqx.combine(p, static))
+
+        params, steps, loss = _optimise(lambda m, h: loss_fn(m, batch, h), params, rebuild,
                                         hyper, config, progress)
-        return eqx.combine(params, static), steps, loss
+        return rebuild(params), steps, loss
 
     return train
 
@@ -282,13 +301,18 @@ _TRAIN_CACHE: dict = {}
 def kernel_design(system: ControlAffineSystem, model: KernelValue, states) -> jax.Array:
     """Phi with phi(x_i) = Phi_i alpha: rows R^-1 G(x_i)^T grad_x k(x_i, c_j), shape
     (n, d_u, M) (eqs. 10, 11)."""
+    return _kernel_design(system, model, jnp.asarray(states, jnp.float32))
+
+
+@eqx.filter_jit
+def _kernel_design(system, model, states):
     inverse = jnp.asarray(system.control_cost_inverse, jnp.float32)
 
     def rows(x):
         jacobian = jax.jacfwd(model.features)(x)  # (M, d_x)
         return inverse @ (system.control_matrix(x).T @ jacobian.T)
 
-    return jax.jit(jax.vmap(rows))(jnp.asarray(states, jnp.float32))
+    return jax.vmap(rows)(states)
 
 
 def fit_kernel(system: ControlAffineSystem, demos: Demonstrations, key, config: FitConfig,
@@ -312,7 +336,7 @@ def fit_kernel(system: ControlAffineSystem, demos: Demonstrations, key, config: 
         normal = a.T @ a
         ridge = config.kernel_ridge * max(np.trace(normal) / take, 1e-12)
         alpha = np.linalg.solve(normal + ridge * np.eye(take), a.T @ target[use])
-        if rounds == 1:
+        if rounds == 1 or _ == rounds - 1:
             break
         predicted = np.einsum("nkm,m->nk", design, alpha) * control_scale
         low, high = system.control_bounds

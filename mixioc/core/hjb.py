@@ -51,7 +51,7 @@ class HJBSolution(eqx.Module):
         values: V at the grid nodes, shape `counts` (C order, dimension 0 slowest).
         iterations: policy-iteration steps the solver took on the finest grid.
         bellman_residual: max over nodes of |T V - V| at the last improvement, T the Bellman
-            operator; max |V - V*| <= gamma / (1 - gamma) times this.
+            operator; max |V - V*| <= 1 / (1 - gamma) times this.
         lows, highs, counts: the grid per state dimension. A periodic dimension has `counts`
             nodes spaced (high - low) / count apart (high itself is low again); any other has
             nodes at both ends.

@@ -15,6 +15,8 @@ import numpy as np
 from mixioc.core.errors import MixiocError
 
 HEADER_KEY = "__header__"
+_UMASK = os.umask(0)
+os.umask(_UMASK)
 
 
 @contextlib.contextmanager
@@ -31,6 +33,7 @@ def atomic_path(path):
         yield Path(temporary)
         with open(temporary, "rb") as written:
             os.fsync(written.fileno())
+        os.chmod(temporary, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the usual mode
         os.replace(temporary, path)
     finally:
         with contextlib.suppress(FileNotFoundError):

@@ -4,8 +4,9 @@ Two departures from the paper, both documented and both switchable:
 
 * Means instead of sums, and residuals in units of `control_scale` (the RMS demonstrated
   control), so that lambda^-, lambda and the margin epsilon keep their meaning across systems
-  and data sizes. With c = control_scale this is the paper's eq. 14 with
-  lambda^-_paper = lambda^- n+ / (c^2 n-), epsilon_paper = c^2 epsilon, lambda_paper likewise.
+  and data sizes. With c = control_scale and s the value's output scale this is the paper's
+  eq. 14 up to an overall factor: lambda^-_paper = lambda^- n+ / n-, epsilon_paper = c^2 epsilon,
+  lambda_paper = lambda n+ c^2 / (n s^2).
 * With box bounds, `saturated=True` compares demonstrations with the *clipped* policy, which is
   what the HJB optimum is. A demonstrated control at a bound is violated only by a prediction
   that falls short of it; a prediction past the bound on the demonstration's side is exact.
@@ -65,17 +66,19 @@ def optimal_residual(predicted, controls, bounds=None, saturated: bool = True):
 def suboptimal_distance(predicted, controls, bounds=None, saturated: bool = True):
     """||u - phi(x)||^2 per pair, shape (n,), in its saturated form at the bounds.
 
-    For a sub-optimal control at a bound, the closed-loop control equals it whenever the raw
-    policy is past that bound. The per-coordinate distance is then signed: s = phi - low (or
-    high - phi), contributing sign(s) s^2, so a policy stuck on the wrong side is pushed back
-    across the bound instead of seeing a flat zero.
+    An interior sub-optimal control is compared with the clipped policy, the control the closed
+    loop applies. For a sub-optimal control at a bound, the closed-loop control equals it
+    whenever the raw policy is past that bound. The per-coordinate distance is then signed:
+    s = phi - low (or high - phi), contributing sign(s) s^2, so a policy stuck on the wrong
+    side is pushed back across the bound instead of seeing a flat zero.
     """
     difference = controls - predicted
     if bounds is None or not saturated:
         return jnp.sum(difference**2, axis=-1)
     at_high, at_low, low, high = _bound_masks(controls, bounds)
     signed = jnp.where(at_high, high - predicted, jnp.where(at_low, predicted - low, difference))
-    per_coordinate = jnp.where(at_high | at_low, jnp.sign(signed) * signed**2, difference**2)
+    interior = (controls - jnp.clip(predicted, low, high)) ** 2  # what the closed loop applies
+    per_coordinate = jnp.where(at_high | at_low, jnp.sign(signed) * signed**2, interior)
     return jnp.sum(per_coordinate, axis=-1)
 
 
@@ -102,15 +105,15 @@ def iocfdmq_loss(value: AbstractValueModel, system: ControlAffineSystem, batch: 
                  lambda_minus, margin, lambda_value, saturated: bool = True):
     """Eq. 14: L+ + lambda^- L- + lambda B, in control-scale units. Returns (total, parts).
 
-    `value_scale` normalises B: V is divided by the model's output scale when it has one, so
-    that B measures the network's own output and lambda is unit-free.
+    B divides V by the model's fixed output scale when it has one, so that B measures the
+    network's own output and lambda is unit-free.
     """
     values, predicted = batched_raw_policy(system, value, batch.states)
     scale = batch.control_scale
     bounds = system.control_bounds if system.bounded else None
     residual = optimal_residual(predicted, batch.controls, bounds, saturated) / scale
     distance = suboptimal_distance(predicted, batch.controls, bounds, saturated) / scale**2
-    values = values / getattr(value, "output_scale", 1.0)
+    values = values / jax.lax.stop_gradient(getattr(value, "output_scale", 1.0))
     everywhere = jnp.maximum(batch.positive_weight, batch.negative_weight)
     parts = {
         "positive": positive_loss(residual, batch.positive_weight),

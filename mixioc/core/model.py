@@ -80,8 +80,8 @@ class FittedModel:
     def policy_fn(self):
         """The policy as a JAX function of a batch of states (n, d_x) -> (n, d_u), for
         compiled rollouts."""
-        system, value, cloned = self.system, self.value_model, self.cloned_policy
-        return lambda states: _batched_policy(system, value, cloned, states)
+        # A Partial is a pytree: compiled rollouts taking it are not recompiled per call.
+        return eqx.Partial(_batched_policy, self.system, self.value_model, self.cloned_policy)
 
     def policy(self, states) -> np.ndarray:
         """Controls, shape (n, d_u): clip(R^-1 G^T grad V) (eq. 5), or the cloned policy."""
@@ -149,7 +149,7 @@ def _describe_network(network) -> dict:
                 "control_dim": network.net.layers[-1].out_features}
     if isinstance(network, KernelValue):
         return {"kind": "kernel-value", "periods": periods, "centers": list(network.centers.shape),
-                "width": network.width, "beta": network.beta}
+                "beta": network.beta}
     raise MixiocError(f"cannot save a {type(network).__name__}")
 
 
@@ -172,7 +172,7 @@ def _skeleton(description: dict, state_dim: int):
                          tuple(description["hidden"]), tuple(description["activations"]))
     if kind == "kernel-value":
         m, d = description["centers"]
-        return KernelValue(input_map, jnp.zeros((m, d)), jnp.zeros(m), float(description["width"]),
+        return KernelValue(input_map, jnp.zeros((m, d)), jnp.zeros(m), 1.0,
                            float(description["beta"]))
     raise MixiocError(f"model file has an unknown network kind {kind!r}")
 
@@ -193,7 +193,9 @@ def load(path, system: ControlAffineSystem | None = None) -> FittedModel:
         description = header["network"]
         method = header["method"]
         info = header.get("info", {})
-    except (KeyError, TypeError) as error:
+        if not isinstance(saved, dict) or not isinstance(description, dict):
+            raise TypeError("system and network must be objects")
+    except (KeyError, TypeError, AttributeError, MixiocError) as error:
         raise MixiocError(f"model file {path} has an incomplete header ({error})") from None
     if system is None:
         if saved.get("name") not in SYSTEMS:
@@ -202,7 +204,11 @@ def load(path, system: ControlAffineSystem | None = None) -> FittedModel:
                               "from Python with mixioc.load(path, system=...)")
         system = SYSTEMS[saved["name"]]()
     _check_same_system(system, saved, path)
-    skeleton = _skeleton(description, system.state_dim)
+    try:
+        skeleton = _skeleton(description, system.state_dim)
+    except (KeyError, TypeError, ValueError) as error:
+        raise MixiocError(f"model file {path} describes a network mixioc cannot build "
+                          f"({type(error).__name__}: {error})") from None
     dynamic, static = eqx.partition(skeleton, eqx.is_array)
     leaves, treedef = jax.tree_util.tree_flatten(dynamic)
     if len(arrays) != len(leaves):

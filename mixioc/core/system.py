@@ -90,8 +90,15 @@ class ControlAffineSystem(eqx.Module):
         if control_bounds is not None:
             if len(control_bounds) != 2:
                 raise MixiocError("control_bounds must be None or a pair (low, high)")
-            low = np.broadcast_to(_finite_array("control_bounds low", control_bounds[0]), (d_u,))
-            high = np.broadcast_to(_finite_array("control_bounds high", control_bounds[1]), (d_u,))
+            try:
+                low = np.broadcast_to(_finite_array("control_bounds low", control_bounds[0]),
+                                      (d_u,))
+                high = np.broadcast_to(_finite_array("control_bounds high", control_bounds[1]),
+                                       (d_u,))
+            except ValueError as error:
+                if isinstance(error, MixiocError):
+                    raise
+                raise MixiocError(f"control_bounds must be two arrays of shape ({d_u},)") from None
             if not np.all(low < high):
                 raise MixiocError("control_bounds must satisfy low < high in every dimension")
             if not np.allclose(cost, np.diag(np.diag(cost))):

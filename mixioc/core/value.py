@@ -18,6 +18,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mixioc.core.errors import MixiocError
+
 ACTIVATIONS = {
     "tanh": jnp.tanh,
     "cosh": jnp.cosh,
@@ -116,11 +118,11 @@ class _MLP(eqx.Module):
     def __init__(self, in_size: int, hidden: tuple[int, ...], out_size: int,
                  activations: tuple[str, ...], key: jax.Array):
         if len(activations) != len(hidden):
-            raise ValueError(f"{len(hidden)} hidden layers need as many activations, "
+            raise MixiocError(f"{len(hidden)} hidden layers need as many activations, "
                              f"got {activations}")
         unknown = [a for a in activations if a not in ACTIVATIONS]
         if unknown:
-            raise ValueError(f"unknown activation(s) {unknown}; choose from {sorted(ACTIVATIONS)}")
+            raise MixiocError(f"unknown activation(s) {unknown}; choose from {sorted(ACTIVATIONS)}")
         sizes = (in_size, *hidden, out_size)
         keys = jax.random.split(key, len(sizes) - 1)
         self.layers = tuple(eqx.nn.Linear(a, b, key=k)
@@ -177,15 +179,23 @@ class KernelValue(AbstractValueModel):
     """Kernel centres in z coordinates, shape (M, d_z)."""
     alpha: jax.Array
     """Coefficients, shape (M,)."""
-    width: float = eqx.field(static=True)
-    """sigma of eq. 8, in z units."""
+    width: jax.Array
+    """sigma of eq. 8, in z units (an array, so kernels of several widths stack)."""
     beta: float = eqx.field(static=True, default=1.0)
+
+    def __init__(self, input_map: InputMap, centers, alpha, width, beta: float = 1.0):
+        self.input_map = input_map
+        self.centers = jnp.asarray(centers, jnp.float32)
+        self.alpha = jnp.asarray(alpha, jnp.float32)
+        self.width = jnp.asarray(width, jnp.float32)
+        self.beta = float(beta)
 
     def features(self, state: jax.Array) -> jax.Array:
         """k_SE(z, c_j) for every centre, shape (M,)."""
         z = self.input_map(state)
         squared = jnp.sum((z - jax.lax.stop_gradient(self.centers)) ** 2, axis=-1)
-        return self.beta * jnp.exp(-squared / (2.0 * self.width**2))
+        width = jax.lax.stop_gradient(self.width)
+        return self.beta * jnp.exp(-squared / (2.0 * width**2))
 
     def __call__(self, state: jax.Array) -> jax.Array:
         return self.features(state) @ self.alpha

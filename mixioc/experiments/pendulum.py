@@ -296,12 +296,12 @@ def log_spaced(low: int, high: int, count: int) -> tuple[int, ...]:
 # --- the hyper-parameter search --------------------------------------------------------------
 
 SEARCH_GRIDS = {
-    "iocfod": [{"learning_rate": lr, "lambda_value": lv}
-               for lr in (1e-3, 3e-3, 1e-2) for lv in (1e-4, 1e-2)],
-    "label-blind": [{"learning_rate": lr, "lambda_value": lv}
-                    for lr in (1e-3, 3e-3, 1e-2) for lv in (1e-4, 1e-2)],
+    "iocfod": [{"learning_rate": lr, "output_gain": g}
+               for lr in (1e-3, 3e-3, 1e-2) for g in (1.0, 30.0, 1000.0)],
+    "label-blind": [{"learning_rate": lr, "output_gain": g}
+                    for lr in (1e-3, 3e-3, 1e-2) for g in (1.0, 30.0, 1000.0)],
     "iocfdmq": [{"lambda_minus": lm, "margin": mg}
-                for lm in (0.1, 1.0, 10.0) for mg in (0.25, 1.0, 4.0)],
+                for lm in (0.1, 1.0, 10.0) for mg in (0.1, 0.5, 2.0)],
     "bc": [{"learning_rate": lr} for lr in (1e-3, 3e-3, 1e-2)],
     "iocfod-kernel": [{"kernel_width": w, "kernel_ridge": r}
                       for w in (0.25, 0.5, 1.0) for r in (1e-6, 1e-3)],
@@ -314,12 +314,13 @@ SEARCH_SEEDS = (1000, 1001)
 
 
 def search(config: SweepConfig, n_pairs=(50, 200, 800), seeds=SEARCH_SEEDS, episodes: int = 50,
-           progress: bool = True, expert=None) -> dict:
+           progress: bool = True, expert=None, record=None) -> dict:
     """Choose each method's hyper-parameters by the mean return on validation starts.
 
     Every grid point is fit on fresh demonstration seeds and scored on `episodes` episodes from
     VALIDATION_KEY starts, averaged over `n_pairs`, seeds and (for mixed methods) the sweep's
-    mixes; the test starts are never used. Returns {"chosen": {method: settings}, "table": [...]}.
+    mixes; the test starts are never used. Returns {"chosen": {method: settings}, "table": [...]};
+    `record(partial_result)`, if given, is called after each method.
     """
     expert = expert or pendulum.solve_expert(bounded=config.bounded, grid=config.expert_grid)
     order = [m for m in ("iocfod", "iocfdmq", "label-blind", "bc", "iocfod-kernel")
@@ -345,6 +346,8 @@ def search(config: SweepConfig, n_pairs=(50, 200, 800), seeds=SEARCH_SEEDS, epis
                               "validation_return": float(value)})
             bar.update(len(points))
         chosen[method] = points[int(np.argmax(scores))]
+        if record is not None:
+            record({"chosen": dict(chosen), "table": list(table)})
     bar.close()
     return {"chosen": chosen, "table": table}
 
@@ -357,15 +360,18 @@ def run_search(bounded: bool = True, path=None, progress: bool = True, **search_
     path = Path(path) if path is not None else CHOSEN_HYPERPARAMETERS
     started = time.perf_counter()
     config = dataclasses.replace(default_config(bounded=bounded), hyper=())
-    result = search(config, progress=progress, **search_options)
-    result["seconds"] = time.perf_counter() - started
-    result["command"] = "mixioc search pendulum" + ("" if bounded else " --unbounded")
-    table = {}
-    if path.is_file():
-        try:
-            table = json.loads(path.read_text())
-        except json.JSONDecodeError:
-            table = {}
-    table["bounded" if bounded else "unbounded"] = result
-    atomic_write_text(path, json.dumps(table, indent=1) + "\n")
+    def record(result):
+        result["seconds"] = time.perf_counter() - started
+        result["command"] = "mixioc search pendulum" + ("" if bounded else " --unbounded")
+        table = {}
+        if path.is_file():
+            try:
+                table = json.loads(path.read_text())
+            except json.JSONDecodeError:
+                table = {}
+        table["bounded" if bounded else "unbounded"] = result
+        atomic_write_text(path, json.dumps(table, indent=1) + "\n")
+
+    result = search(config, progress=progress, record=record, **search_options)
+    record(result)
     return result
