@@ -37,8 +37,8 @@ optimal = rng.random(n) > 0.1
 controls[~optimal] *= -1
 demos = mixioc.Demonstrations(states, controls, optimal)
 config = mixioc.FitConfig()
-pairs, (input_map, c, s) = F._prepare(system, demos, "iocfdmq", config)
-batch = F.make_batch(demos, "iocfdmq", c)
+ready = F.prepare(system, demos, "iocfdmq", config)
+batch, input_map, s = ready.batch, ready.input_map, ready.output_scale
 train = F.make_train(system, config, "iocfdmq")
 args = (jax.random.key(0), batch, input_map, jnp.float32(s), config.hyper())
 

@@ -232,6 +232,8 @@ def _default_out(args) -> Path:
     name = args.task + ("-quick" if args.quick else "") + ("-unbounded" if args.unbounded else "")
     if args.mode not in (None, "rollout"):
         name += f"-{args.mode}"
+    if args.ablation is not None:
+        name += f"-ablation-{args.ablation}"
     return Path("runs") / name
 
 
@@ -246,7 +248,8 @@ def reproduce_command(args) -> int:
                  "suboptimal_fractions": args.suboptimal_fractions, "episodes": args.episodes,
                  "mode": args.mode}
     overrides = {name: value for name, value in overrides.items() if value is not None}
-    config = pendulum_experiment.default_config(args.quick, not args.unbounded, **overrides)
+    config = pendulum_experiment.default_config(args.quick, not args.unbounded, args.ablation,
+                                                **overrides)
     if args.max_steps is not None:
         config = dataclasses.replace(config, fit=config.fit.replace(max_steps=args.max_steps))
     out = Path(args.out) if args.out is not None else _default_out(args)
@@ -365,6 +368,8 @@ def build_parser() -> argparse.ArgumentParser:
                            help="output folder (default: runs/pendulum, with -quick, -unbounded "
                                 "and -label-flip suffixes)")
     reproduce.add_argument("--unbounded", action="store_true", help="unbounded torque")
+    reproduce.add_argument("--ablation", choices=sorted(pendulum_experiment.ABLATIONS),
+                           help="IOCfDMQ alone with a part switched off (see ABLATIONS)")
     reproduce.add_argument("--mode", choices=("rollout", "label-flip"),
                            help="how sub-optimal pairs are made (default: rollout)")
     reproduce.add_argument("--n-pairs", type=_list_of(_positive_int, "positive integers"),

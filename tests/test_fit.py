@@ -96,12 +96,12 @@ def test_fit_refuses_bad_input(lq_problem, lq_demos):
 
 
 def test_fit_trains_only_the_network_not_its_normalisers(lq_problem, lq_demos):
-    from mixioc.core.fit import _prepare
+    from mixioc.core.fit import prepare
 
-    _, (input_map, _, value_scale) = _prepare(lq_problem["system"], lq_demos, "iocfod",
-                                              mixioc.FitConfig())
+    ready = prepare(lq_problem["system"], lq_demos, "iocfod", mixioc.FitConfig())
+    input_map = ready.input_map
     model = mixioc.fit(lq_problem["system"], lq_demos, method="iocfod", max_steps=200)
-    assert float(model.value_model.output_scale) == np.float32(value_scale)
+    assert float(model.value_model.output_scale) == np.float32(ready.output_scale)
     np.testing.assert_array_equal(model.value_model.input_map.shift, input_map.shift)
     np.testing.assert_array_equal(model.value_model.input_map.scale, input_map.scale)
 

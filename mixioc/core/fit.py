@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -33,10 +34,28 @@ from mixioc.core.value import (
     make_input_map,
 )
 
-METHODS = ("iocfdmq", "iocfod", "iocfod-kernel", "label-blind", "bc")
-"""iocfdmq: the paper's method. iocfod: the same network on optimal pairs only. iocfod-kernel:
-the original SE-kernel least squares of [16]. label-blind: every pair treated as optimal.
-bc: an MLP regressing u on x over the optimal pairs."""
+
+class Method(NamedTuple):
+    """How a method sees the demonstrations."""
+
+    family: str
+    """'value': V fit by eq. 14 (the value methods differ only in their batch weights);
+    'kernel': the closed-form SE-kernel baseline; 'bc': behaviour cloning."""
+    uses_suboptimal: bool
+    """Whether D- pairs are in its training set at all."""
+    labels: bool
+    """Whether it reads the quality labels (False: every pair it sees counts as optimal)."""
+    summary: str
+
+
+METHODS = {
+    "iocfdmq": Method("value", True, True, "the paper's method: L+ on D+, hinge L- on D-, B"),
+    "iocfod": Method("value", False, True, "the same network and loss on D+ only"),
+    "iocfod-kernel": Method("kernel", False, True, "SE kernels by least squares on D+ [16]"),
+    "label-blind": Method("value", True, False, "the network on every pair as if optimal"),
+    "bc": Method("bc", False, True, "an MLP regressing u on x over D+"),
+}
+"""The registry of methods."""
 
 HYPER_PARAMETERS = ("learning_rate", "lambda_minus", "margin", "lambda_value", "output_gain")
 """The fields of FitConfig that a compiled fit takes as traced inputs (and so can vmap over)."""
@@ -62,6 +81,12 @@ class FitConfig:
     """epsilon, the hinge margin, in units of control_scale^2."""
     lambda_value: float = 1e-4
     """lambda, the weight of B = mean (V / output_scale)^2 (eq. 14)."""
+    suboptimal_in_regulariser: bool = True
+    """IOCfDMQ: B sums over D+ and D- (the paper's "entire training demonstrations"); False
+    sums over D+ only (an ablation)."""
+    suboptimal_in_normaliser: bool = True
+    """IOCfDMQ: the input normalisation and scales come from all pairs; False: from D+ only (an
+    ablation)."""
     output_gain: float = 1.0
     """Multiplies the data-derived value scale s (see data_scales): larger lets the raw policy
     reach well past the control bounds, as a bang-bang optimum does."""
@@ -149,25 +174,26 @@ def data_scales(system: ControlAffineSystem, states: np.ndarray, controls: np.nd
     return input_map, control_scale, control_scale / typical
 
 
-def make_batch(demos: Demonstrations, method: str, control_scale: float) -> Batch:
-    """The pairs and their per-pair weights as a method sees them."""
-    optimal = demos.optimal.astype(np.float32)
-    if method == "iocfdmq":
-        positive, negative = optimal, 1.0 - optimal
-    elif method in ("iocfod", "bc", "iocfod-kernel"):
-        positive, negative = optimal, np.zeros_like(optimal)
-    elif method == "label-blind":
-        positive, negative = np.ones_like(optimal), np.zeros_like(optimal)
-    else:
+def _method(method: str) -> Method:
+    if method not in METHODS:
         raise MixiocError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+    return METHODS[method]
+
+
+def make_batch(demos: Demonstrations, method: str, control_scale: float) -> Batch:
+    """The pairs and their per-pair weights (D+ and D-) as `method` sees them."""
+    spec = _method(method)
+    optimal = demos.optimal.astype(np.float32) if spec.labels else np.ones(demos.n, np.float32)
+    suboptimal = 1.0 - optimal if spec.uses_suboptimal else np.zeros(demos.n, np.float32)
+    positive, negative = optimal, suboptimal
     states, controls = demos.states.astype(np.float32), demos.controls.astype(np.float32)
     return Batch(jnp.asarray(states), jnp.asarray(controls), jnp.asarray(positive),
                  jnp.asarray(negative), jnp.float32(control_scale))
 
 
 def training_pairs(demos: Demonstrations, method: str) -> Demonstrations:
-    """The pairs whose states and controls set the normalisation for `method`."""
-    if method in ("iocfod", "iocfod-kernel", "bc"):
+    """The pairs `method` trains on (and normalises by)."""
+    if not _method(method).uses_suboptimal:
         return demos.optimal_only()
     if demos.n_optimal == 0:
         raise MixiocError("demonstrations have no optimal pairs")
@@ -228,13 +254,8 @@ def _optimise(loss_fn, params, rebuild, hyper, config: FitConfig, progress):
 
 
 def family(method: str) -> str:
-    """'value' for the methods that fit V by eq. 14 (they differ only in the batch weights),
-    'bc' for behaviour cloning, 'kernel' for the closed-form baseline."""
-    if method in ("iocfdmq", "iocfod", "label-blind"):
-        return "value"
-    if method in ("bc", "iocfod-kernel"):
-        return "bc" if method == "bc" else "kernel"
-    raise MixiocError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+    """'value', 'kernel' or 'bc' (see `Method.family`)."""
+    return _method(method).family
 
 
 def make_train(system: ControlAffineSystem, config: FitConfig, method: str = "iocfdmq",
@@ -250,7 +271,8 @@ def make_train(system: ControlAffineSystem, config: FitConfig, method: str = "io
 
         def loss_fn(model, batch, hyper):
             return iocfdmq_loss(model, system, batch, hyper["lambda_minus"], hyper["margin"],
-                                hyper["lambda_value"], config.saturated)
+                                hyper["lambda_value"], config.saturated,
+                                config.suboptimal_in_regulariser)
     elif family(method) == "bc":
         def initial(key, input_map, output_scale):
             return MLPPolicy(input_map, system.control_dim, output_scale, key, config.hidden,
@@ -350,37 +372,56 @@ def fit_kernel(system: ControlAffineSystem, demos: Demonstrations, key, config: 
 # --- the one-call API ---------------------------------------------------------------------------
 
 
-def _prepare(system, demos, method, config):
+class Prepared(NamedTuple):
+    """What a fit computes from the data before its compiled part."""
+
+    pairs: Demonstrations
+    """The pairs the method fits (all of them for iocfdmq and label-blind, else D+)."""
+    batch: Batch
+    input_map: InputMap
+    control_scale: float
+    output_scale: float
+    """The value model's fixed output scale (the control scale for behaviour cloning)."""
+
+
+def prepare(system: ControlAffineSystem, demos: Demonstrations, method: str,
+            config: FitConfig) -> Prepared:
+    """Check the inputs and compute the pairs, normalisers and weighted batch of one fit."""
     if not isinstance(system, ControlAffineSystem):
         raise MixiocError("system must be a mixioc.ControlAffineSystem")
     if not isinstance(demos, Demonstrations):
         raise MixiocError("demos must be mixioc.Demonstrations")
-    if method not in METHODS:
-        raise MixiocError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+    _method(method)
     config.validate()
     check_against_system(demos, system.state_dim, system.control_dim)
     pairs = training_pairs(demos, method)
-    return pairs, data_scales(system, pairs.states, pairs.controls, config.periodic_features)
+    normalising = pairs
+    if METHODS[method].labels and pairs.n_suboptimal and not config.suboptimal_in_normaliser:
+        normalising = demos.optimal_only()
+    input_map, control_scale, value_scale = data_scales(
+        system, normalising.states, normalising.controls, config.periodic_features)
+    batch = make_batch(pairs, method, control_scale)
+    output_scale = control_scale if family(method) == "bc" else value_scale
+    return Prepared(pairs, batch, input_map, control_scale, output_scale)
 
 
 def fit(system: ControlAffineSystem, demos: Demonstrations, method: str = "iocfdmq",
         seed: int = 0, config: FitConfig | None = None, **overrides) -> FittedModel:
     """Fit one model; `overrides` replace fields of `config` (default `FitConfig()`)."""
     config = (config or FitConfig()).replace(**overrides)
-    pairs, (input_map, control_scale, value_scale) = _prepare(system, demos, method, config)
+    ready = prepare(system, demos, method, config)
     key = jax.random.key(seed)
     started = time.perf_counter()
     if method == "iocfod-kernel":
-        value = fit_kernel(system, pairs, key, config, input_map, control_scale)
+        value = fit_kernel(system, ready.pairs, key, config, ready.input_map,
+                           ready.control_scale)
         info = {"steps": 0}
         return FittedModel(method, system, value, None, config, _finish(info, started))
-    output_scale = control_scale if method == "bc" else value_scale
-    batch = make_batch(pairs if method != "iocfdmq" else demos, method, control_scale)
     train = _compiled_train(system, config, method)
-    model, steps, loss = _run(train, key, batch, input_map, jnp.float32(output_scale),
-                              config.hyper())
+    model, steps, loss = _run(train, key, ready.batch, ready.input_map,
+                              jnp.float32(ready.output_scale), config.hyper())
     info = {"steps": int(steps), "loss": float(loss)}
-    if method == "bc":
+    if family(method) == "bc":
         return FittedModel(method, system, None, model, config, _finish(info, started))
     return FittedModel(method, system, model, None, config, _finish(info, started))
 
@@ -399,9 +440,9 @@ def fit_many(system: ControlAffineSystem, demos: Demonstrations, method: str = "
     product). Returns models[seed_index][grid_index].
     """
     config = config or FitConfig()
-    if method in ("iocfod-kernel",):
+    if family(method) == "kernel":
         raise MixiocError("fit_many batches the network methods; call fit for iocfod-kernel")
-    pairs, (input_map, control_scale, value_scale) = _prepare(system, demos, method, config)
+    ready = prepare(system, demos, method, config)
     grid = dict(grid or {})
     unknown = set(grid) - set(HYPER_PARAMETERS)
     if unknown:
@@ -413,15 +454,13 @@ def fit_many(system: ControlAffineSystem, demos: Demonstrations, method: str = "
     hyper = {name: jnp.full((points,), getattr(config, name), jnp.float32)
              for name in HYPER_PARAMETERS}
     hyper.update({name: jnp.asarray(values, jnp.float32) for name, values in grid.items()})
-    output_scale = control_scale if method == "bc" else value_scale
-    batch = make_batch(pairs if method != "iocfdmq" else demos, method, control_scale)
     train = _compiled_train(system, config, method)
     keys = jax.vmap(jax.random.key)(jnp.asarray(seeds))
     over_grid = jax.vmap(train, in_axes=(None, None, None, None, 0))
     over_seeds = jax.vmap(over_grid, in_axes=(0, None, None, None, None))
     started = time.perf_counter()
-    models, steps, losses = eqx.filter_jit(over_seeds)(keys, batch, input_map,
-                                                       jnp.float32(output_scale), hyper)
+    models, steps, losses = eqx.filter_jit(over_seeds)(keys, ready.batch, ready.input_map,
+                                                       jnp.float32(ready.output_scale), hyper)
     elapsed = (time.perf_counter() - started) / (len(seeds) * points)
     result = []
     for s in range(len(seeds)):
@@ -432,7 +471,7 @@ def fit_many(system: ControlAffineSystem, demos: Demonstrations, method: str = "
             chosen = config.replace(**{name: float(hyper[name][g]) for name in HYPER_PARAMETERS})
             info = {"steps": int(steps[s, g]), "loss": float(losses[s, g]),
                     "fit_seconds": elapsed}
-            value, bc = (None, one) if method == "bc" else (one, None)
+            value, bc = (None, one) if family(method) == "bc" else (one, None)
             row.append(FittedModel(method, system, value, bc, chosen, info))
         result.append(row)
     return result

@@ -102,7 +102,8 @@ def value_regulariser(values, weight):
 
 
 def iocfdmq_loss(value: AbstractValueModel, system: ControlAffineSystem, batch: Batch,
-                 lambda_minus, margin, lambda_value, saturated: bool = True):
+                 lambda_minus, margin, lambda_value, saturated: bool = True,
+                 regularise_suboptimal: bool = True):
     """Eq. 14: L+ + lambda^- L- + lambda B, in control-scale units. Returns (total, parts).
 
     B divides V by the model's fixed output scale when it has one, so that B measures the
@@ -114,7 +115,8 @@ def iocfdmq_loss(value: AbstractValueModel, system: ControlAffineSystem, batch: 
     residual = optimal_residual(predicted, batch.controls, bounds, saturated) / scale
     distance = suboptimal_distance(predicted, batch.controls, bounds, saturated) / scale**2
     values = values / jax.lax.stop_gradient(getattr(value, "output_scale", 1.0))
-    everywhere = jnp.maximum(batch.positive_weight, batch.negative_weight)
+    everywhere = (jnp.maximum(batch.positive_weight, batch.negative_weight)
+                  if regularise_suboptimal else batch.positive_weight)
     parts = {
         "positive": positive_loss(residual, batch.positive_weight),
         "negative": negative_loss(distance, batch.negative_weight, margin),

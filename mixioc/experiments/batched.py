@@ -16,11 +16,9 @@ from mixioc.core.fit import (
     HYPER_PARAMETERS,
     FitConfig,
     _compiled_train,
-    data_scales,
     family,
     fit_kernel,
-    make_batch,
-    training_pairs,
+    prepare,
 )
 from mixioc.core.model import FittedModel
 from mixioc.core.policy import batched_policy
@@ -75,25 +73,22 @@ def fit_stack(system: ControlAffineSystem, demos: list[Demonstrations], methods:
     statics = {c.replace(**{name: 0.0 for name in HYPER_PARAMETERS}) for c in configs}
     if kind != "kernel" and len(statics) != 1:
         raise MixiocError("configs of one stack may differ only in hyper-parameters")
-    pairs = [training_pairs(d, m) for d, m in zip(demos, methods, strict=True)]
-    base = configs[0]
-    scales = [data_scales(system, p.states, p.controls, base.periodic_features) for p in pairs]
+    ready = [prepare(system, d, m, c) for d, m, c in zip(demos, methods, configs, strict=True)]
     keys = [jax.random.key(s) for s in seeds]
     if kind == "kernel":
-        models = [fit_kernel(system, p, k, c, im, cs)
-                  for p, k, c, (im, cs, _) in zip(pairs, keys, configs, scales, strict=True)]
+        models = [fit_kernel(system, r.pairs, k, c, r.input_map, r.control_scale)
+                  for r, k, c in zip(ready, keys, configs, strict=True)]
         stacked = StackedPolicy(system, _stack(models), None, len(models))
         info = [{"steps": 0} for _ in models]
     else:
-        batches = [make_batch(d if m == "iocfdmq" else p, m, sc[1])
-                   for d, p, m, sc in zip(demos, pairs, methods, scales, strict=True)]
-        if len({b.states.shape for b in batches}) != 1:
+        if len({r.batch.states.shape for r in ready}) != 1:
             raise MixiocError("every fit of one stack needs the same number of training pairs")
-        output_scales = [cs if kind == "bc" else vs for _, cs, vs in scales]
-        train = _compiled_train(system, base, methods[0])
+        train = _compiled_train(system, configs[0], methods[0])
         models, steps, losses = _stacked_run(train)(
-            jnp.stack(keys), _stack(batches), _stack([s[0] for s in scales]),
-            jnp.asarray(output_scales, jnp.float32), _stack([c.hyper() for c in configs]))
+            jnp.stack(keys), _stack([r.batch for r in ready]),
+            _stack([r.input_map for r in ready]),
+            jnp.asarray([r.output_scale for r in ready], jnp.float32),
+            _stack([c.hyper() for c in configs]))
         stacked = (StackedPolicy(system, None, models, len(seeds)) if kind == "bc"
                    else StackedPolicy(system, models, None, len(seeds)))
         info = [{"steps": int(s), "loss": float(v)} for s, v in zip(steps, losses, strict=True)]

@@ -22,7 +22,7 @@ from tqdm.auto import tqdm
 
 from mixioc.core.builtin import pendulum_system
 from mixioc.core.errors import MixiocError
-from mixioc.core.fit import FitConfig, family
+from mixioc.core.fit import METHODS, FitConfig, family
 from mixioc.core.io import atomic_write_text
 from mixioc.experiments.batched import episode_returns, fit_stack
 from mixioc.tasks import pendulum
@@ -68,8 +68,7 @@ class SweepConfig:
         """(method, suboptimal_fraction, n_pairs) for every cell of the figure."""
         cells = []
         for method in self.methods:
-            fractions = self.suboptimal_fractions if method in ("iocfdmq", "label-blind") \
-                else (0.0,)
+            fractions = self.suboptimal_fractions if METHODS[method].uses_suboptimal else (0.0,)
             cells += [(method, f, n) for f in fractions for n in self.n_pairs]
         return cells
 
@@ -91,9 +90,31 @@ def chosen_hyper(bounded: bool = True) -> tuple:
     return tuple((m, tuple(sorted(v.items()))) for m, v in sorted(chosen.items()))
 
 
-def default_config(quick: bool = False, bounded: bool = True, **changes) -> SweepConfig:
-    """The full reproduction, or a quick one (three N, two seeds, fewer test episodes)."""
+ABLATIONS = {
+    "no-hinge": {"lambda_minus": 0.0},
+    "no-hinge-optimal-regulariser": {"lambda_minus": 0.0, "suboptimal_in_regulariser": False},
+    "no-hinge-optimal-normaliser": {"lambda_minus": 0.0, "suboptimal_in_normaliser": False},
+}
+"""IOCfDMQ with parts switched off, to tell which part of it the sub-optimal pairs help
+through: the hinge L-, their states in B, or their states in the input normalisation."""
+
+
+def default_config(quick: bool = False, bounded: bool = True, ablation: str | None = None,
+                   **changes) -> SweepConfig:
+    """The full reproduction, or a quick one (three N, two seeds, fewer test episodes).
+
+    An `ablation` (a key of ABLATIONS) runs IOCfDMQ alone with those settings changed.
+    """
     config = SweepConfig(bounded=bounded, hyper=chosen_hyper(bounded))
+    if ablation is not None:
+        if ablation not in ABLATIONS:
+            raise MixiocError(f"unknown ablation {ablation!r}; choose from "
+                              f"{', '.join(ABLATIONS)}")
+        hyper = dict(config.hyper)
+        hyper["iocfdmq"] = tuple(sorted({**dict(hyper.get("iocfdmq", ())),
+                                         **ABLATIONS[ablation]}.items()))
+        config = dataclasses.replace(config, methods=("iocfdmq",),
+                                     hyper=tuple(sorted(hyper.items())))
     if quick:
         config = dataclasses.replace(config, n_pairs=(50, 200, 800), seeds=(0, 1), episodes=50,
                                      suboptimal_fractions=(0.05, 0.3))
@@ -240,7 +261,7 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True, expert=None) 
 def label(method: str, fraction: float) -> str:
     names = {"iocfdmq": "IOCfDMQ", "iocfod": "IOCfOD (net)", "iocfod-kernel": "IOCfOD (kernel)",
              "label-blind": "label-blind IOCfOD", "bc": "BC"}
-    if method in ("iocfdmq", "label-blind"):
+    if METHODS[method].uses_suboptimal:
         return f"{names[method]} {100 - 100 * fraction:.0f}/{100 * fraction:.0f}"
     return names[method]
 
@@ -289,10 +310,6 @@ def markdown_table(summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def log_spaced(low: int, high: int, count: int) -> tuple[int, ...]:
-    return tuple(int(round(v)) for v in np.geomspace(low, high, count))
-
-
 # --- the hyper-parameter search --------------------------------------------------------------
 
 SEARCH_GRIDS = {
@@ -331,8 +348,7 @@ def search(config: SweepConfig, n_pairs=(50, 200, 800), seeds=SEARCH_SEEDS, epis
                desc="pendulum search", unit="setting")
     for method in order:
         base = dict(chosen.get("iocfod", {})) if method == "iocfdmq" else {}
-        fractions = config.suboptimal_fractions if method in ("iocfdmq", "label-blind") \
-            else (0.0,)
+        fractions = config.suboptimal_fractions if METHODS[method].uses_suboptimal else (0.0,)
         points = [{**base, **point} for point in SEARCH_GRIDS[method]]
         scores = np.zeros(len(points))
         for n in n_pairs:

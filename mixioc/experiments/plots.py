@@ -16,32 +16,49 @@ _STYLE = {"iocfdmq": "-", "iocfod": "--", "iocfod-kernel": ":", "label-blind": "
           "bc": (0, (1, 1))}
 
 
+_PANELS = (
+    ("the paper's comparison", ("iocfdmq", "iocfod", "iocfod-kernel")),
+    ("ignoring labels or the model", ("iocfod", "label-blind", "bc")),
+)
+
+
 def plot_returns(summary: dict, path, bounded: bool = True) -> None:
     """Fig. 1: average return against N, a line per method and mix, shaded +- std over seeds,
-    the expert and the random policy as horizontal lines."""
-    figure, axes = plt.subplots(figsize=(7.5, 4.8), dpi=120)
-    colours = plt.cm.tab10(np.linspace(0, 1, 10))
-    for i, line in enumerate(summary["lines"]):
-        n = np.array([p["n_pairs"] for p in line["points"]])
-        mean = np.array([p["mean"] for p in line["points"]])
-        std = np.array([p["std"] for p in line["points"]])
-        colour = colours[i % 10]
-        axes.plot(n, mean, linestyle=_STYLE.get(line["method"], "-"), marker="o", markersize=3,
-                  color=colour, label=line["label"])
-        axes.fill_between(n, mean - std, mean + std, color=colour, alpha=0.15, linewidth=0)
+    the expert and the random policy as horizontal lines. Two panels: IOCfDMQ against the
+    IOCfOD baselines (the paper's figure), and the label-blind and behaviour-cloning
+    baselines."""
+    lines = summary["lines"]
+    colours = {(line["method"], line["suboptimal_fraction"]): plt.cm.tab10(i % 10)
+               for i, line in enumerate(lines)}
     refs = summary["references"]
-    for name, colour in (("expert", "black"), ("random", "grey")):
-        axes.axhline(refs[name]["mean"], color=colour, linewidth=1.2, linestyle="--",
-                     label=f"{name} ({refs[name]['mean']:.1f})")
-    axes.set_xscale("log")
-    axes.set_xlabel("number of demonstrated state-control pairs N")
-    axes.set_ylabel(f"average return ({summary['episodes']} episodes)")
+    means = [p["mean"] for line in lines for p in line["points"]]
+    low = min(min(means, default=0.0), refs["random"]["mean"]) * 1.08
+    figure, panels = plt.subplots(1, 2, figsize=(12, 4.8), dpi=110, sharey=True)
+    for axes, (title, methods) in zip(panels, _PANELS, strict=True):
+        for line in lines:
+            if line["method"] not in methods:
+                continue
+            n = np.array([p["n_pairs"] for p in line["points"]])
+            mean = np.array([p["mean"] for p in line["points"]])
+            std = np.array([p["std"] for p in line["points"]])
+            colour = colours[(line["method"], line["suboptimal_fraction"])]
+            axes.plot(n, mean, linestyle=_STYLE.get(line["method"], "-"), marker="o",
+                      markersize=3, color=colour, label=line["label"])
+            axes.fill_between(n, mean - std, mean + std, color=colour, alpha=0.12,
+                              linewidth=0)
+        for name, colour in (("expert", "black"), ("random", "grey")):
+            axes.axhline(refs[name]["mean"], color=colour, linewidth=1.0, linestyle="--",
+                         label=f"{name} ({refs[name]['mean']:.1f})")
+        axes.set_xscale("log")
+        axes.set_xlabel("demonstrated state-control pairs N")
+        axes.set_title(title, fontsize=10)
+        axes.set_ylim(low, 0.0)
+        axes.grid(alpha=0.3)
+        axes.legend(fontsize=7, loc="lower right")
+    panels[0].set_ylabel(f"average return ({summary['episodes']} test episodes)")
     task = "bounded torque" if bounded else "unbounded torque"
-    axes.set_title(f"Pendulum ({task}): mean ± std over {len(summary['seeds'])} seeds")
-    low = min(refs["random"]["mean"], refs["zero"]["mean"]) * 1.15
-    axes.set_ylim(low, max(0.0, refs["expert"]["mean"] * 0.5))
-    axes.grid(alpha=0.3)
-    axes.legend(fontsize=7, loc="lower right", ncol=2)
+    figure.suptitle(f"Pendulum ({task}), sub-optimal pairs by {summary['mode']}: mean ± std "
+                    f"over {len(summary['seeds'])} seeds", fontsize=11)
     figure.tight_layout()
     path = Path(path)
     with atomic_path(path) as temporary:
