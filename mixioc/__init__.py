@@ -26,6 +26,7 @@ from mixioc.core.losses import (
     value_regulariser,
 )
 from mixioc.core.lqr import discounted_lqr
+from mixioc.core.minari_io import from_minari, to_minari
 from mixioc.core.model import FittedModel, load
 from mixioc.core.policy import policy, raw_policy, reward
 from mixioc.core.system import ControlAffineSystem, linear_system
@@ -47,6 +48,7 @@ __all__ = [
     "discounted_lqr",
     "fit",
     "fit_many",
+    "from_minari",
     "iocfdmq_loss",
     "linear_system",
     "load",
@@ -60,5 +62,6 @@ __all__ = [
     "raw_policy",
     "reward",
     "suboptimal_distance",
+    "to_minari",
     "value_regulariser",
 ]
