@@ -91,29 +91,34 @@ def chosen_hyper(bounded: bool = True) -> tuple:
 
 
 ABLATIONS = {
-    "no-hinge": {"lambda_minus": 0.0},
-    "no-hinge-optimal-regulariser": {"lambda_minus": 0.0, "suboptimal_in_regulariser": False},
-    "no-hinge-optimal-normaliser": {"lambda_minus": 0.0, "suboptimal_in_normaliser": False},
+    "no-hinge": (("iocfdmq",), {"lambda_minus": 0.0}),
+    "no-hinge-optimal-regulariser": (("iocfdmq",), {"lambda_minus": 0.0,
+                                                    "suboptimal_in_regulariser": False}),
+    "no-hinge-optimal-normaliser": (("iocfdmq",), {"lambda_minus": 0.0,
+                                                   "suboptimal_in_normaliser": False}),
+    "raw-loss": (("iocfdmq", "iocfod"), {"saturated": False}),
 }
-"""IOCfDMQ with parts switched off, to tell which part of it the sub-optimal pairs help
-through: the hinge L-, their states in B, or their states in the input normalisation."""
+"""Methods rerun with settings changed: IOCfDMQ with parts switched off, to tell which part of
+it the sub-optimal pairs help through (the hinge L-, their states in B, their states in the
+input normalisation), and the paper's unsaturated loss instead of the clipped-policy one."""
 
 
 def default_config(quick: bool = False, bounded: bool = True, ablation: str | None = None,
                    **changes) -> SweepConfig:
     """The full reproduction, or a quick one (three N, two seeds, fewer test episodes).
 
-    An `ablation` (a key of ABLATIONS) runs IOCfDMQ alone with those settings changed.
+    An `ablation` (a key of ABLATIONS) runs only its methods, with its settings changed.
     """
     config = SweepConfig(bounded=bounded, hyper=chosen_hyper(bounded))
     if ablation is not None:
         if ablation not in ABLATIONS:
             raise MixiocError(f"unknown ablation {ablation!r}; choose from "
                               f"{', '.join(ABLATIONS)}")
+        methods, changed = ABLATIONS[ablation]
         hyper = dict(config.hyper)
-        hyper["iocfdmq"] = tuple(sorted({**dict(hyper.get("iocfdmq", ())),
-                                         **ABLATIONS[ablation]}.items()))
-        config = dataclasses.replace(config, methods=("iocfdmq",),
+        for method in methods:
+            hyper[method] = tuple(sorted({**dict(hyper.get(method, ())), **changed}.items()))
+        config = dataclasses.replace(config, methods=methods,
                                      hyper=tuple(sorted(hyper.items())))
     if quick:
         config = dataclasses.replace(config, n_pairs=(50, 200, 800), seeds=(0, 1), episodes=50,
