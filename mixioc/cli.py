@@ -29,6 +29,7 @@ from mixioc.core.builtin import SYSTEMS
 from mixioc.core.data import Demonstrations
 from mixioc.core.errors import MixiocError
 from mixioc.core.fit import METHODS, FitConfig, fit
+from mixioc.core.minari_io import from_minari, to_minari
 from mixioc.core.model import load
 from mixioc.experiments import pendulum as pendulum_experiment
 from mixioc.tasks import pendulum as pendulum_task
@@ -152,6 +153,9 @@ def demos_command(args) -> int:
     demos = dataclasses.replace(demos, metadata={**demos.metadata, "n_pairs": args.pairs,
                                                  "seed": args.seed})
     demos.save(args.out)
+    if args.minari is not None:
+        to_minari(demos, args.minari)
+        print(f"exported as the local Minari dataset {args.minari}")
     task = "bounded" if config.bounded else "unbounded"
     print(f"wrote {args.out}: {demos.n} pairs ({demos.n_optimal} optimal, "
           f"{demos.n_suboptimal} sub-optimal by {config.mode}), pendulum ({task} torque), "
@@ -169,9 +173,25 @@ def _system_of(metadata: dict) -> str | None:
                  if bounded == bool(metadata["bounded"])), None)
 
 
+def _read_demonstrations(args) -> Demonstrations:
+    """Our npz file, or with --minari a local Minari dataset, split by the quality rule."""
+    if not args.minari:
+        if args.optimal_episodes is not None or args.optimal_return_quantile is not None:
+            raise MixiocError("--optimal-episodes and --optimal-return-quantile need --minari")
+        return Demonstrations.load(args.demos)
+    rule = None
+    if args.optimal_episodes is not None and args.optimal_return_quantile is not None:
+        raise MixiocError("give one of --optimal-episodes and --optimal-return-quantile")
+    if args.optimal_episodes is not None:
+        rule = {"episodes": list(args.optimal_episodes)}
+    elif args.optimal_return_quantile is not None:
+        rule = {"return_quantile": args.optimal_return_quantile}
+    return from_minari(args.demos, rule)
+
+
 def fit_command(args) -> int:
-    """Fit one model on a demonstration file and save it."""
-    demos = Demonstrations.load(args.demos)
+    """Fit one model on a demonstration file (or a local Minari dataset) and save it."""
+    demos = _read_demonstrations(args)
     if args.system not in SYSTEMS:
         raise MixiocError(f"unknown system {args.system!r}; choose from {', '.join(SYSTEMS)}")
     if args.method not in METHODS:
@@ -319,6 +339,9 @@ def build_parser() -> argparse.ArgumentParser:
                             "controls at expert states")
     demos.add_argument("--unbounded", action="store_true",
                        help="unbounded torque (default: torque in [-2, 2])")
+    demos.add_argument("--minari", metavar="ID",
+                       help="also export the set as a local Minari dataset with this id, "
+                            "e.g. mixioc/pendulum-v0 (under $MINARI_DATASETS_PATH)")
     demos.set_defaults(run=demos_command)
 
     fitting = commands.add_parser(
@@ -327,7 +350,16 @@ def build_parser() -> argparse.ArgumentParser:
                     "sweep's settings for the method, so its numbers match the sweep's;\n"
                     "--set changes any FitConfig field, e.g. --set max_steps=2000 "
                     "--set hidden=32,32.")
-    fitting.add_argument("demos", metavar="FILE", help="demonstration file (npz)")
+    fitting.add_argument("demos", metavar="FILE",
+                         help="demonstration file (npz), or with --minari a dataset id")
+    fitting.add_argument("--minari", action="store_true",
+                         help="FILE is a local Minari dataset id (under $MINARI_DATASETS_PATH)")
+    fitting.add_argument("--optimal-episodes", type=_list_of(_seed, "non-negative integers"),
+                         metavar="ID,...", help="with --minari: these episodes are optimal, "
+                         "the rest sub-optimal (default: the dataset's own labels)")
+    fitting.add_argument("--optimal-return-quantile", type=float, metavar="Q",
+                         help="with --minari: episodes whose return is at or above the "
+                              "Q-quantile are optimal")
     fitting.add_argument("--system", required=True, metavar="NAME",
                          help=f"the system, one of: {', '.join(SYSTEMS)}")
     fitting.add_argument("--method", default="iocfdmq", metavar="M",

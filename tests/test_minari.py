@@ -225,3 +225,20 @@ def test_missing_minari_named(monkeypatch):
         to_minari(_mixed_demos(), "toy-v0")
     with pytest.raises(MixiocError, match=r"needs `pip install mixioc\[minari\]`"):
         from_minari("toy-v0")
+
+
+def test_cli_exports_and_fits_from_minari(tmp_path, monkeypatch, capsys):
+    from mixioc.cli import main
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    monkeypatch.setenv("MIXIOC_NO_JAX_CACHE", "1")
+    assert main(["demos", "pendulum", "--pairs", "40", "--suboptimal-fraction", "0.1",
+                 "--seed", "0", "--out", str(tmp_path / "d.npz"),
+                 "--minari", "mixioc/pendulum-v0"]) == 0
+    assert main(["fit", "mixioc/pendulum-v0", "--minari", "--system", "pendulum",
+                 "--method", "iocfod", "--set", "max_steps=50", "--out",
+                 str(tmp_path / "m.npz")]) == 0
+    assert (tmp_path / "m.npz").is_file()
+    assert main(["fit", str(tmp_path / "d.npz"), "--optimal-episodes", "1", "--system",
+                 "pendulum", "--out", str(tmp_path / "x.npz")]) == 2
+    assert "need --minari" in capsys.readouterr().err
