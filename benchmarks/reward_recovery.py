@@ -11,6 +11,7 @@ affine map from recovered to true (q is only defined up to scale with the policy
 
 from __future__ import annotations
 
+import jax
 import numpy as np
 
 import mixioc
@@ -54,7 +55,7 @@ def main() -> None:
         demos = sweep.demonstrations(expert, config, fraction, 800, 0)
         model = mixioc.fit(mixioc.pendulum_system(), demos, method=method, seed=0,
                            config=config.fit_config(method))
-        test = np.asarray(pendulum.sample_start_states(__import__("jax").random.key(3), 500))
+        test = np.array(pendulum.sample_start_states(jax.random.key(3), 500))
         test[:, 1] *= 4.0  # cover the speeds the pendulum reaches
         truth = np.asarray(pendulum.state_reward(test))
         recovered = model.reward(test)

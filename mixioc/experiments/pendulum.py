@@ -105,7 +105,8 @@ input normalisation), and the paper's unsaturated loss instead of the clipped-po
 
 def default_config(quick: bool = False, bounded: bool = True, ablation: str | None = None,
                    **changes) -> SweepConfig:
-    """The full reproduction, or a quick one (three N, two seeds, fewer test episodes).
+    """The full reproduction, or a quick one (N = 50, 200, 400; the 90/10 mix; two seeds; 50
+    test episodes).
 
     An `ablation` (a key of ABLATIONS) runs only its methods, with its settings changed.
     """
@@ -121,8 +122,8 @@ def default_config(quick: bool = False, bounded: bool = True, ablation: str | No
         config = dataclasses.replace(config, methods=methods,
                                      hyper=tuple(sorted(hyper.items())))
     if quick:
-        config = dataclasses.replace(config, n_pairs=(50, 200, 800), seeds=(0, 1), episodes=50,
-                                     suboptimal_fractions=(0.05, 0.3))
+        config = dataclasses.replace(config, n_pairs=(50, 200, 400), seeds=(0, 1), episodes=50,
+                                     suboptimal_fractions=(0.1,))
     return dataclasses.replace(config, **changes)
 
 
