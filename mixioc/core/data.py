@@ -26,6 +26,8 @@ def _float_matrix(name: str, value) -> np.ndarray:
         array = array[:, None]
     if array.ndim != 2:
         raise MixiocError(f"{name} must have shape (n, d), got {array.shape}")
+    if array.shape[1] == 0 and array.shape[0] > 0:
+        raise MixiocError(f"{name} has rows of width 0: shape {array.shape}")
     array = array.astype(np.float32 if array.dtype != np.float64 else np.float64)
     if not np.all(np.isfinite(array)):
         bad = int(np.argwhere(~np.all(np.isfinite(array), axis=1))[0, 0])
