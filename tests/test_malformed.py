@@ -148,3 +148,56 @@ def test_cli_refuses_garbage_files_in_one_line(tmp_path, capsys, payload):
     assert status == 2
     assert err.startswith("mixioc: error:") and err.count("\n") == 1 and "Traceback" not in err
     assert out.read_bytes() == b"keep me"
+
+
+@pytest.fixture(scope="module")
+def expert_bytes(tmp_path_factory):
+    from mixioc.tasks import pendulum
+
+    folder = tmp_path_factory.mktemp("expert")
+    pendulum.solve_expert(grid=21, cache_dir=folder)
+    (path,) = folder.glob("*.npz")
+    return path.read_bytes()
+
+
+def _load_expert(path):
+    from mixioc.core.hjb import HJBSolution
+    from mixioc.tasks import pendulum
+
+    return HJBSolution.load(path, mixioc.pendulum_system(), pendulum.state_reward,
+                            pendulum._step_bounded)
+
+
+def test_hjb_solution_cut_at_every_byte_offset_is_refused(tmp_path, expert_bytes):
+    path = tmp_path / "cut.npz"
+    for offset in range(0, len(expert_bytes)):
+        path.write_bytes(expert_bytes[:offset])
+        with pytest.raises(MixiocError):
+            _load_expert(path)
+    path.write_bytes(expert_bytes)
+    assert _load_expert(path).values.shape == (21, 21)
+
+
+@FUZZ
+@given(payload=st.binary(min_size=0, max_size=300))
+def test_every_loader_refuses_garbage_bytes(tmp_path, payload):
+    path = tmp_path / "garbage.npz"
+    path.write_bytes(payload)
+    for loader in (mixioc.Demonstrations.load, mixioc.load, _load_expert):
+        with pytest.raises(MixiocError):
+            loader(path)
+
+
+def test_demonstration_file_cut_at_every_byte_offset_is_refused(tmp_path):
+    rng = np.random.default_rng(1)
+    demos = mixioc.Demonstrations(rng.normal(size=(20, 2)), rng.normal(size=(20, 1)),
+                                  rng.random(20) > 0.3, np.arange(20) // 4,
+                                  rng.normal(size=(20, 2)))
+    whole = tmp_path / "d.npz"
+    demos.save(whole)
+    data = whole.read_bytes()
+    path = tmp_path / "cut.npz"
+    for offset in range(len(data)):
+        path.write_bytes(data[:offset])
+        with pytest.raises(MixiocError):
+            mixioc.Demonstrations.load(path)

@@ -7,7 +7,6 @@ import io
 import json
 import os
 import tempfile
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -61,7 +60,9 @@ def read_npz(path, expected_format: str, max_version: int, what: str):
         # Read the bytes first: np.load on a damaged file can leave its handle open.
         with np.load(io.BytesIO(path.read_bytes()), allow_pickle=False) as archive:
             arrays = {name: archive[name] for name in archive.files}  # reads every CRC
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as error:
+    except Exception as error:  # noqa: BLE001 - zipfile and numpy raise many kinds on damage
+        if isinstance(error, MemoryError):
+            raise
         problem = type(error).__name__
         raise MixiocError(f"{what} {path} is corrupt or truncated ({problem})") from None
     if HEADER_KEY not in arrays:
