@@ -75,8 +75,10 @@ class FitConfig:
     """With bounds, match the clipped policy (see losses.py); False is the paper's raw form."""
     learning_rate: float = 3e-3
     """Adam's peak step size; a cosine schedule decays it to 2% over max_steps."""
-    lambda_minus: float = 1.0
-    """Weight of the hinge L- (eq. 14)."""
+    lambda_minus: float = 0.1
+    """Weight of the hinge L- (eq. 14). Small by default: a flipped control -u* lies within the
+    margin of u* wherever u* is near zero, and there the hinge pulls against the truth (on the
+    LQ test 1.0 tripled the gain error); the pendulum searches chose 0.1 too."""
     margin: float = 1.0
     """epsilon, the hinge margin, in units of control_scale^2."""
     lambda_value: float = 1e-4
