@@ -111,5 +111,7 @@ def test_bad_network_settings_refused(lq_problem, lq_demos):
         mixioc.fit(lq_problem["system"], lq_demos, activations=("relu", "tanh"))
     with pytest.raises(MixiocError, match="one of activations per layer"):
         mixioc.fit(lq_problem["system"], lq_demos, hidden=(32,))
+    with pytest.raises(MixiocError, match="learning_rate must be positive"):
+        mixioc.fit_many(lq_problem["system"], lq_demos, grid={"learning_rate": [1e-3, -1.0]})
     with pytest.raises(MixiocError, match="kernel_centers"):
         mixioc.fit(lq_problem["system"], lq_demos, method="iocfod-kernel", kernel_centers=0)

@@ -453,6 +453,8 @@ def fit_many(system: ControlAffineSystem, demos: Demonstrations, method: str = "
     if len(lengths) != 1:
         raise MixiocError("every list in grid must have the same length")
     points = lengths.pop()
+    for g in range(points):  # every grid point must be a valid setting on its own
+        config.replace(**{name: float(values[g]) for name, values in grid.items()}).validate()
     hyper = {name: jnp.full((points,), getattr(config, name), jnp.float32)
              for name in HYPER_PARAMETERS}
     hyper.update({name: jnp.asarray(values, jnp.float32) for name, values in grid.items()})
