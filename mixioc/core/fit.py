@@ -24,6 +24,7 @@ from mixioc.core.data import Demonstrations, check_against_system
 from mixioc.core.errors import MixiocError
 from mixioc.core.losses import Batch, behaviour_cloning_loss, iocfdmq_loss
 from mixioc.core.model import FittedModel
+from mixioc.core.policy import control_columns
 from mixioc.core.system import ControlAffineSystem
 from mixioc.core.value import (
     ACTIVATIONS,
@@ -182,15 +183,20 @@ def _method(method: str) -> Method:
     return METHODS[method]
 
 
-def make_batch(demos: Demonstrations, method: str, control_scale: float) -> Batch:
-    """The pairs and their per-pair weights (D+ and D-) as `method` sees them."""
+def make_batch(system: ControlAffineSystem, demos: Demonstrations, method: str,
+               control_scale: float) -> Batch:
+    """The pairs, their per-pair weights (D+ and D-) as `method` sees them, and G(x)^T at
+    each pair (so the compiled fit reads G from the batch, not from the system)."""
     spec = _method(method)
     optimal = demos.optimal.astype(np.float32) if spec.labels else np.ones(demos.n, np.float32)
     suboptimal = 1.0 - optimal if spec.uses_suboptimal else np.zeros(demos.n, np.float32)
     positive, negative = optimal, suboptimal
     states, controls = demos.states.astype(np.float32), demos.controls.astype(np.float32)
-    return Batch(jnp.asarray(states), jnp.asarray(controls), jnp.asarray(positive),
-                 jnp.asarray(negative), jnp.float32(control_scale))
+    states = jnp.asarray(states)
+    # Eager, not jitted: a learned system's G closes over its weights, and a jit would compile
+    # once per system.
+    return Batch(states, jnp.asarray(controls), jnp.asarray(positive), jnp.asarray(negative),
+                 jnp.float32(control_scale), control_columns(system, states))
 
 
 def training_pairs(demos: Demonstrations, method: str) -> Demonstrations:
@@ -307,10 +313,13 @@ def _run(train, key, batch, input_map, output_scale, hyper):
 
 
 def _compiled_train(system, config, method):
-    # One train function per (system, static config, family): repeated fits, and every value
-    # method, reuse one compiled program. Hyper-parameters are traced, so they are not keyed.
+    # One train function per (what training reads of the system, static config, family):
+    # repeated fits, every value method, and every system with the same R, bounds and state
+    # size reuse one compiled program. Training takes G from the batch (`Batch.columns`) and
+    # never calls F or G, so systems that differ only there share it. Hyper-parameters are
+    # traced, so they are not keyed.
     static = config.replace(**{name: 0.0 for name in HYPER_PARAMETERS})
-    cache_key = (system, static, family(method))
+    cache_key = (system.training_signature, static, family(method))
     if cache_key not in _TRAIN_CACHE:
         _TRAIN_CACHE[cache_key] = make_train(system, static, method)
     return _TRAIN_CACHE[cache_key]
@@ -402,7 +411,7 @@ def prepare(system: ControlAffineSystem, demos: Demonstrations, method: str,
         normalising = demos.optimal_only()
     input_map, control_scale, value_scale = data_scales(
         system, normalising.states, normalising.controls, config.periodic_features)
-    batch = make_batch(pairs, method, control_scale)
+    batch = make_batch(system, pairs, method, control_scale)
     output_scale = control_scale if family(method) == "bc" else value_scale
     return Prepared(pairs, batch, input_map, control_scale, output_scale)
 

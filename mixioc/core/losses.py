@@ -31,7 +31,10 @@ class Batch(eqx.Module):
     """Training pairs with per-pair weights; padding rows have both weights zero.
 
     states (n, d_x), controls (n, d_u), positive_weight (n,) for D+, negative_weight (n,) for
-    D-, and control_scale, the scalar c that makes residuals unit-free.
+    D-, and control_scale, the scalar c that makes residuals unit-free. `columns`, when given,
+    holds G(x_i)^T per pair, shape (n, d_u, d_x): the losses then take G from the data, not
+    from the system, so one compiled fit serves many systems that share R and the bounds (the
+    learned dynamics of `mixioc.core.dynamics`, one per data set).
     """
 
     states: jax.Array
@@ -39,6 +42,7 @@ class Batch(eqx.Module):
     positive_weight: jax.Array
     negative_weight: jax.Array
     control_scale: jax.Array
+    columns: jax.Array | None = None
 
 
 def _bound_masks(controls, bounds):
@@ -109,7 +113,7 @@ def iocfdmq_loss(value: AbstractValueModel, system: ControlAffineSystem, batch: 
     B divides V by the model's fixed output scale when it has one, so that B measures the
     network's own output and lambda is unit-free.
     """
-    values, predicted = batched_raw_policy(system, value, batch.states)
+    values, predicted = batched_raw_policy(system, value, batch.states, batch.columns)
     scale = batch.control_scale
     bounds = system.control_bounds if system.bounded else None
     residual = optimal_residual(predicted, batch.controls, bounds, saturated) / scale

@@ -31,11 +31,19 @@ def raw_policy(system: ControlAffineSystem, value: AbstractValueModel,
     return inverse @ control_gradient(system, value, state)
 
 
+def control_columns(system: ControlAffineSystem, states: jax.Array) -> jax.Array:
+    """G(x)^T for a batch of states (n, d_x): shape (n, d_u, d_x)."""
+    return jnp.swapaxes(jax.vmap(system.control_matrix)(states), 1, 2)
+
+
 def batched_raw_policy(system: ControlAffineSystem, value: AbstractValueModel,
-                       states: jax.Array):
+                       states: jax.Array, columns: jax.Array | None = None):
     """(V (n,), R^-1 G^T grad V (n, d_u)) for a batch of states (n, d_x), in one forward-mode
-    pass along the d_u columns of G (see `AbstractValueModel.values_and_derivatives`)."""
-    columns = jnp.swapaxes(jax.vmap(system.control_matrix)(states), 1, 2)  # (n, d_u, d_x)
+    pass along the d_u columns of G (see `AbstractValueModel.values_and_derivatives`).
+
+    `columns` (n, d_u, d_x) are G(x)^T at the states when known (default: from the system)."""
+    if columns is None:
+        columns = control_columns(system, states)
     values, derivatives = value.values_and_derivatives(states, columns)
     inverse = jnp.asarray(system.control_cost_inverse, states.dtype)
     return values, derivatives @ inverse.T

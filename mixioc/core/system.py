@@ -146,6 +146,12 @@ class ControlAffineSystem(eqx.Module):
         return len(self._control_cost)
 
     @property
+    def training_signature(self) -> tuple:
+        """What a compiled fit reads of the system when G comes with the data: R, the bounds
+        and d_x (see `mixioc.core.losses.Batch.columns`)."""
+        return (self._control_cost, self._control_bounds, self.state_dim)
+
+    @property
     def bounded(self) -> bool:
         return self._control_bounds is not None
 

@@ -57,14 +57,21 @@ class StackedPolicy(eqx.Module):
         return controls.reshape(states.shape[0], -1)
 
 
-def fit_stack(system: ControlAffineSystem, demos: list[Demonstrations], methods: list[str],
+def fit_stack(system, demos: list[Demonstrations], methods: list[str],
               seeds: list[int], configs: list[FitConfig]):
     """Fit methods[i] on demos[i] with seeds[i] and configs[i], all in one vmapped program.
 
-    The methods must be of one family (`mixioc.core.fit.family`), the configs may differ only
-    in the traced hyper-parameters, and every fit must have the same number of training pairs.
-    Returns (StackedPolicy, list of per-fit info dicts).
+    `system` is one `ControlAffineSystem` for every fit, or a list of one per fit (learned
+    dynamics, one per data set) sharing R, the bounds and d_x. The methods must be of one
+    family (`mixioc.core.fit.family`), the configs may differ only in the traced
+    hyper-parameters, and every fit must have the same number of training pairs.
+    Returns (StackedPolicy, list of per-fit info dicts); the policy holds the first system.
     """
+    systems = list(system) if isinstance(system, (list, tuple)) else [system] * len(demos)
+    if len({s.training_signature for s in systems}) != 1 or len(systems) != len(demos):
+        raise MixiocError("one stack needs one system per fit, all with the same R, bounds "
+                          "and state size")
+    system = systems[0]
     started = time.perf_counter()
     kinds = {family(m) for m in methods}
     if len(kinds) != 1:
@@ -73,11 +80,12 @@ def fit_stack(system: ControlAffineSystem, demos: list[Demonstrations], methods:
     statics = {c.replace(**{name: 0.0 for name in HYPER_PARAMETERS}) for c in configs}
     if kind != "kernel" and len(statics) != 1:
         raise MixiocError("configs of one stack may differ only in hyper-parameters")
-    ready = [prepare(system, d, m, c) for d, m, c in zip(demos, methods, configs, strict=True)]
+    ready = [prepare(s, d, m, c)
+             for s, d, m, c in zip(systems, demos, methods, configs, strict=True)]
     keys = [jax.random.key(s) for s in seeds]
     if kind == "kernel":
-        models = [fit_kernel(system, r.pairs, k, c, r.input_map, r.control_scale)
-                  for r, k, c in zip(ready, keys, configs, strict=True)]
+        models = [fit_kernel(s, r.pairs, k, c, r.input_map, r.control_scale)
+                  for s, r, k, c in zip(systems, ready, keys, configs, strict=True)]
         stacked = StackedPolicy(system, _stack(models), None, len(models))
         info = [{"steps": 0} for _ in models]
     else:

@@ -9,10 +9,8 @@ interrupted sweep started again resumes where it stopped.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import hashlib
-import io
 import json
 from pathlib import Path
 
@@ -25,6 +23,7 @@ from mixioc.core.errors import MixiocError
 from mixioc.core.fit import METHODS, FitConfig, family
 from mixioc.core.io import atomic_write_text
 from mixioc.experiments.batched import episode_returns, fit_stack
+from mixioc.experiments.records import claim, read_rows, write_rows
 from mixioc.tasks import pendulum
 
 COLUMNS = ("method", "suboptimal_fraction", "n_pairs", "seed", "average_return",
@@ -183,27 +182,6 @@ def groups(config: SweepConfig) -> list[tuple[int, str, list[tuple[str, float]]]
 # --- the sweep -----------------------------------------------------------------------------
 
 
-def _read_rows(path: Path) -> list[dict]:
-    if not path.is_file():
-        return []
-    try:
-        with path.open(newline="") as stream:
-            rows = list(csv.DictReader(stream))
-    except (OSError, csv.Error, UnicodeDecodeError) as error:
-        raise MixiocError(f"{path} is unreadable ({error}); move it away to start afresh") from None
-    if rows and set(rows[0]) != set(COLUMNS):
-        raise MixiocError(f"{path} has columns {sorted(rows[0])}, not a sweep's results")
-    return rows
-
-
-def _write_rows(path: Path, rows: list[dict]) -> None:
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=COLUMNS, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(sorted(rows, key=_row_order))
-    atomic_write_text(path, buffer.getvalue())
-
-
 def _row_order(row):
     return (row["method"], float(row["suboptimal_fraction"]), int(row["n_pairs"]),
             int(row["seed"]))
@@ -216,22 +194,11 @@ def _cell_key(method, fraction, n_pairs, seed):
 def run_sweep(config: SweepConfig, out_dir, progress: bool = True, expert=None) -> dict:
     """Run (or resume) the sweep into `out_dir`; returns the summary written to summary.json."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    manifest = out / "sweep.json"
-    described = {"digest": config.digest(), "config": dataclasses.asdict(config)}
-    if manifest.is_file():
-        try:
-            previous = json.loads(manifest.read_text())
-        except (OSError, json.JSONDecodeError):
-            previous = None
-        if previous and previous.get("digest") != config.digest():
-            raise MixiocError(f"{out} holds a sweep with other settings; use another --out or "
-                              "delete it")
-    atomic_write_text(manifest, json.dumps(described, indent=2, default=str))
+    claim(out, config.digest(), {"config": dataclasses.asdict(config)})
     expert = expert or pendulum.solve_expert(bounded=config.bounded, grid=config.expert_grid)
     refs = references(expert, config.episodes, config.bounded)
     results_path = out / "results.csv"
-    rows = _read_rows(results_path)
+    rows = read_rows(results_path, COLUMNS)
     done = {_cell_key(r["method"], r["suboptimal_fraction"], r["n_pairs"], r["seed"])
             for r in rows}
     spread = refs["expert"]["mean"] - refs["random"]["mean"]
@@ -252,7 +219,7 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True, expert=None) 
                          "normalized_score": f"{(value - refs['random']['mean']) / spread:.4f}",
                          "fit_seconds": f"{facts['fit_seconds']:.3f}"})
             done.add(_cell_key(method, fraction, n_pairs, seed))
-        _write_rows(results_path, rows)
+        write_rows(results_path, rows, COLUMNS, _row_order)
         bar.update(len(cells) * len(config.seeds))
     bar.close()
     summary = summarise(rows, refs, config)

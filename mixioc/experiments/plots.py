@@ -64,3 +64,61 @@ def plot_returns(summary: dict, path, bounded: bool = True) -> None:
     with atomic_path(path) as temporary:
         figure.savefig(temporary, format="png")
     plt.close(figure)
+
+
+def _save(figure, path) -> None:
+    path = Path(path)
+    with atomic_path(path) as temporary:
+        figure.savefig(temporary, format="png")
+    plt.close(figure)
+
+
+def plot_dynamics_error(summary: dict, path) -> None:
+    """Fig. 2a: the dynamic network's next-state L2 error against N, a line per sub-optimal
+    share of the training pairs, on held-out optimal (left) and sub-optimal (right) pairs."""
+    figure, panels = plt.subplots(1, 2, figsize=(11, 4.2), dpi=110)
+    for axes, which in zip(panels, ("optimal", "suboptimal"), strict=True):
+        for i, line in enumerate(summary["dynamics"]):
+            n = np.array([p["n_pairs"] for p in line["points"]])
+            mean = np.array([p[which + "_mean"] for p in line["points"]])
+            std = np.array([p[which + "_std"] for p in line["points"]])
+            colour = plt.cm.viridis(i / max(1, len(summary["dynamics"]) - 1))
+            axes.plot(n, mean, marker="o", markersize=3, color=colour,
+                      label=f"{line['suboptimal_fraction']:.0%} sub-optimal")
+            axes.fill_between(n, mean - std, mean + std, color=colour, alpha=0.15, linewidth=0)
+        axes.set_xlabel("training pairs N")
+        axes.set_title(f"test on held-out {which.replace('sub', 'sub-')} pairs", fontsize=10)
+        axes.grid(alpha=0.3)
+        axes.legend(fontsize=8)
+    panels[0].set_ylabel("next-state L2 error")
+    figure.suptitle(f"{summary['task']}: dynamic network prediction error, mean ± std over "
+                    f"{len(summary['seeds'])} seeds", fontsize=11)
+    figure.tight_layout()
+    _save(figure, path)
+
+
+def plot_mujoco_returns(summary: dict, path) -> None:
+    """Fig. 2b: average return against N (log scale), a line per method and mix, shaded
+    +- std over seeds, with the expert and the random policy as horizontal lines."""
+    figure, axes = plt.subplots(figsize=(7.5, 4.8), dpi=110)
+    refs = summary["references"]
+    for i, line in enumerate(summary["lines"]):
+        n = np.array([p["n_pairs"] for p in line["points"]])
+        mean = np.array([p["mean"] for p in line["points"]])
+        std = np.array([p["std"] for p in line["points"]])
+        colour = plt.cm.tab10(i % 10)
+        axes.plot(n, mean, linestyle=_STYLE.get(line["method"], "-"), marker="o", markersize=3,
+                  color=colour, label=line["label"])
+        axes.fill_between(n, mean - std, mean + std, color=colour, alpha=0.12, linewidth=0)
+    for name, colour in (("expert", "black"), ("random", "grey")):
+        axes.axhline(refs[name]["mean"], color=colour, linewidth=1.0, linestyle="--",
+                     label=f"{name} ({refs[name]['mean']:.0f})")
+    axes.set_xscale("log")
+    axes.set_xlabel("demonstrated pairs N")
+    axes.set_ylabel(f"average return ({summary['episodes']} test episodes)")
+    axes.grid(alpha=0.3)
+    axes.legend(fontsize=7, loc="upper left")
+    axes.set_title(f"{summary['task']}: learned dynamics, mean ± std over "
+                   f"{len(summary['seeds'])} seeds", fontsize=11)
+    figure.tight_layout()
+    _save(figure, path)

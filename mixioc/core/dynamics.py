@@ -1,0 +1,311 @@
+"""The paper's dynamic network (Sec. IV-B): x_{t+1} ~ N(x_t + F(x_t) + G(x_t) u_t, Sigma(x_t)).
+
+One MLP (two tanh layers of 64, as the paper) maps the normalised state to the passive
+increment F (d_x), the control matrix G (d_x x d_u) and a diagonal log-variance (d_x); it is
+trained by the Gaussian negative log-likelihood on every transition, optimal and sub-optimal.
+
+Normalisation: states are standardised on the way in; targets (the increments x_{t+1} - x_t)
+are standardised, and controls divided by their RMS, inside the likelihood, so the network
+sees O(1) numbers on any system. The returned F, G and Sigma are in physical units.
+The log-variance is squashed softly into [MIN_LOG_VARIANCE, MAX_LOG_VARIANCE] (normalised units,
+as in PETS), so it can neither collapse onto a few training points nor explode.
+
+`DynamicsModel.as_system` turns a fitted model into a `ControlAffineSystem` (F / dt, G / dt:
+the continuous-time reading of one step), which plugs into `mixioc.fit` and the policy code
+exactly as a known system does; the policy is then clip(R^-1 G_nu(x)^T grad V(x)).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from mixioc.core.data import Demonstrations
+from mixioc.core.errors import MixiocError
+from mixioc.core.io import atomic_write_npz, read_npz
+from mixioc.core.system import ControlAffineSystem
+
+MIN_LOG_VARIANCE = -8.0
+MAX_LOG_VARIANCE = 2.0
+FORMAT = "mixioc-dynamics"
+VERSION = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class DynamicsConfig:
+    hidden: tuple[int, ...] = (64, 64)
+    """Hidden widths (the paper: two layers of 64, tanh)."""
+    learning_rate: float = 3e-3
+    steps: int = 3000
+    """Adam steps (cosine decay to 2% of the rate)."""
+    batch_size: int = 256
+    """Mini-batch size; data sets no larger are used whole at every step."""
+    weight_decay: float = 1e-4
+    """Decoupled weight decay (AdamW) on the network's weights."""
+
+    def validate(self) -> None:
+        if not self.hidden or any(int(h) < 1 for h in self.hidden):
+            raise MixiocError(f"hidden must be positive widths, got {self.hidden}")
+        for name in ("learning_rate", "weight_decay"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0 or (name == "learning_rate" and value == 0):
+                raise MixiocError(f"{name} must be a finite positive number, got {value}")
+        if int(self.steps) < 1 or int(self.batch_size) < 1:
+            raise MixiocError("steps and batch_size must be at least 1")
+
+
+class Transitions(NamedTuple):
+    """(x_t, u_t, x_{t+1}) as float32 arrays, with a weight per row (0 for padding)."""
+
+    states: jax.Array
+    controls: jax.Array
+    next_states: jax.Array
+    weights: jax.Array
+
+
+class Normaliser(eqx.Module):
+    state_shift: jax.Array    # (d_x,)
+    state_scale: jax.Array    # (d_x,)
+    control_scale: jax.Array  # (d_u,)
+    delta_shift: jax.Array    # (d_x,)
+    delta_scale: jax.Array    # (d_x,)
+
+
+def _soft_bound(raw):
+    upper = MAX_LOG_VARIANCE - jax.nn.softplus(MAX_LOG_VARIANCE - raw)
+    return MIN_LOG_VARIANCE + jax.nn.softplus(upper - MIN_LOG_VARIANCE)
+
+
+class DynamicsModel(eqx.Module):
+    """A fitted dynamic network. Call `increment(x)` for (F, G, log-variance) in physical
+    units, `predict(x, u)` for the mean next state; both take one state (use vmap)."""
+
+    net: eqx.nn.MLP
+    normaliser: Normaliser
+    state_dim: int = eqx.field(static=True)
+    control_dim: int = eqx.field(static=True)
+
+    def _normalised(self, state):
+        n = self.normaliser
+        out = self.net((state - n.state_shift) / n.state_scale)
+        d_x, d_u = self.state_dim, self.control_dim
+        f = out[:d_x]
+        g = out[d_x:d_x + d_x * d_u].reshape(d_x, d_u)
+        return f, g, _soft_bound(out[d_x + d_x * d_u:])
+
+    def increment(self, state):
+        """(F (d_x,), G (d_x, d_u), log Sigma (d_x,)): x_{t+1} - x_t ~ N(F + G u, Sigma)."""
+        n = self.normaliser
+        f, g, log_variance = self._normalised(state)
+        return (n.delta_shift + n.delta_scale * f,
+                n.delta_scale[:, None] * g / n.control_scale[None, :],
+                log_variance + 2.0 * jnp.log(n.delta_scale))
+
+    def drift(self, state):
+        return self.increment(state)[0]
+
+    def control_matrix(self, state):
+        return self.increment(state)[1]
+
+    def predict(self, state, control):
+        """The mean next state x + F(x) + G(x) u."""
+        f, g, _ = self.increment(state)
+        return state + f + g @ control
+
+    def negative_log_likelihood(self, data: Transitions):
+        """Weighted mean Gaussian NLL per transition, in normalised units (constant dropped)."""
+        n = self.normaliser
+
+        def one(state, control, next_state):
+            f, g, log_variance = self._normalised(state)
+            target = (next_state - state - n.delta_shift) / n.delta_scale
+            mean = f + g @ (control / n.control_scale)
+            return 0.5 * jnp.sum((target - mean) ** 2 * jnp.exp(-log_variance) + log_variance)
+
+        losses = jax.vmap(one)(data.states, data.controls, data.next_states)
+        return jnp.sum(data.weights * losses) / jnp.maximum(jnp.sum(data.weights), 1e-12)
+
+    def as_system(self, control_cost, tau: float, control_bounds=None, dt: float = 1.0,
+                  name: str | None = None) -> ControlAffineSystem:
+        """The learned model as a continuous-time system: F / dt and G / dt.
+
+        dt only rescales V (the policy R^-1 G^T grad V is unchanged when G and V trade a
+        factor), but with the true step it makes V and the recovered reward read in the
+        task's own units of time.
+        """
+        inverse_dt = 1.0 / float(dt)
+        return ControlAffineSystem(
+            lambda x: self.drift(x) * inverse_dt,
+            lambda x: self.control_matrix(x) * inverse_dt,
+            control_cost, tau, control_bounds, state_dim=self.state_dim, name=name)
+
+    def save(self, path) -> None:
+        leaves = jax.tree_util.tree_leaves(self)
+        header = dict(format=FORMAT, version=VERSION, state_dim=self.state_dim,
+                      control_dim=self.control_dim, hidden=[int(layer.out_features)
+                                                            for layer in self.net.layers[:-1]])
+        atomic_write_npz(path, header, {f"leaf{i}": np.asarray(leaf)
+                                        for i, leaf in enumerate(leaves)})
+
+    @classmethod
+    def load(cls, path) -> DynamicsModel:
+        header, arrays = read_npz(path, FORMAT, VERSION, "dynamics model")
+        try:
+            template = _template(int(header["state_dim"]), int(header["control_dim"]),
+                                 tuple(int(h) for h in header["hidden"]))
+        except (KeyError, TypeError, ValueError):
+            raise MixiocError(f"dynamics model {path} has a malformed header") from None
+        leaves, structure = jax.tree_util.tree_flatten(template)
+        if set(arrays) != {f"leaf{i}" for i in range(len(leaves))}:
+            raise MixiocError(f"dynamics model {path} does not match its header")
+        loaded = []
+        for i, leaf in enumerate(leaves):
+            array = arrays[f"leaf{i}"]
+            if array.shape != leaf.shape or not np.all(np.isfinite(array)):
+                raise MixiocError(f"dynamics model {path} has a malformed or non-finite array")
+            loaded.append(jnp.asarray(array, leaf.dtype))
+        return jax.tree_util.tree_unflatten(structure, loaded)
+
+
+def _identity_normaliser(d_x, d_u):
+    one = jnp.ones(d_x)
+    return Normaliser(jnp.zeros(d_x), one, jnp.ones(d_u), jnp.zeros(d_x), one)
+
+
+def _initial(key, d_x: int, d_u: int, hidden, normaliser) -> DynamicsModel:
+    if len(set(hidden)) != 1:
+        raise MixiocError(f"hidden layers must share one width, got {hidden}")
+    net = eqx.nn.MLP(d_x, d_x + d_x * d_u + d_x, int(hidden[0]), len(hidden),
+                     activation=jnp.tanh, key=key)
+    return DynamicsModel(net, normaliser, d_x, d_u)
+
+
+def _template(d_x, d_u, hidden):
+    return _initial(jax.random.key(0), d_x, d_u, hidden, _identity_normaliser(d_x, d_u))
+
+
+def transitions_of(demos: Demonstrations) -> Transitions:
+    if demos.next_states is None:
+        raise MixiocError("the dynamic network needs next_states (x_{t+1} for every pair)")
+    if demos.n == 0:
+        raise MixiocError("no transitions to learn from")
+    return Transitions(jnp.asarray(demos.states, jnp.float32),
+                       jnp.asarray(demos.controls, jnp.float32),
+                       jnp.asarray(demos.next_states, jnp.float32),
+                       jnp.ones(demos.n, jnp.float32))
+
+
+def make_normaliser(data: Transitions) -> Normaliser:
+    """Standardisers from the weighted rows (a scale never below 1e-6)."""
+    w = np.asarray(data.weights, np.float64)[:, None]
+    total = w.sum()
+
+    def moments(values):
+        values = np.asarray(values, np.float64)
+        mean = (w * values).sum(0) / total
+        std = np.sqrt((w * (values - mean) ** 2).sum(0) / total)
+        return mean, np.maximum(std, 1e-6)
+
+    state_mean, state_std = moments(data.states)
+    delta_mean, delta_std = moments(np.asarray(data.next_states) - np.asarray(data.states))
+    control_rms = np.sqrt((w * np.asarray(data.controls, np.float64) ** 2).sum(0) / total)
+    f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
+    return Normaliser(f32(state_mean), f32(state_std), f32(np.maximum(control_rms, 1e-6)),
+                      f32(delta_mean), f32(delta_std))
+
+
+def make_train(state_dim: int, control_dim: int, config: DynamicsConfig):
+    """train(key, data, normaliser) -> (model, final loss); pure, jit-able and vmap-able over
+    keys and over stacked (padded) data sets with their normalisers."""
+    config.validate()
+    schedule = optax.cosine_decay_schedule(config.learning_rate, config.steps, alpha=0.02)
+    optimiser = optax.adamw(schedule, weight_decay=config.weight_decay)
+
+    def train(key, data: Transitions, normaliser: Normaliser):
+        init_key, sample_key = jax.random.split(key)
+        model = _initial(init_key, state_dim, control_dim, config.hidden, normaliser)
+        params, static = eqx.partition(model.net, eqx.is_inexact_array)
+        opt_state = optimiser.init(params)
+        rows = data.states.shape[0]
+        count = jnp.sum(data.weights > 0)
+        whole = rows <= config.batch_size
+
+        def loss_fn(p, batch):
+            return eqx.tree_at(lambda m: m.net, model, eqx.combine(p, static)
+                               ).negative_log_likelihood(batch)
+
+        def step(carry, step_key):
+            params, opt_state = carry
+            if whole:
+                batch = data
+            else:  # padding rows are last: draw among the first `count`
+                index = jax.random.randint(step_key, (config.batch_size,), 0, count)
+                batch = jax.tree_util.tree_map(lambda a: a[index], data)
+            loss, grads = jax.value_and_grad(loss_fn)(params, batch)
+            updates, opt_state = optimiser.update(grads, opt_state, params)
+            return (optax.apply_updates(params, updates), opt_state), loss
+
+        keys = jax.random.split(sample_key, config.steps)
+        (params, _), losses = jax.lax.scan(step, (params, opt_state), keys)
+        final = eqx.tree_at(lambda m: m.net, model, eqx.combine(params, static))
+        return final, jnp.mean(losses[-max(1, config.steps // 20):])
+
+    return train
+
+
+_TRAIN_CACHE: dict = {}
+
+
+def compiled_train(state_dim: int, control_dim: int, config: DynamicsConfig):
+    """The jitted `make_train` for these sizes and settings, built once per process."""
+    cache_key = (state_dim, control_dim, config)
+    if cache_key not in _TRAIN_CACHE:
+        _TRAIN_CACHE[cache_key] = eqx.filter_jit(make_train(state_dim, control_dim, config))
+    return _TRAIN_CACHE[cache_key]
+
+
+def fit_dynamics(demos: Demonstrations, seed: int = 0, config: DynamicsConfig | None = None,
+                 **overrides) -> DynamicsModel:
+    """Fit the dynamic network to every transition of `demos` (labels ignored: the dynamics do
+    not depend on the demonstrator's quality). `overrides` replace fields of `config`."""
+    config = dataclasses.replace(config or DynamicsConfig(), **overrides)
+    data = transitions_of(demos)
+    train = compiled_train(demos.state_dim, demos.control_dim, config)
+    model, loss = train(jax.random.key(seed), data, make_normaliser(data))
+    if not np.isfinite(float(loss)):
+        raise MixiocError("the dynamics fit diverged (non-finite loss); lower learning_rate")
+    return model
+
+
+def stack_transitions(sets: list[Demonstrations]) -> tuple[Transitions, Normaliser]:
+    """Pad data sets to one length (zero-weight rows last) and stack them, with each set's own
+    normaliser, for a vmapped `make_train`."""
+    if not sets:
+        raise MixiocError("no data sets to stack")
+    longest = max(d.n for d in sets)
+    padded, normalisers = [], []
+    for demos in sets:
+        data = transitions_of(demos)
+        normalisers.append(make_normaliser(data))
+        extra = longest - demos.n
+        padded.append(jax.tree_util.tree_map(
+            lambda a, extra=extra: jnp.concatenate([a, jnp.zeros((extra,) + a.shape[1:],
+                                                                 a.dtype)]), data))
+
+    def stack(trees):
+        return jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *trees)
+
+    return stack(padded), stack(normalisers)
+
+
+def prediction_error(model: DynamicsModel, states, controls, next_states) -> np.ndarray:
+    """||x_{t+1} - (x_t + F + G u_t)||_2 per transition."""
+    predicted = jax.vmap(model.predict)(jnp.asarray(states, jnp.float32),
+                                        jnp.asarray(controls, jnp.float32))
+    return np.linalg.norm(np.asarray(next_states) - np.asarray(predicted), axis=-1)

@@ -1,0 +1,463 @@
+"""The paper's Fig. 2 on MuJoCo Hopper and Walker2d, with learned dynamics.
+
+Fig. 2a: the dynamic network's next-state error on held-out optimal and held-out sub-optimal
+pairs, against N, for 0/10/30/50% sub-optimal training pairs.
+Fig. 2b: average return of IOCfDMQ (5/10/30/50% sub-optimal) against IOCfOD (the same value
+network, optimal pairs only), each fitted on dynamics learned from its own training pairs,
+with behaviour cloning beside them; N from the paper's 40..120 and far beyond.
+
+Data: optimal pairs from the shipped expert's episodes, sub-optimal pairs the last 5 pairs of
+random episodes that fell (`mixioc.tasks.mujoco`). Pools of both are made once per output
+folder (pools.npz); every (N, mix, seed) draws its pairs from them, the test pairs and episodes
+come from seeds nothing else uses. Results are written after every group of fits, so an
+interrupted run resumes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import time
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from mixioc.core.data import Demonstrations
+from mixioc.core.dynamics import (
+    DynamicsConfig,
+    DynamicsModel,
+    compiled_train,
+    prediction_error,
+    stack_transitions,
+)
+from mixioc.core.errors import MixiocError
+from mixioc.core.fit import FitConfig, family
+from mixioc.core.io import atomic_write_text
+from mixioc.experiments.batched import fit_stack
+from mixioc.experiments.records import claim, read_rows, write_rows
+from mixioc.tasks import mujoco
+
+DYNAMICS_COLUMNS = ("task", "suboptimal_fraction", "n_pairs", "seed", "error_optimal",
+                    "error_suboptimal")
+RETURN_COLUMNS = ("method", "suboptimal_fraction", "n_pairs", "seed", "average_return",
+                  "normalized_score", "fit_seconds")
+TAU = 0.8
+"""Discount time constant: exp(-dt / tau) = 0.99 per step at dt = 0.008 (the experts' gamma).
+It enters neither the fit nor the policy, only a recovered reward."""
+
+
+@dataclasses.dataclass(frozen=True)
+class MujocoConfig:
+    task: str = "hopper"
+    n_pairs: tuple[int, ...] = (40, 60, 80, 100, 120)
+    """The paper's N for Fig. 2a and 2b."""
+    extended_pairs: tuple[int, ...] = (300, 1000, 3000)
+    """Further N for Fig. 2b only, to see where each method reaches the expert, if it does."""
+    dynamics_fractions: tuple[float, ...] = (0.0, 0.1, 0.3, 0.5)
+    return_fractions: tuple[float, ...] = (0.05, 0.1, 0.3, 0.5)
+    methods: tuple[str, ...] = ("iocfdmq", "iocfod", "bc")
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    episodes: int = 100
+    """Test episodes per fit (and for the expert and random references)."""
+    test_pairs: int = 100
+    """Held-out optimal and held-out sub-optimal pairs for Fig. 2a."""
+    expert_episodes: int = 12
+    """Expert episodes in the optimal pool (up to 1000 pairs each)."""
+    fall_episodes: int = 1200
+    """Random episodes for the sub-optimal pool (most fall, giving 5 pairs each)."""
+    dynamics: DynamicsConfig = DynamicsConfig()
+    fit_overrides: tuple[tuple[str, float], ...] = ()
+    """FitConfig fields for the value and BC fits, as (name, value) pairs."""
+
+    def fit_config(self) -> FitConfig:
+        return FitConfig().replace(**dict(self.fit_overrides))
+
+    def digest(self) -> str:
+        text = json.dumps(dataclasses.asdict(self), sort_keys=True, default=str)
+        expert = mujoco.expert_path(self.task)
+        if expert.is_file():
+            text += hashlib.sha256(expert.read_bytes()).hexdigest()
+        text += json.dumps(dataclasses.asdict(self.fit_config()), sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+    def validate(self) -> None:
+        mujoco.get_task(self.task)
+        if not self.seeds or not self.n_pairs or self.episodes < 1:
+            raise MixiocError("a MuJoCo sweep needs seeds, pair counts and episodes")
+        for f in self.dynamics_fractions + self.return_fractions:
+            if not 0.0 <= f < 1.0:
+                raise MixiocError(f"sub-optimal fractions must lie in [0, 1), got {f}")
+        unknown = set(self.methods) - {"iocfdmq", "iocfod", "bc", "label-blind"}
+        if unknown:
+            raise MixiocError(f"the MuJoCo sweep runs iocfdmq, iocfod, label-blind and bc, "
+                              f"not {sorted(unknown)}")
+        self.fit_config().validate()
+        self.dynamics.validate()
+
+
+def default_config(task: str, quick: bool = False) -> MujocoConfig:
+    if quick:
+        return MujocoConfig(task=task, n_pairs=(40, 120), extended_pairs=(1000,),
+                            dynamics_fractions=(0.0, 0.3), return_fractions=(0.1, 0.3),
+                            seeds=(0, 1), episodes=10, expert_episodes=4, fall_episodes=500)
+    return MujocoConfig(task=task)
+
+
+# --- data ------------------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class DataPools:
+    optimal: Demonstrations
+    suboptimal: Demonstrations
+    test_optimal: Demonstrations
+    test_suboptimal: Demonstrations
+
+
+def make_pools(config: MujocoConfig, actor) -> DataPools:
+    """Optimal and sub-optimal pools and test sets, each from its own episode seeds."""
+    task, base = config.task, mujoco.DEMONSTRATION_SEED
+    optimal = mujoco.expert_pairs(task, actor, range(base, base + config.expert_episodes))
+    suboptimal = mujoco.fall_segments(task, range(2 * base, 2 * base + config.fall_episodes))
+    test_episodes = max(2, -(-config.test_pairs // 200) + 1)
+    test_optimal = mujoco.expert_pairs(task, actor, range(base + 50_000,
+                                                          base + 50_000 + test_episodes))
+    test_suboptimal = mujoco.fall_segments(
+        task, range(2 * base + 500_000, 2 * base + 500_000 + 4 * config.test_pairs // 5))
+    rng = np.random.default_rng(0)
+    pick = lambda d: d.subset(np.sort(rng.choice(d.n, min(d.n, config.test_pairs),  # noqa: E731
+                                                 replace=False)))
+    return DataPools(optimal, suboptimal, pick(test_optimal), pick(test_suboptimal))
+
+
+def load_or_make_pools(config: MujocoConfig, out: Path, actor) -> DataPools:
+    names = ("optimal", "suboptimal", "test_optimal", "test_suboptimal")
+    paths = {name: out / f"pool_{name}.npz" for name in names}
+    if all(p.is_file() for p in paths.values()):
+        try:
+            return DataPools(**{name: Demonstrations.load(p) for name, p in paths.items()})
+        except MixiocError:
+            pass  # a damaged pool is remade
+    pools = make_pools(config, actor)
+    for name, path in paths.items():
+        getattr(pools, name).save(path)
+    return pools
+
+
+def draw(pools: DataPools, n_pairs: int, fraction: float, seed: int) -> Demonstrations:
+    """N pairs, round(N * fraction) of them sub-optimal, drawn without replacement."""
+    n_sub = int(round(n_pairs * fraction))
+    n_opt = n_pairs - n_sub
+    if n_opt > pools.optimal.n or n_sub > pools.suboptimal.n:
+        raise MixiocError(f"N={n_pairs} at {fraction:.0%} sub-optimal needs {n_opt} optimal and "
+                          f"{n_sub} sub-optimal pairs; the pools hold {pools.optimal.n} and "
+                          f"{pools.suboptimal.n} (raise expert_episodes / fall_episodes)")
+    rng = np.random.default_rng([int(n_pairs), int(round(fraction * 1000)), int(seed)])
+    optimal = pools.optimal.subset(rng.choice(pools.optimal.n, n_opt, replace=False))
+    if n_sub == 0:
+        return optimal
+    suboptimal = pools.suboptimal.subset(rng.choice(pools.suboptimal.n, n_sub, replace=False))
+    return Demonstrations(
+        np.concatenate([optimal.states, suboptimal.states]),
+        np.concatenate([optimal.controls, suboptimal.controls]),
+        np.concatenate([optimal.optimal, suboptimal.optimal]),
+        next_states=np.concatenate([optimal.next_states, suboptimal.next_states]))
+
+
+def fit_dynamics_many(sets: list[Demonstrations], seeds: list[int],
+                      config: DynamicsConfig) -> DynamicsModel:
+    """One dynamic network per data set, all in one vmapped program; returns them stacked."""
+    data, normalisers = stack_transitions(sets)
+    d_x, d_u = sets[0].state_dim, sets[0].control_dim
+    train = compiled_train(d_x, d_u, config)
+    keys = jnp.stack([jax.random.key(s) for s in seeds])
+    models, losses = eqx.filter_vmap(train)(keys, data, normalisers)
+    if not np.all(np.isfinite(np.asarray(losses))):
+        raise MixiocError("a dynamics fit diverged (non-finite loss)")
+    return models
+
+
+def _pick(stacked, index: int):
+    return jax.tree_util.tree_map(lambda a: a[index] if eqx.is_array(a) else a, stacked)
+
+
+# --- Fig. 2a ---------------------------------------------------------------------------------
+
+def run_dynamics(config: MujocoConfig, pools: DataPools, out: Path, progress: bool) -> list:
+    path = out / "dynamics.csv"
+    rows = read_rows(path, DYNAMICS_COLUMNS)
+    done = {(r["suboptimal_fraction"], int(r["n_pairs"]), int(r["seed"])) for r in rows}
+    bar = tqdm(total=len(config.n_pairs), desc=f"{config.task} Fig. 2a dynamics", unit="N",
+               disable=not progress)
+    for n in config.n_pairs:
+        cells = [(f, s) for f in config.dynamics_fractions for s in config.seeds
+                 if (f"{f:.2f}", n, s) not in done]
+        if cells:
+            sets = [draw(pools, n, f, s) for f, s in cells]
+            models = fit_dynamics_many(sets, [s for _, s in cells], config.dynamics)
+            for i, (f, s) in enumerate(cells):
+                model = _pick(models, i)
+                errors = [float(prediction_error(model, t.states, t.controls,
+                                                 t.next_states).mean())
+                          for t in (pools.test_optimal, pools.test_suboptimal)]
+                rows.append({"task": config.task, "suboptimal_fraction": f"{f:.2f}",
+                             "n_pairs": n, "seed": s, "error_optimal": f"{errors[0]:.6f}",
+                             "error_suboptimal": f"{errors[1]:.6f}"})
+            write_rows(path, rows, DYNAMICS_COLUMNS, _dynamics_order)
+        bar.update(1)
+    bar.close()
+    return rows
+
+
+def _dynamics_order(row):
+    return (float(row["suboptimal_fraction"]), int(row["n_pairs"]), int(row["seed"]))
+
+
+# --- Fig. 2b ---------------------------------------------------------------------------------
+
+class LearnedPolicies(eqx.Module):
+    """F fitted policies stacked on a leading axis, each clip(R^-1 G_nu(x)^T grad V(x) / dt)
+    with its own learned G_nu (or a cloned policy); called on (F * E, d_x) states, model-major,
+    it returns (F * E, d_u) in one pass."""
+
+    values: eqx.Module | None
+    dynamics: eqx.Module | None
+    cloned: eqx.Module | None
+    gain: jax.Array       # R^-1 / dt, (d_u, d_u)
+    low: jax.Array
+    high: jax.Array
+    count: int = eqx.field(static=True)
+
+    def __call__(self, states):
+        grouped = states.reshape(self.count, -1, states.shape[-1])
+        if self.cloned is not None:
+            controls = eqx.filter_vmap(lambda net, x: jax.vmap(net)(x))(self.cloned, grouped)
+        else:
+            def one(value, dynamics, x):
+                columns = jnp.swapaxes(jax.vmap(dynamics.control_matrix)(x), 1, 2)
+                return value.values_and_derivatives(x, columns)[1] @ self.gain.T
+
+            controls = eqx.filter_vmap(one)(self.values, self.dynamics, grouped)
+        return jnp.clip(controls, self.low, self.high).reshape(states.shape[0], -1)
+
+
+class PolicyChain(eqx.Module):
+    """Several stacks called as one policy: each takes its share of the states, in order."""
+
+    stacks: tuple
+
+    def __call__(self, states):
+        per_model = states.shape[0] // sum(p.count for p in self.stacks)
+        parts, start = [], 0
+        for p in self.stacks:
+            stop = start + p.count * per_model
+            parts.append(p(states[start:stop]))
+            start = stop
+        return jnp.concatenate(parts)
+
+
+def references(config: MujocoConfig, actor) -> dict:
+    expert = mujoco.evaluate(config.task, actor, config.episodes)
+    random = mujoco.evaluate(config.task, None, config.episodes)
+    return {name: {"mean": float(r.mean()), "std": float(r.std())}
+            for name, r in (("expert", expert), ("random", random))}
+
+
+def _fits_of(config: MujocoConfig, n: int, seed: int):
+    """(method, fraction) fits of one (N, seed), in stacking order."""
+    fits = []
+    for method in config.methods:
+        if method in ("iocfdmq", "label-blind"):
+            fits += [(method, f) for f in config.return_fractions]
+        else:
+            fits.append((method, 0.0))
+    return fits
+
+
+def run_returns(config: MujocoConfig, pools: DataPools, refs: dict, out: Path,
+                progress: bool, episode_seed: int = mujoco.TEST_SEED) -> list:
+    path = out / "returns.csv"
+    rows = read_rows(path, RETURN_COLUMNS)
+    done = {(r["method"], r["suboptimal_fraction"], int(r["n_pairs"]), int(r["seed"]))
+            for r in rows}
+    task = mujoco.get_task(config.task)
+    fit_config = config.fit_config()
+    spread = refs["expert"]["mean"] - refs["random"]["mean"]
+    all_n = tuple(sorted(set(config.n_pairs) | set(config.extended_pairs)))
+    bar = tqdm(total=len(all_n), desc=f"{config.task} Fig. 2b returns", unit="N",
+               disable=not progress)
+    for n in all_n:
+        cells = [(m, f, s) for s in config.seeds for m, f in _fits_of(config, n, s)
+                 if (m, f"{f:.2f}", n, s) not in done]
+        if not cells:
+            bar.update(1)
+            continue
+        bar.set_postfix_str(f"N={n}")
+        started = time.perf_counter()
+        policies, order = _fit_group(config, pools, task, fit_config, n, cells)
+        fit_seconds = (time.perf_counter() - started) / len(cells)
+        seeds = [episode_seed + e for _ in order for e in range(config.episodes)]
+        returns = mujoco.run_episodes(task, PolicyChain(tuple(policies)), seeds).returns
+        returns = returns.reshape(len(order), config.episodes).mean(axis=1)
+        for (method, fraction, seed), value in zip(order, returns, strict=True):
+            rows.append({"method": method, "suboptimal_fraction": f"{fraction:.2f}",
+                         "n_pairs": n, "seed": seed, "average_return": f"{value:.2f}",
+                         "normalized_score": f"{(value - refs['random']['mean']) / spread:.4f}",
+                         "fit_seconds": f"{fit_seconds:.3f}"})
+        write_rows(path, rows, RETURN_COLUMNS, _return_order)
+        bar.update(1)
+    bar.close()
+    return rows
+
+
+def _return_order(row):
+    return (row["method"], float(row["suboptimal_fraction"]), int(row["n_pairs"]),
+            int(row["seed"]))
+
+
+def _fit_group(config, pools, task, fit_config, n, cells):
+    """Fit every cell of one N: dynamics per data set (vmapped), then the value fits as one
+    stack and the cloned policies as another. Returns (policies, cells in their order)."""
+    sets = [draw(pools, n, f, s) for _, f, s in cells]
+    value_cells = [i for i, (m, _, _) in enumerate(cells) if family(m) == "value"]
+    bc_cells = [i for i, (m, _, _) in enumerate(cells) if family(m) == "bc"]
+    gain = jnp.asarray(np.linalg.inv(task.control_cost) / task.dt, jnp.float32)
+    low, high = -jnp.ones(task.control_dim), jnp.ones(task.control_dim)
+    policies, order = [], []
+    if value_cells:
+        # The dynamics a method sees are learned from its own training pairs (IOCfOD: the
+        # optimal ones only), as the method would be given them.
+        training = [sets[i] if cells[i][0] != "iocfod" else sets[i].optimal_only()
+                    for i in value_cells]
+        dynamics = fit_dynamics_many(training, [cells[i][2] for i in value_cells],
+                                     config.dynamics)
+        systems = [_pick(dynamics, j).as_system(task.control_cost, TAU, (-1.0, 1.0),
+                                                dt=task.dt)
+                   for j in range(len(value_cells))]
+        stacked, _ = fit_stack(systems, [sets[i] for i in value_cells],
+                               [cells[i][0] for i in value_cells],
+                               [cells[i][2] for i in value_cells],
+                               [fit_config] * len(value_cells))
+        policies.append(LearnedPolicies(stacked.value_models, dynamics, None, gain, low, high,
+                                        len(value_cells)))
+        order += [cells[i] for i in value_cells]
+    if bc_cells:
+        placeholder = _placeholder_system(task)
+        stacked, _ = fit_stack(placeholder, [sets[i] for i in bc_cells], ["bc"] * len(bc_cells),
+                               [cells[i][2] for i in bc_cells], [fit_config] * len(bc_cells))
+        policies.append(LearnedPolicies(None, None, stacked.cloned, gain, low, high,
+                                        len(bc_cells)))
+        order += [cells[i] for i in bc_cells]
+    return policies, order
+
+
+def _placeholder_system(task):
+    """Behaviour cloning never reads the dynamics; fit_stack still wants a system for R and
+    the bounds."""
+    from mixioc.core.system import ControlAffineSystem
+
+    d_x, d_u = task.state_dim, task.control_dim
+    return ControlAffineSystem(lambda x: jnp.zeros(d_x), lambda x: jnp.ones((d_x, d_u)),
+                               task.control_cost, TAU, (-1.0, 1.0), state_dim=d_x)
+
+
+# --- the whole reproduction ------------------------------------------------------------------
+
+def run(config: MujocoConfig, out_dir, progress: bool = True) -> dict:
+    """Fig. 2a and 2b into `out_dir` (resuming what is there); returns the summary."""
+    config.validate()
+    out = Path(out_dir)
+    claim(out, config.digest(), {"config": dataclasses.asdict(config)})
+    actor, header = mujoco.load_expert(config.task)
+    pools = load_or_make_pools(config, out, actor)
+    refs_path = out / "references.json"
+    if refs_path.is_file():
+        refs = json.loads(refs_path.read_text())
+    else:
+        refs = references(config, actor)
+        atomic_write_text(refs_path, json.dumps(refs, indent=2))
+    dynamics_rows = run_dynamics(config, pools, out, progress)
+    return_rows = run_returns(config, pools, refs, out, progress)
+    summary = summarise(config, refs, dynamics_rows, return_rows)
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    atomic_write_text(out / "table.md", markdown_tables(summary))
+    from mixioc.experiments.plots import plot_dynamics_error, plot_mujoco_returns
+
+    plot_dynamics_error(summary, out / f"fig2a_{config.task}.png")
+    plot_mujoco_returns(summary, out / f"fig2b_{config.task}.png")
+    return summary
+
+
+def summarise(config, refs, dynamics_rows, return_rows) -> dict:
+    dynamics: dict = {}
+    for r in dynamics_rows:
+        dynamics.setdefault(float(r["suboptimal_fraction"]), {}).setdefault(
+            int(r["n_pairs"]), []).append((float(r["error_optimal"]),
+                                           float(r["error_suboptimal"])))
+    dynamics_lines = []
+    for fraction, by_n in sorted(dynamics.items()):
+        points = []
+        for n, values in sorted(by_n.items()):
+            v = np.array(values)
+            points.append({"n_pairs": n, "optimal_mean": float(v[:, 0].mean()),
+                           "optimal_std": float(v[:, 0].std()),
+                           "suboptimal_mean": float(v[:, 1].mean()),
+                           "suboptimal_std": float(v[:, 1].std()), "seeds": len(v)})
+        dynamics_lines.append({"suboptimal_fraction": fraction, "points": points})
+    returns: dict = {}
+    for r in return_rows:
+        returns.setdefault((r["method"], float(r["suboptimal_fraction"])), {}).setdefault(
+            int(r["n_pairs"]), []).append((float(r["average_return"]),
+                                           float(r["normalized_score"])))
+    lines = []
+    for (method, fraction), by_n in sorted(returns.items()):
+        points = []
+        for n, values in sorted(by_n.items()):
+            v = np.array(values)
+            points.append({"n_pairs": n, "mean": float(v[:, 0].mean()),
+                           "std": float(v[:, 0].std()), "normalized": float(v[:, 1].mean()),
+                           "seeds": len(v)})
+        lines.append({"method": method, "suboptimal_fraction": fraction,
+                      "label": label(method, fraction), "points": points})
+    return {"task": config.task, "references": refs, "dynamics": dynamics_lines,
+            "lines": lines, "episodes": config.episodes, "seeds": list(config.seeds)}
+
+
+def label(method: str, fraction: float) -> str:
+    names = {"iocfdmq": "IOCfDMQ", "iocfod": "IOCfOD", "bc": "BC",
+             "label-blind": "label-blind IOCfOD"}
+    if method in ("iocfdmq", "label-blind"):
+        return f"{names[method]} {100 - 100 * fraction:.0f}/{100 * fraction:.0f}"
+    return names[method]
+
+
+def markdown_tables(summary: dict) -> str:
+    refs = summary["references"]
+    ns = sorted({p["n_pairs"] for line in summary["dynamics"] for p in line["points"]})
+    out = [f"### {summary['task']}: Fig. 2a, next-state L2 error of the dynamic network",
+           "", "| sub-optimal share | test set | " + " | ".join(f"N={n}" for n in ns) + " |",
+           "|" + "---|" * (len(ns) + 2)]
+    for line in summary["dynamics"]:
+        by_n = {p["n_pairs"]: p for p in line["points"]}
+        for which in ("optimal", "suboptimal"):
+            cells = [f"{by_n[n][which + '_mean']:.3f} ± {by_n[n][which + '_std']:.3f}"
+                     if n in by_n else "" for n in ns]
+            out.append(f"| {line['suboptimal_fraction']:.0%} | {which} | " + " | ".join(cells)
+                       + " |")
+    ns = sorted({p["n_pairs"] for line in summary["lines"] for p in line["points"]})
+    out += ["", f"### {summary['task']}: Fig. 2b, average return (normalised score)", "",
+            "| method | " + " | ".join(f"N={n}" for n in ns) + " |", "|" + "---|" * (len(ns) + 1)]
+    for line in summary["lines"]:
+        by_n = {p["n_pairs"]: p for p in line["points"]}
+        cells = [f"{by_n[n]['mean']:.0f} ± {by_n[n]['std']:.0f} ({by_n[n]['normalized']:.2f})"
+                 if n in by_n else "" for n in ns]
+        out.append(f"| {line['label']} | " + " | ".join(cells) + " |")
+    out += ["", f"Mean ± std over {len(summary['seeds'])} seeds of the average return over "
+            f"{summary['episodes']} test episodes. Expert {refs['expert']['mean']:.0f} ± "
+            f"{refs['expert']['std']:.0f}, random {refs['random']['mean']:.0f} ± "
+            f"{refs['random']['std']:.0f}."]
+    return "\n".join(out) + "\n"

@@ -1,0 +1,49 @@
+"""What every sweep keeps on disk: a manifest that refuses to mix settings, and a results CSV
+rewritten atomically after each finished group, so an interrupted sweep resumes."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+
+from mixioc.core.errors import MixiocError
+from mixioc.core.io import atomic_write_text
+
+
+def claim(out: Path, digest: str, described: dict) -> None:
+    """Write out/sweep.json, refusing a folder that holds a sweep with another digest."""
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = out / "sweep.json"
+    if manifest.is_file():
+        try:
+            previous = json.loads(manifest.read_text())
+        except (OSError, json.JSONDecodeError):
+            previous = None
+        if previous and previous.get("digest") != digest:
+            raise MixiocError(f"{out} holds a sweep with other settings; use another --out or "
+                              "delete it")
+    atomic_write_text(manifest, json.dumps({"digest": digest, **described}, indent=2,
+                                           default=str))
+
+
+def read_rows(path: Path, columns) -> list[dict]:
+    if not path.is_file():
+        return []
+    try:
+        with path.open(newline="") as stream:
+            rows = list(csv.DictReader(stream))
+    except (OSError, csv.Error, UnicodeDecodeError) as error:
+        raise MixiocError(f"{path} is unreadable ({error}); move it away to start afresh") from None
+    if rows and set(rows[0]) != set(columns):
+        raise MixiocError(f"{path} has columns {sorted(rows[0])}, not a sweep's results")
+    return rows
+
+
+def write_rows(path: Path, rows: list[dict], columns, order) -> None:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(sorted(rows, key=order))
+    atomic_write_text(path, buffer.getvalue())

@@ -1,0 +1,155 @@
+"""Train a MuJoCo expert with sbx CrossQ and ship its actor (optional extra `experts`).
+
+    mixioc train-expert hopper [--steps 130000] [--work runs/experts/hopper]
+
+CrossQ (sbx) with a 256 x 256 critic (the default 1024-wide one runs at 8-10 env steps/s on two
+cores; this one at about 100) and XLA held to one thread per op. Every `eval_every` steps the
+actor is exported and scored by this package's own batched evaluation on validation episodes
+(seeds from `VALIDATION_SEED`, never the test seeds); the best one so far is written atomically
+to the expert file, since evaluations swing hard between checkpoints. The model and its replay
+buffer are checkpointed at each evaluation, so an interrupted run started again resumes there.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mixioc.core.errors import MixiocError
+from mixioc.core.io import atomic_path, atomic_write_text
+from mixioc.tasks.mujoco import (
+    VALIDATION_SEED,
+    actor_arrays,
+    actor_from_arrays,
+    expert_path,
+    get_task,
+    run_episodes,
+    save_expert,
+)
+
+SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+
+
+def _import_sbx():
+    try:
+        import sbx
+        import torch
+    except ImportError:
+        raise MixiocError("training an expert needs sbx and torch: install torch==2.13.0 "
+                          "first (a CPU build), then pip install 'mixioc[experts]'") from None
+    torch.set_num_threads(1)
+    return sbx
+
+
+def train_expert(task_name: str, steps: int = 130_000, work_dir=None, out=None, seed: int = 0,
+                 eval_every: int = 10_000, eval_episodes: int = 10,
+                 critic_width: int = 256, progress: bool = True) -> dict:
+    """Train, keeping the best actor by validation return; returns a summary dict."""
+    task = get_task(task_name)
+    sbx = _import_sbx()
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    work = Path(work_dir or Path("runs") / "experts" / task.name)
+    work.mkdir(parents=True, exist_ok=True)
+    out = Path(out) if out is not None else expert_path(task.name)
+    checkpoint, buffer = work / "model.zip", work / "replay_buffer.pkl"
+    log_path, state_path = work / "evaluations.csv", work / "state.json"
+    state = json.loads(state_path.read_text()) if state_path.is_file() else {
+        "best_return": -np.inf, "best_step": 0, "seconds": 0.0}
+
+    env = task.make_env()
+    if checkpoint.is_file() and buffer.is_file():
+        model = sbx.CrossQ.load(checkpoint, env=env)
+        model.load_replay_buffer(buffer)
+        print(f"resuming {task.name} at step {model.num_timesteps}")
+    else:
+        model = sbx.CrossQ("MlpPolicy", env, seed=seed, verbose=0, buffer_size=steps,
+                           policy_kwargs=dict(net_arch=dict(pi=[256, 256],
+                                                            qf=[critic_width, critic_width])))
+    started = time.perf_counter() - state["seconds"]
+
+    def export() -> dict[str, np.ndarray]:
+        actor = model.policy.actor_state
+        arrays = actor_arrays(actor.params, actor.batch_stats)
+        # The JAX actor must act as sbx's own deterministic policy does.
+        states = model.replay_buffer.observations[:256, 0]
+        ours = np.asarray(actor_from_arrays(arrays)(states))
+        theirs, _ = model.predict(states, deterministic=True)
+        if not np.allclose(ours, theirs, atol=1e-4):
+            raise MixiocError(f"exported actor disagrees with sbx by "
+                              f"{np.abs(ours - theirs).max():.2e}")
+        return arrays
+
+    class Evaluate(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps % eval_every:
+                return True
+            arrays = export()
+            returns = run_episodes(task, actor_from_arrays(arrays),
+                                   range(VALIDATION_SEED, VALIDATION_SEED + eval_episodes)).returns
+            mean = float(returns.mean())
+            seconds = time.perf_counter() - started
+            better = mean > state["best_return"]
+            if better:
+                state.update(best_return=mean, best_step=self.num_timesteps)
+                save_expert(out, arrays, dict(
+                    task=task.name, env_id=task.env_id, algorithm="sbx CrossQ",
+                    sbx_version=sbx.__version__, seed=seed, steps=self.num_timesteps,
+                    actor=[256, 256], critic=[critic_width, critic_width],
+                    validation_return=mean, validation_std=float(returns.std()),
+                    validation_episodes=eval_episodes))
+            new = not log_path.is_file()
+            with open(log_path, "a", newline="") as stream:
+                writer = csv.writer(stream)
+                if new:
+                    writer.writerow(["step", "validation_return", "validation_std", "seconds",
+                                     "best"])
+                writer.writerow([self.num_timesteps, f"{mean:.1f}", f"{returns.std():.1f}",
+                                 f"{seconds:.0f}", int(better)])
+            if progress:
+                print(f"{task.name} step {self.num_timesteps}: validation {mean:.0f} "
+                      f"(best {state['best_return']:.0f} at {state['best_step']}), "
+                      f"{self.num_timesteps / max(seconds, 1e-9):.0f} steps/s", flush=True)
+            with atomic_path(checkpoint) as temporary:
+                model.save(temporary.with_suffix(".zip"))
+                os.replace(temporary.with_suffix(".zip"), temporary)
+            with atomic_path(buffer) as temporary:
+                model.save_replay_buffer(temporary)
+            state["seconds"] = seconds
+            atomic_write_text(state_path, json.dumps(state))
+            return True
+
+    remaining = steps - model.num_timesteps
+    if remaining > 0:
+        model.learn(total_timesteps=remaining, callback=Evaluate(), reset_num_timesteps=False,
+                    progress_bar=False)
+    env.close()
+    if not out.is_file():
+        raise MixiocError(f"training ended before the first evaluation (every {eval_every} "
+                          "steps); no expert was written")
+    return dict(task=task.name, expert=str(out), **state)
+
+
+def main(argv=None) -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("task")
+    parser.add_argument("--steps", type=int, default=130_000)
+    parser.add_argument("--work")
+    parser.add_argument("--out")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--eval-every", type=int, default=10_000)
+    args = parser.parse_args(argv)
+    print(json.dumps(train_expert(args.task, args.steps, args.work, args.out, args.seed,
+                                  args.eval_every)))
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("XLA_FLAGS", SINGLE_THREAD_XLA)
+    main()
