@@ -37,6 +37,7 @@ from mixioc.tasks import pendulum as pendulum_task
 PENDULUM_SYSTEMS = {"pendulum": True, "pendulum-unbounded": False}
 """The pendulum task's systems (keys of `mixioc.SYSTEMS`) -> whether the torque is bounded."""
 TASKS = {"pendulum": PENDULUM_SYSTEMS}
+MUJOCO_TASKS = ("hopper", "walker2d")
 """Tasks the CLI can make demonstrations for, evaluate on and reproduce -> their systems."""
 
 NO_JAX_CACHE = "MIXIOC_NO_JAX_CACHE"
@@ -247,8 +248,50 @@ def _default_out(args) -> Path:
     return Path("runs") / name
 
 
+def reproduce_mujoco(args) -> int:
+    """Run (or resume) Fig. 2a and 2b on a MuJoCo task."""
+    from mixioc.experiments import mujoco as mujoco_experiment
+
+    pendulum_only = [flag for flag, value in (("--unbounded", args.unbounded),
+                                              ("--ablation", args.ablation),
+                                              ("--mode", args.mode)) if value]
+    if pendulum_only:
+        raise MixiocError(f"{', '.join(pendulum_only)}: for the pendulum only")
+    config = mujoco_experiment.default_config(args.task, args.quick)
+    overrides = {"n_pairs": args.n_pairs, "seeds": args.seeds, "methods": args.methods,
+                 "return_fractions": args.suboptimal_fractions, "episodes": args.episodes,
+                 "extended_pairs": args.extended_pairs}
+    config = dataclasses.replace(config, **{k: tuple(v) if isinstance(v, list) else v
+                                            for k, v in overrides.items() if v is not None})
+    if args.max_steps is not None:
+        config = dataclasses.replace(config, fit_overrides=config.fit_overrides + (
+            ("max_steps", args.max_steps),))
+    out = Path(args.out) if args.out is not None else _default_out(args)
+    summary = mujoco_experiment.run(config, out, progress=not args.no_progress)
+    print(mujoco_experiment.markdown_tables(summary))
+    for path in ("dynamics.csv", "returns.csv", f"fig2a_{args.task}.png",
+                 f"fig2b_{args.task}.png", "table.md"):
+        print(out / path)
+    return 0
+
+
+def train_expert_command(args) -> int:
+    """Train a MuJoCo expert with sbx CrossQ and write its actor."""
+    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false "
+                                       "intra_op_parallelism_threads=1")
+    from mixioc.tasks.train_expert import train_expert
+
+    result = train_expert(args.task, args.steps, args.work, args.out, args.seed,
+                          args.eval_every, stop_at=args.stop_at)
+    print(f"best validation return {result['best_return']:.0f} at step {result['best_step']}; "
+          f"expert written to {result['expert']}")
+    return 0
+
+
 def reproduce_command(args) -> int:
     """Run (or resume) the Fig. 1 sweep and print where its results are."""
+    if args.task in MUJOCO_TASKS:
+        return reproduce_mujoco(args)
     if args.methods is not None:
         unknown = [m for m in args.methods if m not in METHODS]
         if unknown:
@@ -384,7 +427,8 @@ def build_parser() -> argparse.ArgumentParser:
                     f"sweep's (N {_joined(quick.n_pairs)}; seeds {_joined(quick.seeds)}; "
                     f"fractions {_joined(quick.suboptimal_fractions)}; {quick.episodes} "
                     "episodes).")
-    reproduce.add_argument("task", choices=sorted(TASKS), help="the task")
+    reproduce.add_argument("task", choices=sorted(TASKS) + sorted(MUJOCO_TASKS),
+                           help="the task (hopper and walker2d: Fig. 2a and 2b)")
     reproduce.add_argument("--quick", action="store_true", help="a smaller sweep (see above)")
     reproduce.add_argument("--out", metavar="DIR",
                            help="output folder (default: runs/pendulum, with -quick, -unbounded "
@@ -407,10 +451,31 @@ def build_parser() -> argparse.ArgumentParser:
                                 f"(default: {_joined(sweep.suboptimal_fractions)})")
     reproduce.add_argument("--episodes", type=_positive_int, metavar="E",
                            help=f"test episodes per fit (default: {sweep.episodes})")
+    reproduce.add_argument("--extended-pairs", type=_list_of(_positive_int, "positive integers"),
+                           metavar="N,...", help="hopper/walker2d: further N for Fig. 2b")
     reproduce.add_argument("--max-steps", type=_positive_int, metavar="K",
                            help=f"most optimiser steps per fit (default: {sweep.fit.max_steps})")
     reproduce.add_argument("--no-progress", action="store_true", help="no progress bar")
     reproduce.set_defaults(run=reproduce_command, resumable=True)
+
+    training = commands.add_parser(
+        "train-expert", formatter_class=_HelpFormatter,
+        help="train a MuJoCo expert (needs the 'experts' extra)",
+        description="Train an sbx CrossQ expert on Hopper-v5 or Walker2d-v5, keep the best\n"
+                    "actor by validation return and write it where `reproduce` finds it.\n"
+                    "Resumes from its checkpoint in --work when started again.")
+    training.add_argument("task", choices=sorted(MUJOCO_TASKS), help="the task")
+    training.add_argument("--steps", type=_positive_int, default=250_000,
+                          help="environment steps in all")
+    training.add_argument("--work", metavar="DIR", help="checkpoints (default: runs/experts/TASK)")
+    training.add_argument("--out", metavar="FILE",
+                          help="the expert file (default: the shipped one)")
+    training.add_argument("--seed", type=_seed, default=0, help="training seed")
+    training.add_argument("--eval-every", type=_positive_int, default=10_000,
+                          help="steps between validation evaluations")
+    training.add_argument("--stop-at", type=float, metavar="RETURN",
+                          help="end once a validation return reaches this")
+    training.set_defaults(run=train_expert_command, resumable=True)
 
     searching = commands.add_parser(
         "search", formatter_class=_HelpFormatter, help="choose hyper-parameters (validation)",

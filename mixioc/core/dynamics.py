@@ -146,7 +146,7 @@ class DynamicsModel(eqx.Module):
             control_cost, tau, control_bounds, state_dim=self.state_dim, name=name)
 
     def save(self, path) -> None:
-        leaves = jax.tree_util.tree_leaves(self)
+        leaves = jax.tree_util.tree_leaves(eqx.filter(self, eqx.is_array))
         header = dict(format=FORMAT, version=VERSION, state_dim=self.state_dim,
                       control_dim=self.control_dim, hidden=[int(layer.out_features)
                                                             for layer in self.net.layers[:-1]])
@@ -161,7 +161,8 @@ class DynamicsModel(eqx.Module):
                                  tuple(int(h) for h in header["hidden"]))
         except (KeyError, TypeError, ValueError):
             raise MixiocError(f"dynamics model {path} has a malformed header") from None
-        leaves, structure = jax.tree_util.tree_flatten(template)
+        arrays_part, static = eqx.partition(template, eqx.is_array)
+        leaves, structure = jax.tree_util.tree_flatten(arrays_part)
         if set(arrays) != {f"leaf{i}" for i in range(len(leaves))}:
             raise MixiocError(f"dynamics model {path} does not match its header")
         loaded = []
@@ -170,7 +171,7 @@ class DynamicsModel(eqx.Module):
             if array.shape != leaf.shape or not np.all(np.isfinite(array)):
                 raise MixiocError(f"dynamics model {path} has a malformed or non-finite array")
             loaded.append(jnp.asarray(array, leaf.dtype))
-        return jax.tree_util.tree_unflatten(structure, loaded)
+        return eqx.combine(jax.tree_util.tree_unflatten(structure, loaded), static)
 
 
 def _identity_normaliser(d_x, d_u):

@@ -70,6 +70,8 @@ class MujocoConfig:
     """Expert episodes in the optimal pool (up to 1000 pairs each)."""
     fall_episodes: int = 1200
     """Random episodes for the sub-optimal pool (most fall, giving 5 pairs each)."""
+    sampling: str = "consecutive"
+    """How optimal training pairs are drawn from the expert's episodes (see `draw`)."""
     dynamics: DynamicsConfig = DynamicsConfig()
     fit_overrides: tuple[tuple[str, float], ...] = ()
     """FitConfig fields for the value and BC fits, as (name, value) pairs."""
@@ -96,6 +98,9 @@ class MujocoConfig:
         if unknown:
             raise MixiocError(f"the MuJoCo sweep runs iocfdmq, iocfod, label-blind and bc, "
                               f"not {sorted(unknown)}")
+        if self.sampling not in ("consecutive", "uniform"):
+            raise MixiocError(f"sampling must be 'consecutive' or 'uniform', not "
+                              f"{self.sampling!r}")
         self.fit_config().validate()
         self.dynamics.validate()
 
@@ -148,8 +153,17 @@ def load_or_make_pools(config: MujocoConfig, out: Path, actor) -> DataPools:
     return pools
 
 
-def draw(pools: DataPools, n_pairs: int, fraction: float, seed: int) -> Demonstrations:
-    """N pairs, round(N * fraction) of them sub-optimal, drawn without replacement."""
+def draw(pools: DataPools, n_pairs: int, fraction: float, seed: int,
+         sampling: str = "consecutive") -> Demonstrations:
+    """N pairs, round(N * fraction) of them sub-optimal.
+
+    Sub-optimal pairs come as whole 5-pair fall segments (the last one trimmed to fit), in
+    random order. Optimal pairs, with `sampling="consecutive"` (the paper's setting, whose
+    time-correlated expert pairs are what mixing is said to help), are N(1 - fraction)
+    consecutive pairs of the expert's episodes (laid end to end) from a random start; with
+    "uniform" they are
+    drawn without replacement from the whole pool.
+    """
     n_sub = int(round(n_pairs * fraction))
     n_opt = n_pairs - n_sub
     if n_opt > pools.optimal.n or n_sub > pools.suboptimal.n:
@@ -157,10 +171,23 @@ def draw(pools: DataPools, n_pairs: int, fraction: float, seed: int) -> Demonstr
                           f"{n_sub} sub-optimal pairs; the pools hold {pools.optimal.n} and "
                           f"{pools.suboptimal.n} (raise expert_episodes / fall_episodes)")
     rng = np.random.default_rng([int(n_pairs), int(round(fraction * 1000)), int(seed)])
-    optimal = pools.optimal.subset(rng.choice(pools.optimal.n, n_opt, replace=False))
+    if sampling == "consecutive":
+        start = int(rng.integers(0, pools.optimal.n - n_opt + 1))
+        optimal = pools.optimal.subset(np.arange(start, start + n_opt))
+    elif sampling == "uniform":
+        optimal = pools.optimal.subset(np.sort(rng.choice(pools.optimal.n, n_opt,
+                                                          replace=False)))
+    else:
+        raise MixiocError(f"sampling must be 'consecutive' or 'uniform', not {sampling!r}")
     if n_sub == 0:
         return optimal
-    suboptimal = pools.suboptimal.subset(rng.choice(pools.suboptimal.n, n_sub, replace=False))
+    episodes = np.unique(pools.suboptimal.episode_ids)
+    rows = []
+    for episode in rng.permutation(episodes):
+        rows.extend(np.flatnonzero(pools.suboptimal.episode_ids == episode))
+        if len(rows) >= n_sub:
+            break
+    suboptimal = pools.suboptimal.subset(np.asarray(rows[:n_sub]))
     return Demonstrations(
         np.concatenate([optimal.states, suboptimal.states]),
         np.concatenate([optimal.controls, suboptimal.controls]),
@@ -197,7 +224,7 @@ def run_dynamics(config: MujocoConfig, pools: DataPools, out: Path, progress: bo
         cells = [(f, s) for f in config.dynamics_fractions for s in config.seeds
                  if (f"{f:.2f}", n, s) not in done]
         if cells:
-            sets = [draw(pools, n, f, s) for f, s in cells]
+            sets = [draw(pools, n, f, s, config.sampling) for f, s in cells]
             models = fit_dynamics_many(sets, [s for _, s in cells], config.dynamics)
             for i, (f, s) in enumerate(cells):
                 model = _pick(models, i)
@@ -322,7 +349,7 @@ def _return_order(row):
 def _fit_group(config, pools, task, fit_config, n, cells):
     """Fit every cell of one N: dynamics per data set (vmapped), then the value fits as one
     stack and the cloned policies as another. Returns (policies, cells in their order)."""
-    sets = [draw(pools, n, f, s) for _, f, s in cells]
+    sets = [draw(pools, n, f, s, config.sampling) for _, f, s in cells]
     value_cells = [i for i, (m, _, _) in enumerate(cells) if family(m) == "value"]
     bc_cells = [i for i, (m, _, _) in enumerate(cells) if family(m) == "bc"]
     gain = jnp.asarray(np.linalg.inv(task.control_cost) / task.dt, jnp.float32)

@@ -127,7 +127,7 @@ def actor_arrays(params: dict, batch_stats: dict) -> dict[str, np.ndarray]:
 
 
 def actor_from_arrays(arrays: dict[str, np.ndarray]) -> ExpertActor:
-    layers = sum(1 for k in arrays if k.startswith("w"))
+    layers = sum(1 for k in arrays if k[0] == "w" and k[1:].isdigit())
     if layers == 0:
         raise MixiocError("an expert file holds no layers")
     scale = tuple(jnp.asarray(arrays[f"norm_scale{i}"]
@@ -281,18 +281,22 @@ def expert_pairs(task: str, actor, seeds) -> Demonstrations:
                     keep=lambda length: (0, length))
 
 
-def fall_segments(task: str, seeds, keep: int = SEGMENT) -> Demonstrations:
+def fall_segments(task: str, seeds, keep: int = SEGMENT,
+                  max_steps: int | None = None) -> Demonstrations:
     """The last `keep` pairs of every uniformly random episode that ended in a fall
     (terminated, not truncated), the final, fallen state included as the last x_{t+1};
     labelled sub-optimal. Episodes shorter than `keep` give all their pairs; episodes that
     survive to the time limit give none."""
     seeds = np.asarray(list(seeds))
-    episodes = run_episodes(task, None, seeds, record=True, random_key=int(seeds[0]) + 7)
+    episodes = run_episodes(task, None, seeds, max_steps, record=True,
+                            random_key=int(seeds[0]) + 7)
     fell = episodes.terminated
 
     def keep_rows(length):
         return max(0, length - keep), length
 
+    if not fell.any():
+        raise MixiocError(f"none of {len(seeds)} random episodes fell")
     chosen = Episodes(*(None if a is None else a[fell] for a in episodes))
     return _flatten(chosen, seeds[fell], optimal=False, keep=keep_rows)
 

@@ -48,8 +48,11 @@ def _import_sbx():
 
 def train_expert(task_name: str, steps: int = 130_000, work_dir=None, out=None, seed: int = 0,
                  eval_every: int = 10_000, eval_episodes: int = 10,
-                 critic_width: int = 256, progress: bool = True) -> dict:
-    """Train, keeping the best actor by validation return; returns a summary dict."""
+                 critic_width: int = 256, progress: bool = True,
+                 stop_at: float | None = None) -> dict:
+    """Train, keeping the best actor by validation return; returns a summary dict.
+
+    `stop_at`: end early once an evaluation's validation return reaches it."""
     task = get_task(task_name)
     sbx = _import_sbx()
     from stable_baselines3.common.callbacks import BaseCallback
@@ -76,13 +79,16 @@ def train_expert(task_name: str, steps: int = 130_000, work_dir=None, out=None, 
     def export() -> dict[str, np.ndarray]:
         actor = model.policy.actor_state
         arrays = actor_arrays(actor.params, actor.batch_stats)
-        # The JAX actor must act as sbx's own deterministic policy does.
+        # The JAX actor must act as sbx's own deterministic policy does; a few of sbx's own
+        # actions travel in the file, so the tests can check it without sbx.
         states = model.replay_buffer.observations[:256, 0]
         ours = np.asarray(actor_from_arrays(arrays)(states))
         theirs, _ = model.predict(states, deterministic=True)
         if not np.allclose(ours, theirs, atol=1e-4):
             raise MixiocError(f"exported actor disagrees with sbx by "
                               f"{np.abs(ours - theirs).max():.2e}")
+        arrays["probe_states"] = np.asarray(states[::32], np.float32)
+        arrays["probe_actions"] = np.asarray(theirs[::32], np.float32)
         return arrays
 
     class Evaluate(BaseCallback):
@@ -122,9 +128,11 @@ def train_expert(task_name: str, steps: int = 130_000, work_dir=None, out=None, 
                 model.save_replay_buffer(temporary)
             state["seconds"] = seconds
             atomic_write_text(state_path, json.dumps(state))
-            return True
+            return stop_at is None or mean < stop_at
 
     remaining = steps - model.num_timesteps
+    if stop_at is not None and state["best_return"] >= stop_at:
+        remaining = 0
     if remaining > 0:
         model.learn(total_timesteps=remaining, callback=Evaluate(), reset_num_timesteps=False,
                     progress_bar=False)
@@ -145,9 +153,10 @@ def main(argv=None) -> None:
     parser.add_argument("--out")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--eval-every", type=int, default=10_000)
+    parser.add_argument("--stop-at", type=float, help="end once validation reaches this return")
     args = parser.parse_args(argv)
     print(json.dumps(train_expert(args.task, args.steps, args.work, args.out, args.seed,
-                                  args.eval_every)))
+                                  args.eval_every, stop_at=args.stop_at)))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,72 @@
+"""Benchmark the MuJoCo half: the dynamic-network fit, batched evaluation, the reproductions.
+
+Prints wall time of: one dynamic-network fit on 10^4 Hopper transitions (compile included, then
+warm), 100 expert episodes of each task stepped side by side (and their env steps per second),
+and `mixioc reproduce TASK --quick` (each in a fresh process and folder, JAX compile cache
+cold). `--full` adds the full reproduction of each task (long: run it alone).
+
+    .venv/bin/python benchmarks/bench_mujoco.py [--full]
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from mixioc.core.dynamics import fit_dynamics
+from mixioc.tasks import mujoco
+
+MIXIOC = str(Path(sys.executable).with_name("mixioc"))
+
+
+def timed(command: list[str], env: dict) -> float:
+    started = time.perf_counter()
+    subprocess.run(command, check=True, env=env, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
+    return time.perf_counter() - started
+
+
+def main() -> None:
+    rows = []
+    actor, _ = mujoco.load_expert("hopper")
+    seeds = range(mujoco.DEMONSTRATION_SEED, mujoco.DEMONSTRATION_SEED + 12)
+    pairs = mujoco.expert_pairs("hopper", actor, seeds)
+    pairs = pairs.subset(np.arange(min(10_000, pairs.n)))
+    for which in ("cold: compile included", "warm"):
+        started = time.perf_counter()
+        jax.block_until_ready(fit_dynamics(pairs))
+        rows.append((f"dynamic network fit, {pairs.n} Hopper transitions ({which})",
+                     time.perf_counter() - started, ""))
+    for task in ("hopper", "walker2d"):
+        actor, _ = mujoco.load_expert(task)
+        started = time.perf_counter()
+        episodes = mujoco.run_episodes(task, actor, range(mujoco.TEST_SEED, 100))
+        seconds = time.perf_counter() - started
+        rows.append((f"{task}: 100 expert episodes side by side", seconds,
+                     f"{episodes.lengths.sum() / seconds:.0f} env steps/s"))
+    runs = [("quick", ["--quick"])] + ([("full", [])] if "--full" in sys.argv else [])
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, MIXIOC_CACHE=cache)
+        for name, flags in runs:
+            for task in ("hopper", "walker2d"):
+                with tempfile.TemporaryDirectory() as out_dir:
+                    seconds = timed([MIXIOC, "reproduce", task, *flags, "--out", out_dir,
+                                     "--no-progress"], env)
+                rows.append((f"reproduce {task} {name} (cold compile cache)", seconds, ""))
+    width = max(len(r[0]) for r in rows)
+    print(f"{'what':<{width}}  {'seconds':>8}  note")
+    print("-" * (width + 30))
+    for what, seconds, note in rows:
+        print(f"{what:<{width}}  {seconds:>8.1f}  {note}")
+    print(f"\nmachine: {os.cpu_count()} CPUs")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,90 @@
+"""MuJoCo tasks: the batched rollout against gymnasium itself, the sub-optimal segmentation,
+the shipped experts, and a tiny run of each `reproduce` command."""
+
+import gymnasium
+import numpy as np
+import pytest
+
+from mixioc.cli import main
+from mixioc.tasks import mujoco
+
+
+@pytest.mark.parametrize("task", ["hopper", "walker2d"])
+def test_batched_rollout_matches_gymnasium_step_by_step(task):
+    episodes = mujoco.run_episodes(task, None, [3, 4, 5], record=True, random_key=11)
+    env = gymnasium.make(mujoco.get_task(task).env_id)
+    for i, seed in enumerate((3, 4, 5)):
+        observation, _ = env.reset(seed=seed)
+        total = 0.0
+        for t in range(episodes.lengths[i]):
+            np.testing.assert_array_equal(observation, episodes.states[i, t])
+            observation, reward, terminated, truncated, _ = env.step(episodes.controls[i, t])
+            np.testing.assert_array_equal(observation, episodes.next_states[i, t])
+            total += reward
+        assert terminated == episodes.terminated[i]
+        assert total == pytest.approx(episodes.returns[i], rel=1e-12)
+        assert not episodes.states[i, episodes.lengths[i]:].any()  # nothing after the end
+
+
+def test_fall_segments_keep_exactly_the_last_five_pairs_of_falls():
+    seeds = range(40, 60)
+    full = mujoco.run_episodes("hopper", None, seeds, record=True, random_key=47)
+    segments = mujoco.fall_segments("hopper", seeds)
+    assert full.terminated.all() and not segments.optimal.any()
+    for i, seed in enumerate(seeds):
+        rows = segments.episode_ids == seed
+        length = full.lengths[i]
+        assert rows.sum() == min(mujoco.SEGMENT, length)
+        last = slice(max(0, length - 5), length)
+        np.testing.assert_array_equal(segments.states[rows], full.states[i, last])
+        np.testing.assert_array_equal(segments.controls[rows], full.controls[i, last])
+        # the final, fallen state is the last pair's x_{t+1}
+        np.testing.assert_array_equal(segments.next_states[rows][-1],
+                                      full.next_states[i, length - 1])
+    # episodes cut by the time limit did not fall: they give no pairs
+    short = mujoco.run_episodes("hopper", None, seeds, max_steps=12, record=True,
+                                random_key=47)
+    kept = mujoco.fall_segments("hopper", seeds, max_steps=12)
+    assert set(np.unique(kept.episode_ids)) == {s for s, t in zip(seeds, short.terminated,
+                                                                  strict=True) if t}
+    assert short.terminated.sum() < len(seeds)
+
+
+@pytest.mark.parametrize("task,threshold", [("hopper", 600.0), ("walker2d", 600.0)])
+def test_shipped_expert_acts_as_sbx_did_and_walks(task, threshold):
+    actor, header = mujoco.load_expert(task)
+    _, arrays = mujoco.read_npz(mujoco.expert_path(task), mujoco.EXPERT_FORMAT,
+                                mujoco.EXPERT_VERSION, "expert file")
+    np.testing.assert_allclose(np.asarray(actor(arrays["probe_states"])),
+                               arrays["probe_actions"], atol=1e-4)
+    # three short episodes of 250 steps, far above the random policy's whole-episode ~20
+    returns = mujoco.evaluate(task, actor, episodes=3, seed=mujoco.VALIDATION_SEED,
+                              max_steps=250)
+    assert returns.min() > threshold, returns
+    assert header["env_id"] == mujoco.get_task(task).env_id
+
+
+def test_expert_loader_refuses_garbage(tmp_path):
+    path = tmp_path / "expert.npz"
+    path.write_bytes(b"not a zip")
+    with pytest.raises(mujoco.MixiocError, match="corrupt or truncated"):
+        mujoco.load_expert(path)
+    with pytest.raises(mujoco.MixiocError, match="unknown MuJoCo task"):
+        mujoco.get_task("cheetah")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["hopper", "walker2d"])
+def test_reproduce_smoke_run_writes_everything_and_resumes(task, tmp_path, capsys):
+    args = ["reproduce", task, "--quick", "--out", str(tmp_path), "--n-pairs", "40",
+            "--extended-pairs", "60", "--seeds", "0", "--episodes", "2", "--max-steps", "100",
+            "--no-progress"]
+    assert main(args) == 0
+    for name in ("dynamics.csv", "returns.csv", f"fig2a_{task}.png", f"fig2b_{task}.png",
+                 "table.md", "summary.json"):
+        assert (tmp_path / name).stat().st_size > 0
+    returns = (tmp_path / "returns.csv").read_text()
+    assert returns.count("\n") == 1 + 2 * (1 + 2 + 1)  # N in {40, 60}: iocfdmq x2, iocfod, bc
+    capsys.readouterr()
+    assert main(args) == 0  # a second run finds everything done and changes nothing
+    assert (tmp_path / "returns.csv").read_text() == returns
