@@ -315,6 +315,19 @@ def reproduce_command(args) -> int:
 
 def search_command(args) -> int:
     """Choose every method's hyper-parameters on validation episodes and record them."""
+    if args.task in MUJOCO_TASKS:
+        from mixioc.experiments import mujoco as mujoco_experiment
+
+        if args.unbounded:
+            raise MixiocError("--unbounded: for the pendulum only")
+        config = mujoco_experiment.default_config(args.task)
+        record = args.out or mujoco_experiment.CHOSEN_HYPERPARAMETERS
+        result = mujoco_experiment.search(config, Path("runs") / f"{args.task}-search",
+                                          progress=not args.no_progress, record=record)
+        for method, chosen in result["chosen"].items():
+            print(f"{method}: " + ", ".join(f"{k}={v:g}" for k, v in chosen.items()))
+        print(f"search took {result['seconds']:.0f} s; recorded in {record}")
+        return 0
     result = pendulum_experiment.run_search(bounded=not args.unbounded, path=args.out,
                                             progress=not args.no_progress)
     for method, chosen in result["chosen"].items():
@@ -482,11 +495,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Brute-force search of each method's hyper-parameters, scored by the mean\n"
                     "return on validation start states that the test episodes never use, with\n"
                     "demonstration seeds the sweep never uses. `reproduce` reads the choices.")
-    searching.add_argument("task", choices=sorted(TASKS), help="the task")
+    searching.add_argument("task", choices=sorted(TASKS) + sorted(MUJOCO_TASKS),
+                           help="the task")
     searching.add_argument("--unbounded", action="store_true", help="unbounded torque")
     searching.add_argument("--out", metavar="FILE",
                            help="where to record the choices (default: the package's "
-                                "pendulum_hyperparameters.json)")
+                                "pendulum_hyperparameters.json or mujoco_hyperparameters.json)")
     searching.add_argument("--no-progress", action="store_true", help="no progress bar")
     searching.set_defaults(run=search_command)
     return parser

@@ -115,3 +115,18 @@ def test_bad_network_settings_refused(lq_problem, lq_demos):
         mixioc.fit_many(lq_problem["system"], lq_demos, grid={"learning_rate": [1e-3, -1.0]})
     with pytest.raises(MixiocError, match="kernel_centers"):
         mixioc.fit(lq_problem["system"], lq_demos, method="iocfod-kernel", kernel_centers=0)
+
+
+def test_mini_batches_recover_the_gain_and_a_whole_batch_changes_nothing(lq_problem, lq_demos):
+    full = mixioc.fit(lq_problem["system"], lq_demos, "iocfod", seed=0, max_steps=300)
+    whole = mixioc.fit(lq_problem["system"], lq_demos, "iocfod", seed=0, max_steps=300,
+                       batch_size=600)  # no smaller than the data: every pair, every step
+    states = np.random.default_rng(3).normal(size=(50, 3))
+    np.testing.assert_array_equal(full.policy(states), whole.policy(states))
+    sampled = mixioc.fit(lq_problem["system"], lq_demos, "iocfod", seed=0, batch_size=64)
+    error = (np.abs(_fitted_gain(sampled, np.random.default_rng(1)) - lq_problem["K"]).max()
+             / np.abs(lq_problem["K"]).max())
+    assert error < 0.05, error
+    assert not np.array_equal(sampled.policy(states), full.policy(states))
+    with pytest.raises(MixiocError, match="batch_size"):
+        mixioc.fit(lq_problem["system"], lq_demos, "iocfod", batch_size=0)

@@ -88,3 +88,39 @@ def test_reproduce_smoke_run_writes_everything_and_resumes(task, tmp_path, capsy
     capsys.readouterr()
     assert main(args) == 0  # a second run finds everything done and changes nothing
     assert (tmp_path / "returns.csv").read_text() == returns
+
+
+def _fake_pools():
+    from mixioc.core.data import Demonstrations
+    from mixioc.experiments.mujoco import DataPools
+
+    def make(n, optimal, ids):
+        states = np.arange(n, dtype=float)[:, None] * np.ones((1, 3))
+        return Demonstrations(states, np.zeros((n, 2)), np.full(n, optimal), episode_ids=ids,
+                              next_states=states + 1)
+
+    optimal = make(500, True, np.repeat(np.arange(5), 100))
+    suboptimal = make(200, False, np.repeat(np.arange(40), 5))
+    return DataPools(optimal, suboptimal, optimal.subset(np.arange(10)),
+                     suboptimal.subset(np.arange(10)))
+
+
+def test_draw_takes_consecutive_expert_pairs_and_whole_fall_segments():
+    from mixioc.experiments.mujoco import draw
+
+    pools = _fake_pools()
+    demos = draw(pools, 60, 0.3, seed=2)
+    assert demos.n == 60 and demos.n_suboptimal == 18
+    rows = demos.states[demos.optimal, 0].astype(int)
+    np.testing.assert_array_equal(np.diff(rows), 1)  # one stretch of the expert's pairs
+    sub = demos.states[~demos.optimal, 0].astype(int)
+    episodes = sub // 5
+    counts = np.unique(episodes, return_counts=True)[1]
+    assert sorted(counts)[1:] == [5] * (len(counts) - 1)  # whole segments, one trimmed
+    uniform = draw(pools, 60, 0.0, seed=2, sampling="uniform")
+    assert np.any(np.diff(uniform.states[:, 0]) > 1)
+    assert len(np.unique(uniform.states[:, 0])) == 60  # without replacement
+    again = draw(pools, 60, 0.3, seed=2)
+    np.testing.assert_array_equal(again.states, demos.states)  # seeded
+    with pytest.raises(mujoco.MixiocError, match="pools hold"):
+        draw(pools, 1000, 0.1, seed=0)

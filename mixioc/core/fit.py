@@ -94,7 +94,10 @@ class FitConfig:
     """Multiplies the data-derived value scale s (see data_scales): larger lets the raw policy
     reach well past the control bounds, as a bang-bang optimum does."""
     max_steps: int = 2000
-    """Most full-batch optimiser steps (on the pendulum 4000 did no better than 2000)."""
+    """Most optimiser steps (on the pendulum 4000 did no better than 2000)."""
+    batch_size: int | None = None
+    """Pairs per optimiser step, drawn uniformly with replacement at each step; None (the
+    default) uses every pair at every step. Fits on many thousands of pairs need it."""
     check_every: int = 100
     """Steps per compiled chunk; convergence is tested between chunks."""
     tolerance: float = 1e-3
@@ -133,6 +136,8 @@ class FitConfig:
                 raise MixiocError(f"{name} must be non-negative, got {getattr(self, name)}")
         if not 0 <= self.tolerance < 1:
             raise MixiocError(f"tolerance must be in [0, 1), got {self.tolerance}")
+        if self.batch_size is not None and int(self.batch_size) < 1:
+            raise MixiocError(f"batch_size must be None or at least 1, got {self.batch_size}")
         if int(self.kernel_centers) < 1:
             raise MixiocError(f"kernel_centers must be at least 1, got {self.kernel_centers}")
         if not self.hidden or any(int(width) < 1 for width in self.hidden):
@@ -211,8 +216,11 @@ def training_pairs(demos: Demonstrations, method: str) -> Demonstrations:
 # --- the compiled fit -------------------------------------------------------------------------
 
 
-def _optimise(loss_fn, params, rebuild, hyper, config: FitConfig, progress):
-    """Adam on `loss_fn(rebuild(params), hyper) -> (loss, parts)` until converged or max_steps.
+def _optimise(loss_fn, params, rebuild, hyper, config: FitConfig, progress, batch: Batch,
+              key):
+    """Adam on `loss_fn(rebuild(params), batch, hyper) -> (loss, parts)` until converged or
+    max_steps; with `config.batch_size`, each step sees that many pairs of `batch`, drawn
+    with `key`.
 
     Returns (params, steps_taken, final_loss). The fit stops after `patience` chunks without
     a relative improvement of `tolerance` on the best chunk loss. A chunk whose loss turns
@@ -222,10 +230,19 @@ def _optimise(loss_fn, params, rebuild, hyper, config: FitConfig, progress):
     opt_state = optimiser.init(params)
     total = config.max_steps
 
+    rows = batch.states.shape[0]
+    sampled = config.batch_size is not None and int(config.batch_size) < rows
+
     def step(carry, _):
         params, opt_state, count = carry
+        seen = batch
+        if sampled:
+            index = jax.random.randint(jax.random.fold_in(key, count), (config.batch_size,), 0,
+                                       rows)
+            seen = jax.tree_util.tree_map(
+                lambda a: a[index] if a.ndim and a.shape[0] == rows else a, batch)
         (loss, _), grads = jax.value_and_grad(
-            lambda p: loss_fn(rebuild(p), hyper), has_aux=True)(params)
+            lambda p: loss_fn(rebuild(p), seen, hyper), has_aux=True)(params)
         updates, opt_state = optimiser.update(grads, opt_state, params)
         fraction = jnp.minimum(count / total, 1.0)
         rate = hyper["learning_rate"] * (0.02 + 0.98 * 0.5 * (1.0 + jnp.cos(jnp.pi * fraction)))
@@ -300,8 +317,11 @@ def make_train(system: ControlAffineSystem, config: FitConfig, method: str = "io
         def rebuild(p):
             return eqx.tree_at(lambda m: m.net, model, eqx.combine(p, static))
 
-        params, steps, loss = _optimise(lambda m, h: loss_fn(m, batch, h), params, rebuild,
-                                        hyper, config, progress)
+        # The sampling key is folded from the seed's key, which initialises the model as it
+        # did before mini-batches existed.
+        params, steps, loss = _optimise(lambda m, b, h: loss_fn(m, b, h), params, rebuild,
+                                        hyper, config, progress, batch,
+                                        jax.random.fold_in(key, 0x5EED))
         return rebuild(params), steps, loss
 
     return train

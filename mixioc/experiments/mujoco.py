@@ -73,18 +73,23 @@ class MujocoConfig:
     sampling: str = "consecutive"
     """How optimal training pairs are drawn from the expert's episodes (see `draw`)."""
     dynamics: DynamicsConfig = DynamicsConfig()
-    fit_overrides: tuple[tuple[str, float], ...] = ()
-    """FitConfig fields for the value and BC fits, as (name, value) pairs."""
+    fit_overrides: tuple[tuple[str, float], ...] = (("batch_size", 512),)
+    """FitConfig fields for every value and BC fit, as (name, value) pairs."""
+    method_overrides: tuple[tuple[str, tuple[tuple[str, float], ...]], ...] = ()
+    """Per method, further FitConfig fields (the search's choices), applied last."""
 
-    def fit_config(self) -> FitConfig:
-        return FitConfig().replace(**dict(self.fit_overrides))
+    def fit_config(self, method: str | None = None) -> FitConfig:
+        chosen = dict(dict(self.method_overrides).get(method, ()))
+        return FitConfig().replace(**dict(self.fit_overrides)).replace(**chosen)
 
     def digest(self) -> str:
         text = json.dumps(dataclasses.asdict(self), sort_keys=True, default=str)
         expert = mujoco.expert_path(self.task)
         if expert.is_file():
             text += hashlib.sha256(expert.read_bytes()).hexdigest()
-        text += json.dumps(dataclasses.asdict(self.fit_config()), sort_keys=True, default=str)
+        for method in self.methods:
+            text += json.dumps(dataclasses.asdict(self.fit_config(method)), sort_keys=True,
+                               default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:12]
 
     def validate(self) -> None:
@@ -101,16 +106,36 @@ class MujocoConfig:
         if self.sampling not in ("consecutive", "uniform"):
             raise MixiocError(f"sampling must be 'consecutive' or 'uniform', not "
                               f"{self.sampling!r}")
-        self.fit_config().validate()
+        for method in self.methods:
+            self.fit_config(method).validate()
         self.dynamics.validate()
 
 
+CHOSEN_HYPERPARAMETERS = Path(__file__).with_name("mujoco_hyperparameters.json")
+"""Per task, the settings `search` chose on validation episodes; read by `default_config`."""
+
+
+def chosen_hyper(task: str, path=CHOSEN_HYPERPARAMETERS) -> tuple:
+    """The recorded choices for `task` as MujocoConfig.method_overrides (empty if none)."""
+    path = Path(path)
+    if not path.is_file():
+        return ()
+    try:
+        chosen = json.loads(path.read_text()).get(task, {}).get("chosen", {})
+    except (OSError, json.JSONDecodeError, AttributeError):
+        raise MixiocError(f"{path} is unreadable; run `mixioc search {task}` again") from None
+    return tuple((method, tuple(sorted(settings.items())))
+                 for method, settings in sorted(chosen.items()))
+
+
 def default_config(task: str, quick: bool = False) -> MujocoConfig:
+    hyper = chosen_hyper(task)
     if quick:
         return MujocoConfig(task=task, n_pairs=(40, 120), extended_pairs=(1000,),
                             dynamics_fractions=(0.0, 0.3), return_fractions=(0.1, 0.3),
-                            seeds=(0, 1), episodes=10, expert_episodes=4, fall_episodes=500)
-    return MujocoConfig(task=task)
+                            seeds=(0, 1), episodes=10, expert_episodes=4, fall_episodes=500,
+                            method_overrides=hyper)
+    return MujocoConfig(task=task, method_overrides=hyper)
 
 
 # --- data ------------------------------------------------------------------------------------
@@ -312,7 +337,6 @@ def run_returns(config: MujocoConfig, pools: DataPools, refs: dict, out: Path,
     done = {(r["method"], r["suboptimal_fraction"], int(r["n_pairs"]), int(r["seed"]))
             for r in rows}
     task = mujoco.get_task(config.task)
-    fit_config = config.fit_config()
     spread = refs["expert"]["mean"] - refs["random"]["mean"]
     all_n = tuple(sorted(set(config.n_pairs) | set(config.extended_pairs)))
     bar = tqdm(total=len(all_n), desc=f"{config.task} Fig. 2b returns", unit="N",
@@ -325,12 +349,11 @@ def run_returns(config: MujocoConfig, pools: DataPools, refs: dict, out: Path,
             continue
         bar.set_postfix_str(f"N={n}")
         started = time.perf_counter()
-        policies, order = _fit_group(config, pools, task, fit_config, n, cells)
+        cells = [(m, f, s, config.fit_config(m)) for m, f, s in cells]
+        policies, order = _fit_group(config, pools, task, n, cells)
         fit_seconds = (time.perf_counter() - started) / len(cells)
-        seeds = [episode_seed + e for _ in order for e in range(config.episodes)]
-        returns = mujoco.run_episodes(task, PolicyChain(tuple(policies)), seeds).returns
-        returns = returns.reshape(len(order), config.episodes).mean(axis=1)
-        for (method, fraction, seed), value in zip(order, returns, strict=True):
+        returns = _evaluate_group(task, policies, len(order), config.episodes, episode_seed)
+        for (method, fraction, seed, _), value in zip(order, returns, strict=True):
             rows.append({"method": method, "suboptimal_fraction": f"{fraction:.2f}",
                          "n_pairs": n, "seed": seed, "average_return": f"{value:.2f}",
                          "normalized_score": f"{(value - refs['random']['mean']) / spread:.4f}",
@@ -346,12 +369,20 @@ def _return_order(row):
             int(row["seed"]))
 
 
-def _fit_group(config, pools, task, fit_config, n, cells):
-    """Fit every cell of one N: dynamics per data set (vmapped), then the value fits as one
-    stack and the cloned policies as another. Returns (policies, cells in their order)."""
-    sets = [draw(pools, n, f, s, config.sampling) for _, f, s in cells]
-    value_cells = [i for i, (m, _, _) in enumerate(cells) if family(m) == "value"]
-    bc_cells = [i for i, (m, _, _) in enumerate(cells) if family(m) == "bc"]
+def _evaluate_group(task, policies, fits: int, episodes: int, episode_seed: int) -> np.ndarray:
+    """Average return per fit, every fit's episodes stepped side by side."""
+    seeds = [episode_seed + e for _ in range(fits) for e in range(episodes)]
+    returns = mujoco.run_episodes(task, PolicyChain(tuple(policies)), seeds).returns
+    return returns.reshape(fits, episodes).mean(axis=1)
+
+
+def _fit_group(config, pools, task, n, cells):
+    """Fit every cell (method, fraction, seed, FitConfig) of one N: dynamics per data set
+    (vmapped), then the value fits as one stack and the cloned policies as another.
+    Returns (policies, cells in their order)."""
+    sets = [draw(pools, n, f, s, config.sampling) for _, f, s, _ in cells]
+    value_cells = [i for i, cell in enumerate(cells) if family(cell[0]) == "value"]
+    bc_cells = [i for i, cell in enumerate(cells) if family(cell[0]) == "bc"]
     gain = jnp.asarray(np.linalg.inv(task.control_cost) / task.dt, jnp.float32)
     low, high = -jnp.ones(task.control_dim), jnp.ones(task.control_dim)
     policies, order = [], []
@@ -368,14 +399,14 @@ def _fit_group(config, pools, task, fit_config, n, cells):
         stacked, _ = fit_stack(systems, [sets[i] for i in value_cells],
                                [cells[i][0] for i in value_cells],
                                [cells[i][2] for i in value_cells],
-                               [fit_config] * len(value_cells))
+                               [cells[i][3] for i in value_cells])
         policies.append(LearnedPolicies(stacked.value_models, dynamics, None, gain, low, high,
                                         len(value_cells)))
         order += [cells[i] for i in value_cells]
     if bc_cells:
         placeholder = _placeholder_system(task)
         stacked, _ = fit_stack(placeholder, [sets[i] for i in bc_cells], ["bc"] * len(bc_cells),
-                               [cells[i][2] for i in bc_cells], [fit_config] * len(bc_cells))
+                               [cells[i][2] for i in bc_cells], [cells[i][3] for i in bc_cells])
         policies.append(LearnedPolicies(None, None, stacked.cloned, gain, low, high,
                                         len(bc_cells)))
         order += [cells[i] for i in bc_cells]
@@ -488,3 +519,68 @@ def markdown_tables(summary: dict) -> str:
             f"{refs['expert']['std']:.0f}, random {refs['random']['mean']:.0f} ± "
             f"{refs['random']['std']:.0f}."]
     return "\n".join(out) + "\n"
+
+
+# --- the hyper-parameter search --------------------------------------------------------------
+
+SEARCH_GRIDS = {
+    "iocfod": [{"learning_rate": lr, "output_gain": g}
+               for lr in (1e-3, 3e-3, 1e-2) for g in (1.0, 30.0, 1000.0)],
+    "iocfdmq": [{"lambda_minus": lm, "margin": mg}
+                for lm in (0.1, 1.0, 10.0) for mg in (0.1, 0.5, 2.0)],
+    "bc": [{"learning_rate": lr} for lr in (1e-3, 3e-3, 1e-2)],
+}
+"""As the pendulum's: IOCfDMQ varies its own two settings on top of the learning rate and
+output gain that IOCfOD's search chose (the same network and optimiser)."""
+SEARCH_SEEDS = (1000, 1001)
+"""Demonstration seeds of the search, disjoint from the sweep's."""
+SEARCH_PAIRS = (120, 1000)
+SEARCH_FRACTION = 0.1
+"""IOCfDMQ's mix during the search; the choice is shared by every mix."""
+
+
+def search(config: MujocoConfig, out_dir, episodes: int = 10, progress: bool = True,
+           record=CHOSEN_HYPERPARAMETERS) -> dict:
+    """Choose each method's settings by the mean return over validation episodes (seeds from
+    VALIDATION_SEED, never the test ones) at SEARCH_PAIRS, with demonstration seeds
+    SEARCH_SEEDS; record them under the task in `record` (None: don't)."""
+    config.validate()
+    started = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    actor, _ = mujoco.load_expert(config.task)
+    pools = load_or_make_pools(config, out, actor)
+    task = mujoco.get_task(config.task)
+    chosen: dict = {}
+    scores: dict = {}
+    order = [m for m in ("iocfod", "iocfdmq", "bc") if m in SEARCH_GRIDS]
+    bar = tqdm(total=len(order) * len(SEARCH_PAIRS), desc=f"{config.task} search",
+               disable=not progress)
+    for method in order:
+        base = dict(chosen.get("iocfod", {})) if method == "iocfdmq" else {}
+        grid = SEARCH_GRIDS[method]
+        totals = np.zeros(len(grid))
+        fraction = SEARCH_FRACTION if method == "iocfdmq" else 0.0
+        for n in SEARCH_PAIRS:
+            cells = [(method, fraction, seed, config.fit_config().replace(**base, **point))
+                     for point in grid for seed in SEARCH_SEEDS]
+            policies, fitted = _fit_group(config, pools, task, n, cells)
+            returns = _evaluate_group(task, policies, len(fitted), episodes,
+                                      mujoco.VALIDATION_SEED)
+            totals += returns.reshape(len(grid), len(SEARCH_SEEDS)).sum(axis=1)
+            bar.update(1)
+        means = totals / (len(SEARCH_PAIRS) * len(SEARCH_SEEDS))
+        best = int(np.argmax(means))
+        chosen[method] = {**base, **grid[best]}
+        scores[method] = [{"settings": point, "validation_return": float(m)}
+                          for point, m in zip(grid, means, strict=True)]
+    bar.close()
+    result = {"chosen": chosen, "scores": scores, "seconds": time.perf_counter() - started,
+              "pairs": list(SEARCH_PAIRS), "seeds": list(SEARCH_SEEDS), "episodes": episodes,
+              "sampling": config.sampling}
+    if record is not None:
+        record = Path(record)
+        recorded = json.loads(record.read_text()) if record.is_file() else {}
+        recorded[config.task] = result
+        atomic_write_text(record, json.dumps(recorded, indent=2) + "\n")
+    return result
