@@ -28,7 +28,7 @@ def test_batched_rollout_matches_gymnasium_step_by_step(task):
 
 def test_fall_segments_keep_exactly_the_last_five_pairs_of_falls():
     seeds = range(40, 60)
-    full = mujoco.run_episodes("hopper", None, seeds, record=True, random_key=47)
+    full = mujoco.run_episodes("hopper", None, seeds, record=True, random_key=7)
     segments = mujoco.fall_segments("hopper", seeds)
     assert full.terminated.all() and not segments.optimal.any()
     for i, seed in enumerate(seeds):
@@ -41,9 +41,12 @@ def test_fall_segments_keep_exactly_the_last_five_pairs_of_falls():
         # the final, fallen state is the last pair's x_{t+1}
         np.testing.assert_array_equal(segments.next_states[rows][-1],
                                       full.next_states[i, length - 1])
+    # an episode's random actions are its own, whoever runs beside it
+    alone = mujoco.run_episodes("hopper", None, [45], record=True, random_key=7)
+    np.testing.assert_array_equal(alone.controls[0], full.controls[5, :alone.lengths[0]])
     # episodes cut by the time limit did not fall: they give no pairs
     short = mujoco.run_episodes("hopper", None, seeds, max_steps=12, record=True,
-                                random_key=47)
+                                random_key=7)
     kept = mujoco.fall_segments("hopper", seeds, max_steps=12)
     assert set(np.unique(kept.episode_ids)) == {s for s, t in zip(seeds, short.terminated,
                                                                   strict=True) if t}

@@ -12,7 +12,7 @@ as in PETS), so it can neither collapse onto a few training points nor explode.
 
 `DynamicsModel.as_system` turns a fitted model into a `ControlAffineSystem` (F / dt, G / dt:
 the continuous-time reading of one step), which plugs into `mixioc.fit` and the policy code
-exactly as a known system does; the policy is then clip(R^-1 G_nu(x)^T grad V(x)).
+exactly as a known system does; the policy is then clip(R^-1 (G_nu(x) / dt)^T grad V(x)).
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ class DynamicsConfig:
     batch_size: int = 256
     """Mini-batch size; data sets no larger are used whole at every step."""
     weight_decay: float = 1e-4
-    """Decoupled weight decay (AdamW) on the network's weights."""
+    """Decoupled weight decay (AdamW) on every parameter of the network."""
 
     def validate(self) -> None:
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
@@ -129,6 +129,7 @@ class DynamicsModel(eqx.Module):
             return 0.5 * jnp.sum((target - mean) ** 2 * jnp.exp(-log_variance) + log_variance)
 
         losses = jax.vmap(one)(data.states, data.controls, data.next_states)
+        losses = jnp.where(data.weights > 0, losses, 0.0)  # padding never reaches the loss
         return jnp.sum(data.weights * losses) / jnp.maximum(jnp.sum(data.weights), 1e-12)
 
     def as_system(self, control_cost, tau: float, control_bounds=None, dt: float = 1.0,
@@ -136,8 +137,8 @@ class DynamicsModel(eqx.Module):
         """The learned model as a continuous-time system: F / dt and G / dt.
 
         dt only rescales V (the policy R^-1 G^T grad V is unchanged when G and V trade a
-        factor), but with the true step it makes V and the recovered reward read in the
-        task's own units of time.
+        factor); with the true step, F and G read as rates, as in the paper's continuous-time
+        eq. 2. R is taken as given (per unit of control, not rescaled by dt).
         """
         inverse_dt = 1.0 / float(dt)
         return ControlAffineSystem(

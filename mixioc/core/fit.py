@@ -310,6 +310,10 @@ def make_train(system: ControlAffineSystem, config: FitConfig, method: str = "io
                           "iocfdmq, iocfod, label-blind, bc")
 
     def train(key, batch: Batch, input_map: InputMap, output_scale, hyper):
+        if family(method) == "value" and batch.columns is None:
+            # The compiled fit is shared by systems with one training_signature: G must come
+            # with the batch, never from the system this function was built with.
+            raise MixiocError("the batch lacks G(x)^T (Batch.columns); build it with make_batch")
         model = initial(key, input_map, output_scale * hyper["output_gain"])
         # Only the network trains: the input map and the output scale are fixed normalisers.
         params, static = eqx.partition(model.net, eqx.is_inexact_array)

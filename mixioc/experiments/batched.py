@@ -41,12 +41,17 @@ class StackedPolicy(eqx.Module):
     """F fitted policies of one kind, stacked on a leading axis; called on (F * E, d_x) states
     (E episodes per model, model-major) it returns (F * E, d_u) controls in one pass."""
 
-    system: ControlAffineSystem
+    system: ControlAffineSystem | None
+    """The system of every fit; None when the fits had systems of their own (learned
+    dynamics), which this policy cannot evaluate: build the policy from the fits' models."""
     value_models: eqx.Module | None
     cloned: eqx.Module | None
     count: int = eqx.field(static=True)
 
     def __call__(self, states):
+        if self.system is None:
+            raise MixiocError("these fits have one system each; evaluate them with their own "
+                              "systems (see mixioc.experiments.mujoco.LearnedPolicies)")
         grouped = states.reshape(self.count, -1, states.shape[-1])
         if self.cloned is not None:
             controls = jax.vmap(lambda net, x: self.system.clip(jax.vmap(net)(x)))(
@@ -65,13 +70,15 @@ def fit_stack(system, demos: list[Demonstrations], methods: list[str],
     dynamics, one per data set) sharing R, the bounds and d_x. The methods must be of one
     family (`mixioc.core.fit.family`), the configs may differ only in the traced
     hyper-parameters, and every fit must have the same number of training pairs.
-    Returns (StackedPolicy, list of per-fit info dicts); the policy holds the first system.
+    Returns (StackedPolicy, list of per-fit info dicts); the policy holds the shared system,
+    or None when the fits have systems of their own.
     """
     systems = list(system) if isinstance(system, (list, tuple)) else [system] * len(demos)
     if len({s.training_signature for s in systems}) != 1 or len(systems) != len(demos):
         raise MixiocError("one stack needs one system per fit, all with the same R, bounds "
                           "and state size")
     system = systems[0]
+    shared = system if all(s is system for s in systems) else None
     started = time.perf_counter()
     kinds = {family(m) for m in methods}
     if len(kinds) != 1:
@@ -86,7 +93,7 @@ def fit_stack(system, demos: list[Demonstrations], methods: list[str],
     if kind == "kernel":
         models = [fit_kernel(s, r.pairs, k, c, r.input_map, r.control_scale)
                   for s, r, k, c in zip(systems, ready, keys, configs, strict=True)]
-        stacked = StackedPolicy(system, _stack(models), None, len(models))
+        stacked = StackedPolicy(shared, _stack(models), None, len(models))
         info = [{"steps": 0} for _ in models]
     else:
         if len({r.batch.states.shape for r in ready}) != 1:
@@ -97,8 +104,8 @@ def fit_stack(system, demos: list[Demonstrations], methods: list[str],
             _stack([r.input_map for r in ready]),
             jnp.asarray([r.output_scale for r in ready], jnp.float32),
             _stack([c.hyper() for c in configs]))
-        stacked = (StackedPolicy(system, None, models, len(seeds)) if kind == "bc"
-                   else StackedPolicy(system, models, None, len(seeds)))
+        stacked = (StackedPolicy(shared, None, models, len(seeds)) if kind == "bc"
+                   else StackedPolicy(shared, models, None, len(seeds)))
         info = [{"steps": int(s), "loss": float(v)} for s, v in zip(steps, losses, strict=True)]
     jax.block_until_ready(stacked)
     elapsed = (time.perf_counter() - started) / len(seeds)
@@ -110,6 +117,10 @@ def fit_stack(system, demos: list[Demonstrations], methods: list[str],
 def unstack(stacked: StackedPolicy, index: int, method: str, config: FitConfig,
             info: dict) -> FittedModel:
     """One fit of a stack as an ordinary `FittedModel` (to save, or to use alone)."""
+    if stacked.system is None:
+        raise MixiocError("these fits have one system each; rebuild a FittedModel from the "
+                          "fit's own system")
+
     def pick(tree):
         return None if tree is None else jax.tree_util.tree_map(
             lambda a: a[index] if eqx.is_array(a) else a, tree)

@@ -164,10 +164,28 @@ def make_pools(config: MujocoConfig, actor) -> DataPools:
     return DataPools(optimal, suboptimal, pick(test_optimal), pick(test_suboptimal))
 
 
+POOL_VERSION = 2
+"""Bumped whenever the way pools are made changes, so old pool files are remade."""
+
+
+def _pools_digest(config: MujocoConfig) -> str:
+    expert = mujoco.expert_path(config.task)
+    text = json.dumps([POOL_VERSION, config.task, config.expert_episodes, config.fall_episodes,
+                       config.test_pairs, mujoco.SEGMENT,
+                       hashlib.sha256(expert.read_bytes()).hexdigest() if expert.is_file()
+                       else None])
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
 def load_or_make_pools(config: MujocoConfig, out: Path, actor) -> DataPools:
+    """The pools in `out`, made afresh when missing, damaged, or made for another expert or
+    other pool settings."""
     names = ("optimal", "suboptimal", "test_optimal", "test_suboptimal")
     paths = {name: out / f"pool_{name}.npz" for name in names}
-    if all(p.is_file() for p in paths.values()):
+    stamp = out / "pools.json"
+    digest = _pools_digest(config)
+    fresh = stamp.is_file() and stamp.read_text().strip() == digest
+    if fresh and all(p.is_file() for p in paths.values()):
         try:
             return DataPools(**{name: Demonstrations.load(p) for name, p in paths.items()})
         except MixiocError:
@@ -175,6 +193,7 @@ def load_or_make_pools(config: MujocoConfig, out: Path, actor) -> DataPools:
     pools = make_pools(config, actor)
     for name, path in paths.items():
         getattr(pools, name).save(path)
+    atomic_write_text(stamp, digest + "\n")
     return pools
 
 
@@ -207,12 +226,14 @@ def draw(pools: DataPools, n_pairs: int, fraction: float, seed: int,
     if n_sub == 0:
         return optimal
     episodes = np.unique(pools.suboptimal.episode_ids)
-    rows = []
+    rows: list[int] = []
     for episode in rng.permutation(episodes):
-        rows.extend(np.flatnonzero(pools.suboptimal.episode_ids == episode))
+        segment = np.flatnonzero(pools.suboptimal.episode_ids == episode)
+        # a segment cut to fit keeps its end: the fall is the most informative pair
+        rows.extend(segment[-(n_sub - len(rows)):])
         if len(rows) >= n_sub:
             break
-    suboptimal = pools.suboptimal.subset(np.asarray(rows[:n_sub]))
+    suboptimal = pools.suboptimal.subset(np.asarray(rows))
     return Demonstrations(
         np.concatenate([optimal.states, suboptimal.states]),
         np.concatenate([optimal.controls, suboptimal.controls]),

@@ -209,8 +209,9 @@ def run_episodes(task: str | MujocoTask, policy_fn: Callable | None, seeds, max_
     called once per step for every episode (ended ones included, so it compiles once).
 
     Episodes end when the task terminates (a fall) or after `max_steps` (default: the task's
-    1000, gymnasium's time limit). `policy_fn=None` is the uniformly random policy, drawn from
-    `random_key` (default: the first seed). Actions are clipped to the action box."""
+    1000, gymnasium's time limit). `policy_fn=None` is the uniformly random policy; each
+    episode draws its own actions from (random_key, its seed), so an episode does not depend
+    on which others run beside it. Actions are clipped to the action box."""
     task = get_task(task) if isinstance(task, str) else task
     seeds = [int(s) for s in seeds]
     if not seeds:
@@ -221,7 +222,9 @@ def run_episodes(task: str | MujocoTask, policy_fn: Callable | None, seeds, max_
     observations = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)])
     low, high = envs[0].action_space.low, envs[0].action_space.high
     policy = None if policy_fn is None else _numpy_policy(policy_fn)
-    rng = np.random.default_rng(seeds[0] if random_key is None else random_key)
+    if policy is None:
+        rngs = [np.random.default_rng([0 if random_key is None else int(random_key), s])
+                for s in seeds]
     returns = np.zeros(count)
     lengths = np.zeros(count, dtype=np.int64)
     terminated = np.zeros(count, dtype=bool)
@@ -231,15 +234,18 @@ def run_episodes(task: str | MujocoTask, policy_fn: Callable | None, seeds, max_
         controls = np.zeros((steps, count, task.control_dim))
         next_states = np.zeros((steps, count, task.state_dim))
     for t in range(steps):
+        live = np.flatnonzero(alive)
         if policy is None:
-            actions = rng.uniform(low, high, size=(count, task.control_dim))
+            actions = np.zeros((count, task.control_dim))
+            for i in live:
+                actions[i] = rngs[i].uniform(low, high)
         else:
             actions = policy(observations)
-            if actions.shape != (count, task.control_dim) or not np.all(np.isfinite(actions)):
+            if actions.shape != (count, task.control_dim) or not np.all(
+                    np.isfinite(actions[live])):
                 raise MixiocError(f"the policy returned {actions.shape} controls, or non-finite "
                                   f"ones; expected finite ({count}, {task.control_dim})")
         actions = np.clip(actions, low, high)
-        live = np.flatnonzero(alive)
         if record:
             states[t, live], controls[t, live] = observations[live], actions[live]
         for i in live:
@@ -288,8 +294,7 @@ def fall_segments(task: str, seeds, keep: int = SEGMENT,
     labelled sub-optimal. Episodes shorter than `keep` give all their pairs; episodes that
     survive to the time limit give none."""
     seeds = np.asarray(list(seeds))
-    episodes = run_episodes(task, None, seeds, max_steps, record=True,
-                            random_key=int(seeds[0]) + 7)
+    episodes = run_episodes(task, None, seeds, max_steps, record=True, random_key=7)
     fell = episodes.terminated
 
     def keep_rows(length):

@@ -28,6 +28,7 @@ from mixioc.tasks.mujoco import (
     actor_from_arrays,
     expert_path,
     get_task,
+    load_expert,
     run_episodes,
     save_expert,
 )
@@ -64,12 +65,25 @@ def train_expert(task_name: str, steps: int = 130_000, work_dir=None, out=None, 
     log_path, state_path = work / "evaluations.csv", work / "state.json"
     state = json.loads(state_path.read_text()) if state_path.is_file() else {
         "best_return": -np.inf, "best_step": 0, "seconds": 0.0}
+    if out.is_file():
+        # Never replace an expert file with a worse actor, whatever the work folder says.
+        try:
+            _, header = load_expert(out)
+            if header.get("task") == task.name:
+                state["best_return"] = max(state["best_return"], header["validation_return"])
+        except (MixiocError, KeyError):
+            pass
 
     env = task.make_env()
     if checkpoint.is_file() and buffer.is_file():
         model = sbx.CrossQ.load(checkpoint, env=env)
         model.load_replay_buffer(buffer)
         print(f"resuming {task.name} at step {model.num_timesteps}")
+        if log_path.is_file():  # rows logged after the checkpoint are redone
+            lines = log_path.read_text().splitlines()
+            kept = [lines[0]] + [row for row in lines[1:]
+                                 if int(row.split(",")[0]) <= model.num_timesteps]
+            atomic_write_text(log_path, "\n".join(kept) + "\n")
     else:
         model = sbx.CrossQ("MlpPolicy", env, seed=seed, verbose=0, buffer_size=steps,
                            policy_kwargs=dict(net_arch=dict(pi=[256, 256],
@@ -121,12 +135,14 @@ def train_expert(task_name: str, steps: int = 130_000, work_dir=None, out=None, 
                 print(f"{task.name} step {self.num_timesteps}: validation {mean:.0f} "
                       f"(best {state['best_return']:.0f} at {state['best_step']}), "
                       f"{self.num_timesteps / max(seconds, 1e-9):.0f} steps/s", flush=True)
+            # The buffer first, then the model: a checkpoint is complete once its model is.
+            with atomic_path(buffer) as temporary:
+                model.save_replay_buffer(temporary)
             with atomic_path(checkpoint) as temporary:
                 model.save(temporary.with_suffix(".zip"))
                 os.replace(temporary.with_suffix(".zip"), temporary)
-            with atomic_path(buffer) as temporary:
-                model.save_replay_buffer(temporary)
             state["seconds"] = seconds
+            state["step"] = self.num_timesteps
             atomic_write_text(state_path, json.dumps(state))
             return stop_at is None or mean < stop_at
 
