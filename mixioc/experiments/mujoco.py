@@ -45,7 +45,9 @@ from mixioc.tasks import mujoco
 DYNAMICS_COLUMNS = ("task", "suboptimal_fraction", "n_pairs", "seed", "error_optimal",
                     "error_suboptimal")
 RETURN_COLUMNS = ("method", "suboptimal_fraction", "n_pairs", "seed", "average_return",
-                  "normalized_score", "fit_seconds")
+                  "normalized_score", "policy_error", "fit_seconds")
+"""policy_error: RMS difference from the expert's controls on the held-out optimal pairs, the
+fit's error where the expert goes (returns also depend on where the policy itself goes)."""
 TAU = 0.8
 """Discount time constant: exp(-dt / tau) = 0.99 per step at dt = 0.008 (the experts' gamma).
 It enters neither the fit nor the policy, only a recovered reward."""
@@ -56,7 +58,7 @@ class MujocoConfig:
     task: str = "hopper"
     n_pairs: tuple[int, ...] = (40, 60, 80, 100, 120)
     """The paper's N for Fig. 2a and 2b."""
-    extended_pairs: tuple[int, ...] = (300, 1000, 3000)
+    extended_pairs: tuple[int, ...] = (300, 1000, 3000, 10000)
     """Further N for Fig. 2b only, to see where each method reaches the expert, if it does."""
     dynamics_fractions: tuple[float, ...] = (0.0, 0.1, 0.3, 0.5)
     return_fractions: tuple[float, ...] = (0.05, 0.1, 0.3, 0.5)
@@ -374,11 +376,13 @@ def run_returns(config: MujocoConfig, pools: DataPools, refs: dict, out: Path,
         policies, order = _fit_group(config, pools, task, n, cells)
         fit_seconds = (time.perf_counter() - started) / len(cells)
         returns = _evaluate_group(task, policies, len(order), config.episodes, episode_seed)
-        for (method, fraction, seed, _), value in zip(order, returns, strict=True):
+        errors = _policy_errors(policies, len(order), pools.test_optimal)
+        for (method, fraction, seed, _), value, error in zip(order, returns, errors,
+                                                             strict=True):
             rows.append({"method": method, "suboptimal_fraction": f"{fraction:.2f}",
                          "n_pairs": n, "seed": seed, "average_return": f"{value:.2f}",
                          "normalized_score": f"{(value - refs['random']['mean']) / spread:.4f}",
-                         "fit_seconds": f"{fit_seconds:.3f}"})
+                         "policy_error": f"{error:.4f}", "fit_seconds": f"{fit_seconds:.3f}"})
         write_rows(path, rows, RETURN_COLUMNS, _return_order)
         bar.update(1)
     bar.close()
@@ -395,6 +399,13 @@ def _evaluate_group(task, policies, fits: int, episodes: int, episode_seed: int)
     seeds = [episode_seed + e for _ in range(fits) for e in range(episodes)]
     returns = mujoco.run_episodes(task, PolicyChain(tuple(policies)), seeds).returns
     return returns.reshape(fits, episodes).mean(axis=1)
+
+
+def _policy_errors(policies, fits: int, test: Demonstrations) -> np.ndarray:
+    """Per fit, the RMS difference from the expert's controls at held-out expert states."""
+    states = jnp.asarray(np.tile(test.states, (fits, 1)), jnp.float32)
+    controls = np.asarray(PolicyChain(tuple(policies))(states)).reshape(fits, test.n, -1)
+    return np.sqrt(np.mean((controls - test.controls[None]) ** 2, axis=(1, 2)))
 
 
 def _fit_group(config, pools, task, n, cells):
@@ -462,6 +473,7 @@ def run(config: MujocoConfig, out_dir, progress: bool = True) -> dict:
     dynamics_rows = run_dynamics(config, pools, out, progress)
     return_rows = run_returns(config, pools, refs, out, progress)
     summary = summarise(config, refs, dynamics_rows, return_rows)
+    summary["control_rms"] = float(np.sqrt(np.mean(pools.test_optimal.controls ** 2)))
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     atomic_write_text(out / "table.md", markdown_tables(summary))
     from mixioc.experiments.plots import plot_dynamics_error, plot_mujoco_returns
@@ -491,7 +503,8 @@ def summarise(config, refs, dynamics_rows, return_rows) -> dict:
     for r in return_rows:
         returns.setdefault((r["method"], float(r["suboptimal_fraction"])), {}).setdefault(
             int(r["n_pairs"]), []).append((float(r["average_return"]),
-                                           float(r["normalized_score"])))
+                                           float(r["normalized_score"]),
+                                           float(r["policy_error"])))
     lines = []
     for (method, fraction), by_n in sorted(returns.items()):
         points = []
@@ -499,7 +512,7 @@ def summarise(config, refs, dynamics_rows, return_rows) -> dict:
             v = np.array(values)
             points.append({"n_pairs": n, "mean": float(v[:, 0].mean()),
                            "std": float(v[:, 0].std()), "normalized": float(v[:, 1].mean()),
-                           "seeds": len(v)})
+                           "policy_error": float(v[:, 2].mean()), "seeds": len(v)})
         lines.append({"method": method, "suboptimal_fraction": fraction,
                       "label": label(method, fraction), "points": points})
     return {"task": config.task, "references": refs, "dynamics": dynamics_lines,
@@ -534,6 +547,14 @@ def markdown_tables(summary: dict) -> str:
         by_n = {p["n_pairs"]: p for p in line["points"]}
         cells = [f"{by_n[n]['mean']:.0f} ± {by_n[n]['std']:.0f} ({by_n[n]['normalized']:.2f})"
                  if n in by_n else "" for n in ns]
+        out.append(f"| {line['label']} | " + " | ".join(cells) + " |")
+    out += ["", f"### {summary['task']}: policy error at held-out expert states (RMS, "
+            "control units; the controls' own RMS is "
+            f"{summary.get('control_rms', float('nan')):.2f})", "",
+            "| method | " + " | ".join(f"N={n}" for n in ns) + " |", "|" + "---|" * (len(ns) + 1)]
+    for line in summary["lines"]:
+        by_n = {p["n_pairs"]: p for p in line["points"]}
+        cells = [f"{by_n[n]['policy_error']:.3f}" if n in by_n else "" for n in ns]
         out.append(f"| {line['label']} | " + " | ".join(cells) + " |")
     out += ["", f"Mean ± std over {len(summary['seeds'])} seeds of the average return over "
             f"{summary['episodes']} test episodes. Expert {refs['expert']['mean']:.0f} ± "
