@@ -134,8 +134,35 @@ def _expert(bounded: bool):
     return pendulum_task.solve_expert(bounded=bounded, grid=grid)
 
 
+def mujoco_demos(args) -> Demonstrations:
+    """One Fig. 2 cell's training pairs, from pools made once in the cache folder."""
+    from mixioc.experiments import mujoco as mujoco_experiment
+
+    if args.unbounded or args.mode != "rollout":
+        raise MixiocError("--unbounded and --mode: for the pendulum only")
+    config = mujoco_experiment.default_config(args.task)
+    actor, _ = mujoco_experiment.mujoco.load_expert(args.task)
+    folder = pendulum_task.default_cache_dir() / "mujoco" / args.task
+    folder.mkdir(parents=True, exist_ok=True)
+    pools = mujoco_experiment.load_or_make_pools(config, folder, actor)
+    demos = mujoco_experiment.draw(pools, args.pairs, args.suboptimal_fraction, args.seed,
+                                   config.sampling)
+    return dataclasses.replace(demos, metadata={
+        **demos.metadata, "task": args.task, "n_pairs": args.pairs, "seed": args.seed,
+        "sampling": config.sampling})
+
+
 def demos_command(args) -> int:
     """Write the demonstration set of one sweep cell (fraction, N, seed)."""
+    if args.task in MUJOCO_TASKS:
+        demos = mujoco_demos(args)
+        demos.save(args.out)
+        if args.minari is not None:
+            to_minari(demos, args.minari)
+            print(f"exported as the local Minari dataset {args.minari}")
+        print(f"wrote {args.out}: {demos.n} pairs ({demos.n_optimal} optimal from the expert, "
+              f"{demos.n_suboptimal} sub-optimal from falls), {args.task}, seed {args.seed}")
+        return 0
     config = pendulum_experiment.default_config(bounded=not args.unbounded, mode=args.mode)
     expert = _expert(config.bounded)
     demos = pendulum_experiment.demonstrations(expert, config, args.suboptimal_fraction,
@@ -373,7 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Write the demonstrations of one cell of the Fig. 1 sweep: N pairs, a\n"
                     "fraction of them sub-optimal (u = -u*), drawn from the expert's rollouts.\n"
                     "The same (fraction, N, seed) gives exactly the set the sweep fits on.")
-    demos.add_argument("task", choices=sorted(TASKS), help="the task")
+    demos.add_argument("task", choices=sorted(TASKS) + sorted(MUJOCO_TASKS), help="the task")
     demos.add_argument("--pairs", type=_positive_int, required=True, metavar="N",
                        help="number of state-control pairs, optimal plus sub-optimal")
     demos.add_argument("--suboptimal-fraction", type=_fraction, required=True, metavar="F",

@@ -127,3 +127,24 @@ def test_draw_takes_consecutive_expert_pairs_and_whole_fall_segments():
     np.testing.assert_array_equal(again.states, demos.states)  # seeded
     with pytest.raises(mujoco.MixiocError, match="pools hold"):
         draw(pools, 1000, 0.1, seed=0)
+
+
+@pytest.mark.slow
+def test_demos_command_writes_a_cell_and_a_minari_dataset(tmp_path, monkeypatch, capsys):
+    from mixioc.core.data import Demonstrations
+    from mixioc.core.minari_io import from_minari
+
+    monkeypatch.setenv("MIXIOC_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    out = tmp_path / "hopper.npz"
+    assert main(["demos", "hopper", "--pairs", "60", "--suboptimal-fraction", "0.3",
+                 "--seed", "1", "--out", str(out), "--minari", "mixioc/hopper-test-v0"]) == 0
+    demos = Demonstrations.load(out)
+    assert demos.n == 60 and demos.n_suboptimal == 18 and demos.next_states is not None
+    back = from_minari("mixioc/hopper-test-v0")
+    np.testing.assert_array_equal(back.states, demos.states)
+    np.testing.assert_array_equal(back.optimal, demos.optimal)
+    assert main(["demos", "hopper", "--pairs", "60", "--suboptimal-fraction", "0.3",
+                 "--seed", "1", "--out", str(tmp_path / "again.npz")]) == 0  # pools reused
+    np.testing.assert_array_equal(Demonstrations.load(tmp_path / "again.npz").states,
+                                  demos.states)

@@ -236,11 +236,14 @@ def draw(pools: DataPools, n_pairs: int, fraction: float, seed: int,
         if len(rows) >= n_sub:
             break
     suboptimal = pools.suboptimal.subset(np.asarray(rows))
+    falls = sorted(int(e) for e in np.unique(suboptimal.episode_ids))
     return Demonstrations(
         np.concatenate([optimal.states, suboptimal.states]),
         np.concatenate([optimal.controls, suboptimal.controls]),
         np.concatenate([optimal.optimal, suboptimal.optimal]),
-        next_states=np.concatenate([optimal.next_states, suboptimal.next_states]))
+        episode_ids=np.concatenate([optimal.episode_ids, suboptimal.episode_ids]),
+        next_states=np.concatenate([optimal.next_states, suboptimal.next_states]),
+        metadata={"terminated_episodes": falls})
 
 
 def fit_dynamics_many(sets: list[Demonstrations], seeds: list[int],

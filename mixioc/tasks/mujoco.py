@@ -204,14 +204,16 @@ def _environments(task: MujocoTask, count: int) -> list:
 
 
 def run_episodes(task: str | MujocoTask, policy_fn: Callable | None, seeds, max_steps: int | None
-                 = None, record: bool = False, random_key: int | None = None) -> Episodes:
+                 = None, record: bool = False, random_key: int | None = None,
+                 action_noise: float = 0.0) -> Episodes:
     """Run one episode per seed, all side by side; the policy maps (E, d_x) -> (E, d_u) and is
     called once per step for every episode (ended ones included, so it compiles once).
 
     Episodes end when the task terminates (a fall) or after `max_steps` (default: the task's
     1000, gymnasium's time limit). `policy_fn=None` is the uniformly random policy; each
     episode draws its own actions from (random_key, its seed), so an episode does not depend
-    on which others run beside it. Actions are clipped to the action box."""
+    on which others run beside it. `action_noise` adds Gaussian noise of that standard
+    deviation to the policy's actions (drawn the same way). Actions are clipped to the box."""
     task = get_task(task) if isinstance(task, str) else task
     seeds = [int(s) for s in seeds]
     if not seeds:
@@ -222,9 +224,8 @@ def run_episodes(task: str | MujocoTask, policy_fn: Callable | None, seeds, max_
     observations = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)])
     low, high = envs[0].action_space.low, envs[0].action_space.high
     policy = None if policy_fn is None else _numpy_policy(policy_fn)
-    if policy is None:
-        rngs = [np.random.default_rng([0 if random_key is None else int(random_key), s])
-                for s in seeds]
+    rngs = [np.random.default_rng([0 if random_key is None else int(random_key), s])
+            for s in seeds]
     returns = np.zeros(count)
     lengths = np.zeros(count, dtype=np.int64)
     terminated = np.zeros(count, dtype=bool)
@@ -245,6 +246,9 @@ def run_episodes(task: str | MujocoTask, policy_fn: Callable | None, seeds, max_
                     np.isfinite(actions[live])):
                 raise MixiocError(f"the policy returned {actions.shape} controls, or non-finite "
                                   f"ones; expected finite ({count}, {task.control_dim})")
+            if action_noise > 0:
+                for i in live:
+                    actions[i] = actions[i] + action_noise * rngs[i].normal(size=task.control_dim)
         actions = np.clip(actions, low, high)
         if record:
             states[t, live], controls[t, live] = observations[live], actions[live]
@@ -320,3 +324,32 @@ def _flatten(episodes: Episodes, episode_ids, optimal: bool, keep) -> Demonstrat
     return Demonstrations(states, np.concatenate(controls), np.full(len(states), optimal),
                           episode_ids=np.concatenate(ids),
                           next_states=np.concatenate(next_states))
+
+
+def simulator_control_matrix(task: str, states, controls, eps: float = 0.05) -> np.ndarray:
+    """The simulator's own one-step control matrix dx_{t+1}/du at (x, u), by central
+    differences of gymnasium's step, shape (n, d_x, d_u): what a learned G_nu(x) tries to be.
+
+    The MuJoCo state is rebuilt from the observation (qpos[0], the forward position, is not
+    observed; the dynamics do not depend on it). Observed speeds are clipped to +-10, so a
+    state whose speed hits the clip is rebuilt inexactly; such states are rare on the experts'
+    paths.
+    """
+    spec = get_task(task)
+    env = _environments(spec, 1)[0]
+    env.reset(seed=0)
+    nq = env.model.nq
+    states, controls = np.asarray(states, np.float64), np.asarray(controls, np.float64)
+    out = np.zeros((len(states), spec.state_dim, spec.control_dim))
+    for i, (x, u) in enumerate(zip(states, controls, strict=True)):
+        qpos = np.concatenate([[0.0], x[:nq - 1]])
+        qvel = x[nq - 1:]
+        for j in range(spec.control_dim):
+            ends = []
+            for sign in (1.0, -1.0):
+                env.set_state(qpos, qvel)
+                pushed = u.copy()
+                pushed[j] = pushed[j] + sign * eps
+                ends.append(env.step(pushed)[0])
+            out[i, :, j] = (ends[0] - ends[1]) / (2 * eps)
+    return out
