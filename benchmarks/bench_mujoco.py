@@ -11,26 +11,16 @@ cold). `--full` adds the full reproduction of each task (long: run it alone).
 from __future__ import annotations
 
 import os
-import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 import jax
 import numpy as np
+from bench_pendulum import MIXIOC, timed  # the sibling script: run from this folder's parent
 
 from mixioc.core.dynamics import fit_dynamics
 from mixioc.tasks import mujoco
-
-MIXIOC = str(Path(sys.executable).with_name("mixioc"))
-
-
-def timed(command: list[str], env: dict) -> float:
-    started = time.perf_counter()
-    subprocess.run(command, check=True, env=env, stdout=subprocess.DEVNULL,
-                   stderr=subprocess.DEVNULL)
-    return time.perf_counter() - started
 
 
 def main() -> None:

@@ -116,6 +116,93 @@ def noisy_control() -> None:
                 returns = mujoco.evaluate(task, policy.policy_fn(), episodes=20)
                 print(f"{task:<9} {name:<44} {error:>8.2f} {returns.mean():>14.0f}")
     print(f"\nIOCfOD sees only the {10_000} optimal pairs; only the dynamics' data differ.")
+    print()
+    oracle_control()
+
+
+def oracle_control(episodes: int = 10) -> None:
+    """IOCfOD on the 10^4 expert pairs with the simulator's own G (central differences at
+    u = 0), at training and at every step of the test episodes, against the same fit with the
+    learned G (linearised the same way for a fair comparison of the policy class)."""
+    import equinox as eqx
+
+    from mixioc.core.dynamics import fit_dynamics
+    from mixioc.core.fit import FitConfig, _compiled_train, _run, prepare
+
+    print(f"{'task':<9} {'G at training and test':<28} {'IOCfOD return':>14} {'episode steps':>14}")
+    print("-" * 68)
+    with tempfile.TemporaryDirectory() as folder:
+        for task in ("hopper", "walker2d"):
+            config = experiment.default_config(task)
+            spec = mujoco.get_task(task)
+            actor, _ = mujoco.load_expert(task)
+            pools = experiment.load_or_make_pools(config, Path(folder) / task, actor)
+            optimal = experiment.draw(pools, 10_000, 0.0, 0, config.sampling)
+            probe = spec.make_env(disable_env_checker=True).unwrapped
+            probe.reset(seed=0)
+            zeros = np.zeros_like(optimal.controls)
+            truth = mujoco.simulator_control_matrix(task, optimal.states, zeros, env=probe)
+            dynamics = fit_dynamics(optimal, config=config.dynamics)
+            system = dynamics.as_system(spec.control_cost, experiment.TAU, (-1.0, 1.0),
+                                        dt=spec.dt)
+            fit = FitConfig().replace(**(dict(config.fit_overrides) | dict(dict(
+                config.method_overrides).get("iocfod", ()))))
+            ready = prepare(system, optimal, "iocfod", fit)
+            gain = np.linalg.inv(spec.control_cost) / spec.dt
+            for name in ("learned", "simulator"):
+                batch = ready.batch
+                if name == "simulator":
+                    columns = jnp.asarray(np.swapaxes(truth, 1, 2) / spec.dt, jnp.float32)
+                    batch = eqx.tree_at(lambda b: b.columns, batch, columns)
+                train = _compiled_train(system, fit, "iocfod")
+                value, _, _ = _run(train, jax.random.key(0), batch, ready.input_map,
+                                   jnp.float32(ready.output_scale), fit.hyper())
+                policy = _value_policy(task, spec, value, gain, probe if name == "simulator"
+                                       else dynamics)
+                returns, steps = _rollouts(spec, policy, episodes)
+                print(f"{task:<9} {name:<28} {returns.mean():>14.0f} {steps.mean():>14.0f}")
+    print(f"\n{episodes} test episodes (seeds 0-{episodes - 1}) per line.")
+
+
+def _value_policy(task, spec, value, gain, source):
+    """clip(R^-1 (G / dt)^T grad V) with G from `source`: a learned DynamicsModel, or an
+    environment to take the simulator's central differences in."""
+    import equinox as eqx
+
+    from mixioc.core.dynamics import DynamicsModel
+
+    derivatives = eqx.filter_jit(lambda v, x, c: v.values_and_derivatives(x, c)[1])
+
+    def policy(states):
+        x = jnp.asarray(states, jnp.float32)
+        if isinstance(source, DynamicsModel):
+            g = np.asarray(jax.vmap(source.control_matrix)(x))
+        else:
+            g = mujoco.simulator_control_matrix(
+                task, states, np.zeros((len(states), spec.control_dim)), env=source)
+        columns = jnp.asarray(np.swapaxes(g, 1, 2), jnp.float32)
+        return np.clip(np.asarray(derivatives(value, x, columns)) @ gain.T, -1.0, 1.0)
+
+    return policy
+
+
+def _rollouts(spec, policy, episodes: int):
+    """Episodes side by side with a numpy policy (this one steps a simulator itself)."""
+    envs = [spec.make_env(disable_env_checker=True).unwrapped for _ in range(episodes)]
+    observations = np.stack([env.reset(seed=s)[0] for s, env in enumerate(envs)])
+    returns, steps = np.zeros(episodes), np.zeros(episodes)
+    alive = np.ones(episodes, bool)
+    for _ in range(spec.episode_steps):
+        live = np.flatnonzero(alive)
+        actions = policy(observations[live])
+        for k, i in enumerate(live):
+            observations[i], reward, fell, _, _ = envs[i].step(actions[k])
+            returns[i] += reward
+            steps[i] += 1
+            alive[i] = not fell
+        if not alive.any():
+            break
+    return returns, steps
 
 
 if __name__ == "__main__":

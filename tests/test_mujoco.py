@@ -148,3 +148,23 @@ def test_demos_command_writes_a_cell_and_a_minari_dataset(tmp_path, monkeypatch,
                  "--seed", "1", "--out", str(tmp_path / "again.npz")]) == 0  # pools reused
     np.testing.assert_array_equal(Demonstrations.load(tmp_path / "again.npz").states,
                                   demos.states)
+
+
+def test_simulator_control_matrix_predicts_small_control_changes():
+    """dx_{t+1}/du by central differences: stepping with u + delta moves the next state by
+    G delta, to first order, from states on a real episode."""
+    actor, _ = mujoco.load_expert("hopper")
+    episode = mujoco.run_episodes("hopper", actor, [mujoco.VALIDATION_SEED], max_steps=40,
+                                  record=True)
+    states, controls = episode.states[0, 10:40:10], episode.controls[0, 10:40:10]
+    g = mujoco.simulator_control_matrix("hopper", states, controls)
+    env = gymnasium.make("Hopper-v5").unwrapped
+    env.reset(seed=0)
+    delta = np.array([0.02, -0.01, 0.015])
+    for x, u, matrix in zip(states, controls, g, strict=True):
+        ends = []
+        for push in (np.zeros(3), delta):
+            env.set_state(np.concatenate([[0.0], x[:5]]), x[5:])
+            ends.append(env.step(np.clip(u + push, -1, 1))[0])
+        moved = ends[1] - ends[0]
+        assert np.linalg.norm(moved - matrix @ delta) < 0.1 * np.linalg.norm(moved) + 1e-6

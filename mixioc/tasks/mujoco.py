@@ -326,7 +326,8 @@ def _flatten(episodes: Episodes, episode_ids, optimal: bool, keep) -> Demonstrat
                           next_states=np.concatenate(next_states))
 
 
-def simulator_control_matrix(task: str, states, controls, eps: float = 0.05) -> np.ndarray:
+def simulator_control_matrix(task: str, states, controls, eps: float = 0.05,
+                             env=None) -> np.ndarray:
     """The simulator's own one-step control matrix dx_{t+1}/du at (x, u), by central
     differences of gymnasium's step, shape (n, d_x, d_u): what a learned G_nu(x) tries to be.
 
@@ -336,8 +337,9 @@ def simulator_control_matrix(task: str, states, controls, eps: float = 0.05) -> 
     paths.
     """
     spec = get_task(task)
-    env = _environments(spec, 1)[0]
-    env.reset(seed=0)
+    if env is None:  # a pooled environment: it is reset before any rollout uses it
+        env = _environments(spec, 1)[0]
+        env.reset(seed=0)
     nq = env.model.nq
     states, controls = np.asarray(states, np.float64), np.asarray(controls, np.float64)
     out = np.zeros((len(states), spec.state_dim, spec.control_dim))
