@@ -83,13 +83,9 @@ def noisy_control() -> None:
     print("-" * 78)
     with tempfile.TemporaryDirectory() as folder:
         for task in ("hopper", "walker2d"):
-            config = experiment.default_config(task)
-            spec = mujoco.get_task(task)
-            actor, _ = mujoco.load_expert(task)
-            pools = experiment.load_or_make_pools(config, Path(folder) / task, actor)
+            config, spec, actor, pools, optimal = _expert_pairs(task, Path(folder))
             test = pools.test_optimal
             truth = mujoco.simulator_control_matrix(task, test.states, test.controls)
-            optimal = experiment.draw(pools, 10_000, 0.0, 0, config.sampling)
             seeds = range(3_000_000, 3_000_000 + NOISY_EPISODES)
             noisy = mujoco.run_episodes(task, actor, seeds, record=True, random_key=3,
                                         action_noise=NOISE)
@@ -133,11 +129,7 @@ def oracle_control(episodes: int = 10) -> None:
     print("-" * 68)
     with tempfile.TemporaryDirectory() as folder:
         for task in ("hopper", "walker2d"):
-            config = experiment.default_config(task)
-            spec = mujoco.get_task(task)
-            actor, _ = mujoco.load_expert(task)
-            pools = experiment.load_or_make_pools(config, Path(folder) / task, actor)
-            optimal = experiment.draw(pools, 10_000, 0.0, 0, config.sampling)
+            config, spec, _, pools, optimal = _expert_pairs(task, Path(folder))
             probe = spec.make_env(disable_env_checker=True).unwrapped
             probe.reset(seed=0)
             zeros = np.zeros_like(optimal.controls)
@@ -162,6 +154,15 @@ def oracle_control(episodes: int = 10) -> None:
                 returns, steps = _rollouts(spec, policy, episodes)
                 print(f"{task:<9} {name:<28} {returns.mean():>14.0f} {steps.mean():>14.0f}")
     print(f"\n{episodes} test episodes (seeds 0-{episodes - 1}) per line.")
+
+
+def _expert_pairs(task: str, folder: Path):
+    """(config, task spec, expert, pools, the sweep's 10^4 optimal pairs of seed 0)."""
+    config = experiment.default_config(task)
+    actor, _ = mujoco.load_expert(task)
+    pools = experiment.load_or_make_pools(config, folder / task, actor)
+    optimal = experiment.draw(pools, 10_000, 0.0, 0, config.sampling)
+    return config, mujoco.get_task(task), actor, pools, optimal
 
 
 def _value_policy(task, spec, value, gain, source):

@@ -323,9 +323,8 @@ def make_train(system: ControlAffineSystem, config: FitConfig, method: str = "io
 
         # The sampling key is folded from the seed's key, which initialises the model as it
         # did before mini-batches existed.
-        params, steps, loss = _optimise(lambda m, b, h: loss_fn(m, b, h), params, rebuild,
-                                        hyper, config, progress, batch,
-                                        jax.random.fold_in(key, 0x5EED))
+        params, steps, loss = _optimise(loss_fn, params, rebuild, hyper, config, progress,
+                                        batch, jax.random.fold_in(key, 0x5EED))
         return rebuild(params), steps, loss
 
     return train
