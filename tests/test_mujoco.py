@@ -168,3 +168,14 @@ def test_simulator_control_matrix_predicts_small_control_changes():
             ends.append(env.step(np.clip(u + push, -1, 1))[0])
         moved = ends[1] - ends[0]
         assert np.linalg.norm(moved - matrix @ delta) < 0.1 * np.linalg.norm(moved) + 1e-6
+
+
+def test_draw_and_sweep_refuse_impossible_requests():
+    from mixioc.experiments.mujoco import MujocoConfig, check_pools, draw
+
+    pools = _fake_pools()
+    with pytest.raises(mujoco.MixiocError, match="no optimal pair"):
+        draw(pools, 3, 0.9, seed=0)
+    with pytest.raises(mujoco.MixiocError, match="pools hold"):
+        check_pools(MujocoConfig(n_pairs=(40,), extended_pairs=(600,)), pools)
+    check_pools(MujocoConfig(n_pairs=(40, 120), extended_pairs=(300,)), pools)  # fits

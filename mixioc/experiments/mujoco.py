@@ -199,6 +199,25 @@ def load_or_make_pools(config: MujocoConfig, out: Path, actor) -> DataPools:
     return pools
 
 
+def _split(n_pairs: int, fraction: float) -> tuple[int, int]:
+    """(sub-optimal, optimal) pair counts of N pairs at a sub-optimal share."""
+    n_sub = int(round(n_pairs * fraction))
+    return n_sub, n_pairs - n_sub
+
+
+def check_pools(config: MujocoConfig, pools: DataPools) -> None:
+    """Refuse, before any fit, a sweep that asks the pools for more pairs than they hold."""
+    needs = [(n, f) for n in config.n_pairs for f in config.dynamics_fractions]
+    needs += [(n, f) for n in set(config.n_pairs) | set(config.extended_pairs)
+              for f in (0.0,) + config.return_fractions]
+    for n, f in needs:
+        n_sub, n_opt = _split(n, f)
+        if n_opt > pools.optimal.n or n_sub > pools.suboptimal.n:
+            raise MixiocError(f"N={n} at {f:.0%} sub-optimal needs {n_opt} optimal and {n_sub} "
+                              f"sub-optimal pairs; the pools hold {pools.optimal.n} and "
+                              f"{pools.suboptimal.n} (raise expert_episodes / fall_episodes)")
+
+
 def draw(pools: DataPools, n_pairs: int, fraction: float, seed: int,
          sampling: str = "consecutive") -> Demonstrations:
     """N pairs, round(N * fraction) of them sub-optimal.
@@ -210,8 +229,9 @@ def draw(pools: DataPools, n_pairs: int, fraction: float, seed: int,
     "uniform" they are
     drawn without replacement from the whole pool.
     """
-    n_sub = int(round(n_pairs * fraction))
-    n_opt = n_pairs - n_sub
+    n_sub, n_opt = _split(n_pairs, fraction)
+    if n_opt == 0:
+        raise MixiocError(f"N={n_pairs} at {fraction:.0%} sub-optimal leaves no optimal pair")
     if n_opt > pools.optimal.n or n_sub > pools.suboptimal.n:
         raise MixiocError(f"N={n_pairs} at {fraction:.0%} sub-optimal needs {n_opt} optimal and "
                           f"{n_sub} sub-optimal pairs; the pools hold {pools.optimal.n} and "
@@ -345,7 +365,7 @@ def references(config: MujocoConfig, actor) -> dict:
             for name, r in (("expert", expert), ("random", random))}
 
 
-def _fits_of(config: MujocoConfig, n: int, seed: int):
+def _fits_of(config: MujocoConfig):
     """(method, fraction) fits of one (N, seed), in stacking order."""
     fits = []
     for method in config.methods:
@@ -368,7 +388,7 @@ def run_returns(config: MujocoConfig, pools: DataPools, refs: dict, out: Path,
     bar = tqdm(total=len(all_n), desc=f"{config.task} Fig. 2b returns", unit="N",
                disable=not progress)
     for n in all_n:
-        cells = [(m, f, s) for s in config.seeds for m, f in _fits_of(config, n, s)
+        cells = [(m, f, s) for s in config.seeds for m, f in _fits_of(config)
                  if (m, f"{f:.2f}", n, s) not in done]
         if not cells:
             bar.update(1)
@@ -467,6 +487,7 @@ def run(config: MujocoConfig, out_dir, progress: bool = True) -> dict:
     claim(out, config.digest(), {"config": dataclasses.asdict(config)})
     actor, header = mujoco.load_expert(config.task)
     pools = load_or_make_pools(config, out, actor)
+    check_pools(config, pools)
     refs_path = out / "references.json"
     if refs_path.is_file():
         refs = json.loads(refs_path.read_text())
