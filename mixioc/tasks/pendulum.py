@@ -228,11 +228,14 @@ def solve_expert(bounded: bool = True, grid: int = 201,
 
 # --- demonstrations ----------------------------------------------------------------------------
 
-def _flipped(expert: HJBSolution):
-    def policy(states):
-        return -expert.policy(states)
+class FlippedPolicy(eqx.Module):
+    """u = -u*(x): the paper's sub-optimal demonstrator. A module rather than a closure, so
+    every set of demonstrations reuses one compiled rollout instead of compiling its own."""
 
-    return policy
+    expert: HJBSolution
+
+    def __call__(self, states: jax.Array) -> jax.Array:
+        return -self.expert.policy(states)
 
 
 def _draw_pairs(key, policy_fn, n: int, episode_steps: int, pool_episodes: int | None,
@@ -291,7 +294,7 @@ def make_demonstrations(expert: HJBSolution, key: jax.Array, n_pairs: int,
         parts.append((states, controls, ids, True))
         first_episode = used
     if n_suboptimal:
-        flipped = _flipped(expert)
+        flipped = FlippedPolicy(expert)
         if mode == "rollout":
             states, controls, ids, _ = _draw_pairs(suboptimal_key, flipped, n_suboptimal,
                                                    episode_steps, pool_episodes, bounded,
