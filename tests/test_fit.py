@@ -130,3 +130,28 @@ def test_mini_batches_recover_the_gain_and_a_whole_batch_changes_nothing(lq_prob
     assert not np.array_equal(sampled.policy(states), full.policy(states))
     with pytest.raises(MixiocError, match="batch_size"):
         mixioc.fit(lq_problem["system"], lq_demos, "iocfod", batch_size=0)
+
+
+def test_a_state_box_normaliser_ignores_the_data_and_still_recovers_the_gain(lq_problem,
+                                                                           lq_demos):
+    from mixioc.core.fit import prepare
+
+    box = ((-3.0, 3.0), (-1.0, 5.0), (0.0, 2.0))
+    config = mixioc.FitConfig(state_box=box)
+    ready = prepare(lq_problem["system"], lq_demos, "iocfod", config)
+    np.testing.assert_allclose(ready.input_map.shift, [0.0, 2.0, 1.0])
+    np.testing.assert_allclose(ready.input_map.scale, np.array([6.0, 6.0, 2.0]) / np.sqrt(12))
+    shifted = mixioc.Demonstrations(lq_demos.states[:300] + 1.0, lq_demos.controls[:300],
+                                    lq_demos.optimal[:300])
+    other = prepare(lq_problem["system"], shifted, "iocfod", config)
+    np.testing.assert_array_equal(other.input_map.shift, ready.input_map.shift)
+    np.testing.assert_array_equal(other.input_map.scale, ready.input_map.scale)
+    model = mixioc.fit(lq_problem["system"], lq_demos, "iocfod", seed=0,
+                       state_box=((-4.0, 4.0),) * 3)
+    error = (np.abs(_fitted_gain(model, np.random.default_rng(1)) - lq_problem["K"]).max()
+             / np.abs(lq_problem["K"]).max())
+    assert error < 0.05, error
+    for bad, why in [(((0.0, 1.0),) * 2, "3-dimensional state"),
+                     (((1.0, 1.0),) * 3, "low < high"), (((0.0, np.nan),) * 3, "finite")]:
+        with pytest.raises(MixiocError, match=why):
+            mixioc.fit(lq_problem["system"], lq_demos, "iocfod", state_box=bad)

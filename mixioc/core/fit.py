@@ -32,6 +32,7 @@ from mixioc.core.value import (
     KernelValue,
     MLPPolicy,
     MLPValue,
+    box_input_map,
     make_input_map,
 )
 
@@ -90,6 +91,11 @@ class FitConfig:
     suboptimal_in_normaliser: bool = True
     """IOCfDMQ: the input normalisation and scales come from all pairs; False: from D+ only (an
     ablation)."""
+    state_box: tuple[tuple[float, float], ...] | None = None
+    """Normalise the network's input by this box, one (low, high) per state dimension (shift
+    its centre, divide by (high - low) / sqrt(12), the spread of a uniform on it), instead of
+    by the training states' mean and spread; periodic dimensions enter as (cos, sin) either
+    way. None (the default): from the data."""
     output_gain: float = 1.0
     """Multiplies the data-derived value scale s (see data_scales): larger lets the raw policy
     reach well past the control bounds, as a bang-bang optimum does."""
@@ -138,6 +144,12 @@ class FitConfig:
             raise MixiocError(f"tolerance must be in [0, 1), got {self.tolerance}")
         if self.batch_size is not None and int(self.batch_size) < 1:
             raise MixiocError(f"batch_size must be None or at least 1, got {self.batch_size}")
+        if self.state_box is not None:
+            box = np.asarray(self.state_box, dtype=float)
+            if box.ndim != 2 or box.shape[1] != 2 or not np.all(np.isfinite(box)) or not np.all(
+                    box[:, 1] > box[:, 0]):
+                raise MixiocError(f"state_box must be one finite (low, high) with low < high per "
+                                  f"state dimension, got {self.state_box}")
         if int(self.kernel_centers) < 1:
             raise MixiocError(f"kernel_centers must be at least 1, got {self.kernel_centers}")
         if not self.hidden or any(int(width) < 1 for width in self.hidden):
@@ -157,14 +169,21 @@ class FitConfig:
 
 
 def data_scales(system: ControlAffineSystem, states: np.ndarray, controls: np.ndarray,
-                periodic_features: bool = True) -> tuple[InputMap, float, float]:
-    """(input_map, control_scale c, value_scale s) from the training data.
+                periodic_features: bool = True, state_box=None) -> tuple[InputMap, float, float]:
+    """(input_map, control_scale c, value_scale s) from the training data (the input map from
+    `state_box` instead, when one is given).
 
     c is the RMS demonstrated control. s makes an O(1) gradient of the network in normalised
     coordinates produce controls of size c: with M(x) = R^-1 G(x)^T diag(dz/dx), the policy is
     s M(x) grad_z net, so s = c / mean_x (||M(x)||_F / sqrt(d_u)).
     """
-    input_map = make_input_map(states, system.periods, periodic_features)
+    if state_box is None:
+        input_map = make_input_map(states, system.periods, periodic_features)
+    else:
+        if len(state_box) != system.state_dim:
+            raise MixiocError(f"state_box has {len(state_box)} (low, high) pairs for a "
+                              f"{system.state_dim}-dimensional state")
+        input_map = box_input_map(state_box, system.periods, periodic_features)
     control_scale = float(np.sqrt(np.mean(np.square(controls))))
     if not control_scale > 1e-12:
         control_scale = 1.0
@@ -433,7 +452,8 @@ def prepare(system: ControlAffineSystem, demos: Demonstrations, method: str,
     if METHODS[method].labels and pairs.n_suboptimal and not config.suboptimal_in_normaliser:
         normalising = demos.optimal_only()
     input_map, control_scale, value_scale = data_scales(
-        system, normalising.states, normalising.controls, config.periodic_features)
+        system, normalising.states, normalising.controls, config.periodic_features,
+        config.state_box)
     batch = make_batch(system, pairs, method, control_scale)
     output_scale = control_scale if family(method) == "bc" else value_scale
     return Prepared(pairs, batch, input_map, control_scale, output_scale)

@@ -89,6 +89,15 @@ def make_input_map(states: np.ndarray, periods: tuple[float, ...],
     return InputMap(jnp.asarray(shift, jnp.float32), jnp.asarray(scale, jnp.float32), used)
 
 
+def box_input_map(box, periods: tuple[float, ...], periodic_features: bool = True) -> InputMap:
+    """Normalise by a known state box, one (low, high) per dimension: its centre and the spread
+    of a uniform on it, (high - low) / sqrt(12), whatever states the data happen to hold."""
+    box = np.asarray(box, dtype=np.float64)
+    used = tuple(periods) if periodic_features else (0.0,) * len(box)
+    return InputMap(jnp.asarray(box.mean(axis=1), jnp.float32),
+                    jnp.asarray((box[:, 1] - box[:, 0]) / math.sqrt(12.0), jnp.float32), used)
+
+
 class AbstractValueModel(eqx.Module):
     """V(x) for one state (d_x,) -> scalar. The policy of eq. 5 is derived from it once, in
     `mixioc.core.policy`, for every concrete model."""

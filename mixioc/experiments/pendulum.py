@@ -96,10 +96,13 @@ ABLATIONS = {
     "no-hinge-optimal-normaliser": (("iocfdmq",), {"lambda_minus": 0.0,
                                                    "suboptimal_in_normaliser": False}),
     "raw-loss": (("iocfdmq", "iocfod"), {"saturated": False}),
+    "box-normaliser": (("iocfdmq", "iocfod"), {"state_box": pendulum.STATE_BOX}),
 }
 """Methods rerun with settings changed: IOCfDMQ with parts switched off, to tell which part of
 it the sub-optimal pairs help through (the hinge L-, their states in B, their states in the
-input normalisation), and the paper's unsaturated loss instead of the clipped-policy one."""
+input normalisation), the paper's unsaturated loss instead of the clipped-policy one, and both
+methods normalised by the known state box instead of their data (does IOCfOD gain what the
+sub-optimal states give the normaliser without any sub-optimal pair?)."""
 
 
 def default_config(quick: bool = False, bounded: bool = True, ablation: str | None = None,
@@ -157,7 +160,11 @@ def evaluate_group(expert, config: SweepConfig, fits, n_pairs: int, start_key: i
     """Fit every (method, fraction, seed, FitConfig) of `fits` on N pairs in one vmapped
     program (one family of methods), then run `episodes` episodes per fit from the starts of
     `start_key` in one batched rollout. Returns (mean return per fit, info per fit)."""
-    demos = [demonstrations(expert, config, f, n_pairs, s) for _, f, s, _ in fits]
+    drawn: dict = {}  # IOCfDMQ and label-blind fits of one mix and seed share their data
+    for _, f, s, _ in fits:
+        if (f, s) not in drawn:
+            drawn[f, s] = demonstrations(expert, config, f, n_pairs, s)
+    demos = [drawn[f, s] for _, f, s, _ in fits]
     stacked, info = fit_stack(pendulum_system(bounded=config.bounded), demos,
                               [m for m, *_ in fits], [s for _, _, s, _ in fits],
                               [c for *_, c in fits])

@@ -37,6 +37,8 @@ MASS = 1.0
 LENGTH = 1.0
 MAX_SPEED = 8.0
 MAX_TORQUE = 2.0
+STATE_BOX = ((-math.pi, math.pi), (-MAX_SPEED, MAX_SPEED))
+"""Where the pendulum's state can be: theta wrapped to [-pi, pi), the speed clipped to +-8."""
 EPISODE_STEPS = 200
 """Pendulum-v1 truncates episodes at 200 steps."""
 UNBOUNDED_CONTROL_BOX = 30.0

@@ -1,0 +1,77 @@
+"""What the two remaining speed levers of the pendulum sweep would cost in returns.
+
+The full reproduction spends nearly all its time in the network fits: 2000 full-batch Adam steps
+per fit. Fewer steps (max_steps 1000) or mini-batches for large N (batch_size 400, which leaves
+every N <= 400 untouched) would make it faster, but they change what is fit. This script scores
+each variant the way the hyper-parameter search does, never on test starts: the search's own
+demonstration seeds (1000, 1001), 50 episodes from the validation starts, at the chosen
+hyper-parameters, and prints the mean validation return per method and mix with the seconds
+each variant's fits took.
+
+    .venv/bin/python benchmarks/pendulum_levers.py
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from mixioc.core.fit import family
+from mixioc.experiments import pendulum as experiment
+from mixioc.tasks import pendulum
+
+VARIANTS = {
+    "as run (2000 steps, full batch)": {},
+    "max_steps 1000": {"max_steps": 1000},
+    "batch_size 400": {"batch_size": 400},
+}
+N_PAIRS = (50, 200, 800, 1600)
+EPISODES = 50
+
+
+def score(expert, config, changes: dict) -> tuple[dict, float]:
+    """{(method, fraction): {N: mean validation return}} and the seconds spent fitting."""
+    by_cell: dict = {}
+    seconds = 0.0
+    for n_pairs, kind, cells in experiment.groups(config):
+        if kind == "kernel":
+            continue
+        fits = [(m, f, s, config.fit_config(m).replace(**changes))
+                for m, f in cells for s in experiment.SEARCH_SEEDS]
+        returns, info = experiment.evaluate_group(expert, config, fits, n_pairs,
+                                                  experiment.VALIDATION_KEY, EPISODES)
+        seconds += sum(item["fit_seconds"] for item in info)
+        for (method, fraction, _, _), value in zip(fits, returns, strict=True):
+            by_cell.setdefault((method, fraction), {}).setdefault(n_pairs, []).append(value)
+    means = {cell: {n: float(np.mean(v)) for n, v in by_n.items()}
+             for cell, by_n in by_cell.items()}
+    return means, seconds
+
+
+def main() -> None:
+    config = experiment.default_config(n_pairs=N_PAIRS)
+    expert = pendulum.solve_expert(bounded=config.bounded, grid=config.expert_grid)
+    results = {}
+    for name, changes in VARIANTS.items():
+        started = time.perf_counter()
+        results[name] = score(expert, config, changes)
+        print(f"{name}: {time.perf_counter() - started:.0f} s", flush=True)
+    cells = sorted(next(iter(results.values()))[0],
+                   key=lambda c: (family(c[0]) != "value", c[0], c[1]))
+    head = " | ".join(f"N={n}" for n in N_PAIRS)
+    print(f"\n| variant | method | {head} | mean |")
+    print("|---|---|" + "---|" * (len(N_PAIRS) + 1))
+    for name, (means, _) in results.items():
+        for cell in cells:
+            values = [means[cell][n] for n in N_PAIRS]
+            print(f"| {name} | {experiment.label(*cell)} | "
+                  + " | ".join(f"{v:.1f}" for v in values) + f" | {np.mean(values):.1f} |")
+    print("\n| variant | fit seconds (sum over fits) |")
+    print("|---|---|")
+    for name, (_, seconds) in results.items():
+        print(f"| {name} | {seconds:.1f} |")
+
+
+if __name__ == "__main__":
+    main()
