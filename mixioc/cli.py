@@ -475,7 +475,9 @@ def build_parser() -> argparse.ArgumentParser:
                                 "and -label-flip suffixes)")
     reproduce.add_argument("--unbounded", action="store_true", help="unbounded torque")
     reproduce.add_argument("--ablation", choices=sorted(pendulum_experiment.ABLATIONS),
-                           help="IOCfDMQ alone with a part switched off (see ABLATIONS)")
+                           help="IOCfDMQ (and for some, IOCfOD) with one setting changed: a part "
+                                "switched off, the raw loss, or a state-box normaliser (see "
+                                "ABLATIONS in mixioc/experiments/pendulum.py)")
     reproduce.add_argument("--mode", choices=("rollout", "label-flip"),
                            help="how sub-optimal pairs are made (default: rollout)")
     reproduce.add_argument("--n-pairs", type=_list_of(_positive_int, "positive integers"),

@@ -114,3 +114,16 @@ def test_search_runs_every_method_and_records_choices(tmp_path, monkeypatch):
     assert len(result["table"]) == sum(len(g) for g in grids.values())
     recorded = __import__("json").loads(path.read_text())
     assert recorded["bounded"]["chosen"] == result["chosen"]
+
+
+def test_ablations_run_only_their_methods_with_only_their_settings_changed():
+    base = sweep.default_config()
+    for name, (methods, changed) in sweep.ABLATIONS.items():
+        config = sweep.default_config(ablation=name)
+        assert config.methods == methods
+        for method in methods:
+            expected = base.fit_config(method).replace(**changed)
+            assert config.fit_config(method) == expected, (name, method)
+        assert config.digest() != base.digest()
+    with pytest.raises(mixioc.MixiocError, match="unknown ablation"):
+        sweep.default_config(ablation="no-such-thing")

@@ -133,7 +133,7 @@ def test_mini_batches_recover_the_gain_and_a_whole_batch_changes_nothing(lq_prob
 
 
 def test_a_state_box_normaliser_ignores_the_data_and_still_recovers_the_gain(lq_problem,
-                                                                           lq_demos):
+                                                                           lq_demos, tmp_path):
     from mixioc.core.fit import prepare
 
     box = ((-3.0, 3.0), (-1.0, 5.0), (0.0, 2.0))
@@ -151,7 +151,13 @@ def test_a_state_box_normaliser_ignores_the_data_and_still_recovers_the_gain(lq_
     error = (np.abs(_fitted_gain(model, np.random.default_rng(1)) - lq_problem["K"]).max()
              / np.abs(lq_problem["K"]).max())
     assert error < 0.05, error
+    model.save(tmp_path / "box.npz")
+    back = mixioc.load(tmp_path / "box.npz", system=lq_problem["system"])
+    assert back.config == model.config
+    some = lq_demos.states[:5]
+    np.testing.assert_array_equal(back.policy(some), model.policy(some))
     for bad, why in [(((0.0, 1.0),) * 2, "3-dimensional state"),
-                     (((1.0, 1.0),) * 3, "low < high"), (((0.0, np.nan),) * 3, "finite")]:
+                     (((1.0, 1.0),) * 3, "low < high"), (((0.0, np.nan),) * 3, "finite"),
+                     (((0.0, 1.0), (2.0,), (0.0, 1.0)), "one finite")]:
         with pytest.raises(MixiocError, match=why):
             mixioc.fit(lq_problem["system"], lq_demos, "iocfod", state_box=bad)

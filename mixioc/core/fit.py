@@ -145,7 +145,10 @@ class FitConfig:
         if self.batch_size is not None and int(self.batch_size) < 1:
             raise MixiocError(f"batch_size must be None or at least 1, got {self.batch_size}")
         if self.state_box is not None:
-            box = np.asarray(self.state_box, dtype=float)
+            try:
+                box = np.asarray(self.state_box, dtype=float)
+            except (TypeError, ValueError):
+                box = np.zeros((0,))
             if box.ndim != 2 or box.shape[1] != 2 or not np.all(np.isfinite(box)) or not np.all(
                     box[:, 1] > box[:, 0]):
                 raise MixiocError(f"state_box must be one finite (low, high) with low < high per "

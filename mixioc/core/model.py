@@ -188,8 +188,7 @@ def load(path, system: ControlAffineSystem | None = None) -> FittedModel:
     header, arrays = read_npz(path, FORMAT_NAME, FORMAT_VERSION, what="model file")
     try:
         saved = header["system"]
-        config = FitConfig(**{k: tuple(v) if isinstance(v, list) else v
-                              for k, v in header["config"].items()})
+        config = FitConfig(**{k: _tuples(v) for k, v in header["config"].items()})
         description = header["network"]
         method = header["method"]
         info = header.get("info", {})
@@ -243,3 +242,8 @@ def _check_same_system(system: ControlAffineSystem, saved: dict, path) -> None:
     if problems:
         raise MixiocError(f"model file {path} was fit on a system with other "
                           f"{', '.join(problems)} than the one given")
+
+
+def _tuples(value):
+    """JSON's lists back into the tuples a FitConfig holds (nested, as in state_box)."""
+    return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
