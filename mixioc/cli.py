@@ -345,8 +345,8 @@ def search_command(args) -> int:
     if args.task in MUJOCO_TASKS:
         from mixioc.experiments import mujoco as mujoco_experiment
 
-        if args.unbounded:
-            raise MixiocError("--unbounded: for the pendulum only")
+        if args.unbounded or args.ablation:
+            raise MixiocError("--unbounded and --ablation: for the pendulum only")
         config = mujoco_experiment.default_config(args.task)
         record = args.out or mujoco_experiment.CHOSEN_HYPERPARAMETERS
         result = mujoco_experiment.search(config, Path("runs") / f"{args.task}-search",
@@ -356,7 +356,8 @@ def search_command(args) -> int:
         print(f"search took {result['seconds']:.0f} s; recorded in {record}")
         return 0
     result = pendulum_experiment.run_search(bounded=not args.unbounded, path=args.out,
-                                            progress=not args.no_progress)
+                                            progress=not args.no_progress,
+                                            ablation=args.ablation)
     for method, chosen in result["chosen"].items():
         settings = ", ".join(f"{k}={v:g}" for k, v in chosen.items())
         print(f"{method}: {settings}")
@@ -527,6 +528,9 @@ def build_parser() -> argparse.ArgumentParser:
     searching.add_argument("task", choices=sorted(TASKS) + sorted(MUJOCO_TASKS),
                            help="the task")
     searching.add_argument("--unbounded", action="store_true", help="unbounded torque")
+    searching.add_argument("--ablation", choices=sorted(pendulum_experiment.ABLATIONS),
+                           help="search only the ablation's methods, with its settings fixed; "
+                                "`reproduce --ablation` then uses these choices")
     searching.add_argument("--out", metavar="FILE",
                            help="where to record the choices (default: the package's "
                                 "pendulum_hyperparameters.json or mujoco_hyperparameters.json)")

@@ -80,12 +80,18 @@ class SweepConfig:
                                          default=str).encode()).hexdigest()[:12]
 
 
-def chosen_hyper(bounded: bool = True) -> tuple:
+def record_key(bounded: bool = True, ablation: str | None = None) -> str:
+    """Where a search is recorded in pendulum_hyperparameters.json: 'bounded', 'unbounded',
+    or, for a search under an ablation's settings, e.g. 'bounded/box-normaliser'."""
+    return ("bounded" if bounded else "unbounded") + (f"/{ablation}" if ablation else "")
+
+
+def chosen_hyper(bounded: bool = True, ablation: str | None = None) -> tuple:
     """The search's choices from pendulum_hyperparameters.json, as `SweepConfig.hyper`."""
     if not CHOSEN_HYPERPARAMETERS.is_file():
         return ()
     table = json.loads(CHOSEN_HYPERPARAMETERS.read_text())
-    chosen = table.get("bounded" if bounded else "unbounded", {}).get("chosen", {})
+    chosen = table.get(record_key(bounded, ablation), {}).get("chosen", {})
     return tuple((m, tuple(sorted(v.items()))) for m, v in sorted(chosen.items()))
 
 
@@ -110,7 +116,9 @@ def default_config(quick: bool = False, bounded: bool = True, ablation: str | No
     """The full reproduction, or a quick one (N = 50, 200, 400; the 90/10 mix; two seeds; 50
     test episodes).
 
-    An `ablation` (a key of ABLATIONS) runs only its methods, with its settings changed.
+    An `ablation` (a key of ABLATIONS) runs only its methods, with its settings changed, on
+    the hyper-parameters of its own search (`mixioc search pendulum --ablation NAME`) when one
+    is recorded, else on the main search's.
     """
     config = SweepConfig(bounded=bounded, hyper=chosen_hyper(bounded))
     if ablation is not None:
@@ -118,9 +126,11 @@ def default_config(quick: bool = False, bounded: bool = True, ablation: str | No
             raise MixiocError(f"unknown ablation {ablation!r}; choose from "
                               f"{', '.join(ABLATIONS)}")
         methods, changed = ABLATIONS[ablation]
+        own = dict(chosen_hyper(bounded, ablation))
         hyper = dict(config.hyper)
         for method in methods:
-            hyper[method] = tuple(sorted({**dict(hyper.get(method, ())), **changed}.items()))
+            settings = dict(own.get(method, hyper.get(method, ())))
+            hyper[method] = tuple(sorted({**settings, **changed}.items()))
         config = dataclasses.replace(config, methods=methods,
                                      hyper=tuple(sorted(hyper.items())))
     if quick:
@@ -311,8 +321,11 @@ SEARCH_SEEDS = (1000, 1001)
 
 
 def search(config: SweepConfig, n_pairs=(50, 200, 800), seeds=SEARCH_SEEDS, episodes: int = 50,
-           progress: bool = True, expert=None, record=None) -> dict:
+           progress: bool = True, expert=None, record=None, fixed=None) -> dict:
     """Choose each method's hyper-parameters by the mean return on validation starts.
+
+    `fixed` settings (an ablation's) apply under every grid point and are not recorded as
+    choices.
 
     Every grid point is fit on fresh demonstration seeds and scored on `episodes` episodes from
     VALIDATION_KEY starts, averaged over `n_pairs`, seeds and (for mixed methods) the sweep's
@@ -332,7 +345,7 @@ def search(config: SweepConfig, n_pairs=(50, 200, 800), seeds=SEARCH_SEEDS, epis
         points = [{**base, **point} for point in SEARCH_GRIDS[method]]
         scores = np.zeros(len(points))
         for n in n_pairs:
-            fits = [(method, f, s, config.fit.replace(**point))
+            fits = [(method, f, s, config.fit.replace(**{**point, **dict(fixed or {})}))
                     for point in points for f in fractions for s in seeds]
             returns, _ = evaluate_group(expert, config, fits, n, VALIDATION_KEY, episodes)
             per_point = returns.reshape(len(points), -1).mean(axis=1)
@@ -348,26 +361,32 @@ def search(config: SweepConfig, n_pairs=(50, 200, 800), seeds=SEARCH_SEEDS, epis
     return {"chosen": chosen, "table": table}
 
 
-def run_search(bounded: bool = True, path=None, progress: bool = True, **search_options) -> dict:
+def run_search(bounded: bool = True, path=None, progress: bool = True,
+               ablation: str | None = None, **search_options) -> dict:
     """Run `search` and record its choices (and its whole table and cost) in `path` (default
-    the package's pendulum_hyperparameters.json, which `default_config` reads)."""
+    the package's pendulum_hyperparameters.json, which `default_config` reads), under
+    `record_key(bounded, ablation)`. With an `ablation`, only its methods are searched, with
+    its settings fixed."""
     import time
 
     path = Path(path) if path is not None else CHOSEN_HYPERPARAMETERS
     started = time.perf_counter()
-    config = dataclasses.replace(default_config(bounded=bounded), hyper=())
+    config = dataclasses.replace(default_config(bounded=bounded, ablation=ablation), hyper=())
+    fixed = ABLATIONS[ablation][1] if ablation else {}
+
     def record(result):
         result["seconds"] = time.perf_counter() - started
-        result["command"] = "mixioc search pendulum" + ("" if bounded else " --unbounded")
+        result["command"] = ("mixioc search pendulum" + ("" if bounded else " --unbounded")
+                             + (f" --ablation {ablation}" if ablation else ""))
         table = {}
         if path.is_file():
             try:
                 table = json.loads(path.read_text())
             except json.JSONDecodeError:
                 table = {}
-        table["bounded" if bounded else "unbounded"] = result
+        table[record_key(bounded, ablation)] = result
         atomic_write_text(path, json.dumps(table, indent=1) + "\n")
 
-    result = search(config, progress=progress, record=record, **search_options)
+    result = search(config, progress=progress, record=record, fixed=fixed, **search_options)
     record(result)
     return result
