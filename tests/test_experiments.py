@@ -97,6 +97,11 @@ def test_sweep_killed_mid_way_resumes_to_the_same_table(tmp_path):
     assert not list(killed.glob(".*.tmp"))
 
 
+def _tiny_default(bounded=True, ablation=None):
+    config = _tiny(bounded=bounded)
+    return dataclasses.replace(config, methods=sweep.ABLATIONS[ablation][0]) if ablation else config
+
+
 def test_search_runs_every_method_and_records_choices(tmp_path, monkeypatch):
     grids = {"iocfod": [{"learning_rate": 1e-3}, {"learning_rate": 3e-3}],
              "iocfdmq": [{"lambda_minus": 0.1}, {"lambda_minus": 1.0}],
@@ -104,7 +109,7 @@ def test_search_runs_every_method_and_records_choices(tmp_path, monkeypatch):
              "bc": [{"learning_rate": 3e-3}],
              "iocfod-kernel": [{"kernel_width": 0.5}, {"kernel_width": 1.0}]}
     monkeypatch.setattr(sweep, "SEARCH_GRIDS", grids)
-    monkeypatch.setattr(sweep, "default_config", lambda bounded=True: _tiny(bounded=bounded))
+    monkeypatch.setattr(sweep, "default_config", _tiny_default)
     path = tmp_path / "chosen.json"
     result = sweep.run_search(path=path, progress=False, n_pairs=(30,), seeds=(5,), episodes=3)
     assert set(result["chosen"]) == set(grids)
@@ -115,14 +120,28 @@ def test_search_runs_every_method_and_records_choices(tmp_path, monkeypatch):
     recorded = __import__("json").loads(path.read_text())
     assert recorded["bounded"]["chosen"] == result["chosen"]
 
+    # Under an ablation: only its methods, its settings fixed under every point (so the scores
+    # change) but never recorded as choices, and kept apart from the main search.
+    boxed = sweep.run_search(path=path, progress=False, ablation="box-normaliser",
+                             n_pairs=(30,), seeds=(5,), episodes=3)
+    assert set(boxed["chosen"]) == {"iocfod", "iocfdmq"}
+    assert all("state_box" not in row for row in boxed["table"])
+    plain = [r["validation_return"] for r in result["table"] if r["method"] == "iocfod"]
+    assert [r["validation_return"] for r in boxed["table"] if r["method"] == "iocfod"] != plain
+    recorded = __import__("json").loads(path.read_text())
+    assert recorded["bounded/box-normaliser"]["chosen"] == boxed["chosen"]
+    assert recorded["bounded"]["chosen"] == result["chosen"]
+
 
 def test_ablations_run_only_their_methods_with_only_their_settings_changed():
     base = sweep.default_config()
     for name, (methods, changed) in sweep.ABLATIONS.items():
         config = sweep.default_config(ablation=name)
         assert config.methods == methods
+        own = dict(sweep.chosen_hyper(True, name))  # the ablation's own search, if recorded
         for method in methods:
-            expected = base.fit_config(method).replace(**changed)
+            settings = dict(own.get(method, dict(base.hyper).get(method, ())))
+            expected = base.fit.replace(**settings).replace(**changed)
             assert config.fit_config(method) == expected, (name, method)
         assert config.digest() != base.digest()
     with pytest.raises(mixioc.MixiocError, match="unknown ablation"):
