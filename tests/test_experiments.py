@@ -131,6 +131,12 @@ def test_search_runs_every_method_and_records_choices(tmp_path, monkeypatch):
     recorded = __import__("json").loads(path.read_text())
     assert recorded["bounded/box-normaliser"]["chosen"] == boxed["chosen"]
     assert recorded["bounded"]["chosen"] == result["chosen"]
+    # An ablation without IOCfOD builds IOCfDMQ on the main search's IOCfOD choice.
+    main = dict(dict(sweep.chosen_hyper(True))["iocfod"])
+    hinge = sweep.run_search(path=path, progress=False, ablation="no-hinge", n_pairs=(30,),
+                             seeds=(5,), episodes=3)
+    assert set(hinge["chosen"]) == {"iocfdmq"}
+    assert {k: hinge["chosen"]["iocfdmq"][k] for k in main} == main
 
 
 def test_ablations_run_only_their_methods_with_only_their_settings_changed():

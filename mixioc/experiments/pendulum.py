@@ -321,11 +321,12 @@ SEARCH_SEEDS = (1000, 1001)
 
 
 def search(config: SweepConfig, n_pairs=(50, 200, 800), seeds=SEARCH_SEEDS, episodes: int = 50,
-           progress: bool = True, expert=None, record=None, fixed=None) -> dict:
+           progress: bool = True, expert=None, record=None, fixed=None, prior=None) -> dict:
     """Choose each method's hyper-parameters by the mean return on validation starts.
 
     `fixed` settings (an ablation's) apply under every grid point and are not recorded as
-    choices.
+    choices. `prior` ({method: settings}) stands in for choices this search does not make:
+    IOCfDMQ builds on IOCfOD's, from `prior` when IOCfOD is not searched.
 
     Every grid point is fit on fresh demonstration seeds and scored on `episodes` episodes from
     VALIDATION_KEY starts, averaged over `n_pairs`, seeds and (for mixed methods) the sweep's
@@ -340,7 +341,8 @@ def search(config: SweepConfig, n_pairs=(50, 200, 800), seeds=SEARCH_SEEDS, epis
     bar = tqdm(total=sum(len(SEARCH_GRIDS[m]) for m in order) * len(n_pairs), disable=not progress,
                desc="pendulum search", unit="setting")
     for method in order:
-        base = dict(chosen.get("iocfod", {})) if method == "iocfdmq" else {}
+        base = (dict(chosen.get("iocfod", dict(prior or {}).get("iocfod", {})))
+                if method == "iocfdmq" else {})
         fractions = config.suboptimal_fractions if METHODS[method].uses_suboptimal else (0.0,)
         points = [{**base, **point} for point in SEARCH_GRIDS[method]]
         scores = np.zeros(len(points))
@@ -373,6 +375,7 @@ def run_search(bounded: bool = True, path=None, progress: bool = True,
     started = time.perf_counter()
     config = dataclasses.replace(default_config(bounded=bounded, ablation=ablation), hyper=())
     fixed = ABLATIONS[ablation][1] if ablation else {}
+    prior = {m: dict(v) for m, v in chosen_hyper(bounded)} if ablation else {}
 
     def record(result):
         result["seconds"] = time.perf_counter() - started
@@ -387,6 +390,7 @@ def run_search(bounded: bool = True, path=None, progress: bool = True,
         table[record_key(bounded, ablation)] = result
         atomic_write_text(path, json.dumps(table, indent=1) + "\n")
 
-    result = search(config, progress=progress, record=record, fixed=fixed, **search_options)
+    result = search(config, progress=progress, record=record, fixed=fixed, prior=prior,
+                    **search_options)
     record(result)
     return result
