@@ -138,6 +138,8 @@ def test_a_state_box_normaliser_ignores_the_data_and_still_recovers_the_gain(lq_
 
     box = ((-3.0, 3.0), (-1.0, 5.0), (0.0, 2.0))
     config = mixioc.FitConfig(state_box=box)
+    as_lists = mixioc.FitConfig(state_box=[[-3, 3], [-1, 5], [0, 2]])  # e.g. from JSON
+    assert as_lists == config and hash(as_lists) == hash(config)
     ready = prepare(lq_problem["system"], lq_demos, "iocfod", config)
     np.testing.assert_allclose(ready.input_map.shift, [0.0, 2.0, 1.0])
     np.testing.assert_allclose(ready.input_map.scale, np.array([6.0, 6.0, 2.0]) / np.sqrt(12))

@@ -192,3 +192,14 @@ def test_demonstrations_refuse_bad_input(tmp_path):
         pendulum.make_demonstrations(expert, key, 0, 0.1)
     with pytest.raises(MixiocError, match="pool"):
         pendulum.make_demonstrations(expert, key, 100, 0.1, episode_steps=5, pool_episodes=2)
+
+
+def test_every_demonstration_set_reuses_the_compiled_rollouts(tmp_path):
+    # The flipped demonstrator is a module, not a fresh closure: a new set of the same size
+    # must not trace or compile a rollout of its own (it used to cost seconds per set).
+    expert = pendulum.solve_expert(grid=21, cache_dir=tmp_path)
+    pendulum.make_demonstrations(expert, jax.random.key(0), 100, 0.3)
+    compiled = pendulum._rollout._cached._cache_size()
+    for seed in (1, 2, 3):
+        pendulum.make_demonstrations(expert, jax.random.key(seed), 100, 0.3)
+    assert pendulum._rollout._cached._cache_size() == compiled

@@ -122,6 +122,16 @@ class FitConfig:
     bc_activations: tuple[str, ...] = ("tanh", "tanh")
     """Behaviour cloning's hidden activations."""
 
+    def __post_init__(self):
+        # A box given as lists (or read back from JSON) becomes tuples, so that configs stay
+        # hashable; anything that does not convert is left for validate() to refuse.
+        if self.state_box is not None:
+            try:
+                box = tuple((float(low), float(high)) for low, high in self.state_box)
+            except (TypeError, ValueError):
+                return
+            object.__setattr__(self, "state_box", box)
+
     def replace(self, **changes) -> FitConfig:
         unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
         if unknown:
@@ -363,7 +373,8 @@ def _compiled_train(system, config, method):
     # size reuse one compiled program. Training takes G from the batch (`Batch.columns`) and
     # never calls F or G, so systems that differ only there share it. Hyper-parameters are
     # traced, so they are not keyed.
-    static = config.replace(**{name: 0.0 for name in HYPER_PARAMETERS})
+    # state_box only shapes the input map, which `prepare` builds outside the compiled fit.
+    static = config.replace(state_box=None, **{name: 0.0 for name in HYPER_PARAMETERS})
     cache_key = (system.training_signature, static, family(method))
     if cache_key not in _TRAIN_CACHE:
         _TRAIN_CACHE[cache_key] = make_train(system, static, method)
