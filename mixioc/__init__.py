@@ -6,17 +6,11 @@ which build on it.
 """
 
 from mixioc.core.builtin import SYSTEMS, pendulum_system
+from mixioc.core.config import HYPER_PARAMETERS, FitConfig
 from mixioc.core.data import Demonstrations
+from mixioc.core.dynamics import DynamicsConfig, DynamicsModel, LearnedSystem, fit_dynamics
 from mixioc.core.errors import MixiocError
-from mixioc.core.fit import (
-    HYPER_PARAMETERS,
-    METHODS,
-    FitConfig,
-    fit,
-    fit_many,
-    make_train,
-    policy_error,
-)
+from mixioc.core.fit import fit, fit_many, make_train, policy_error
 from mixioc.core.losses import (
     iocfdmq_loss,
     negative_loss,
@@ -26,29 +20,38 @@ from mixioc.core.losses import (
     value_regulariser,
 )
 from mixioc.core.lqr import discounted_lqr
+from mixioc.core.methods import METHODS, Method, Trainer, get_method
 from mixioc.core.minari_io import from_minari, to_minari
 from mixioc.core.model import FittedModel, load
 from mixioc.core.policy import policy, raw_policy, reward
-from mixioc.core.system import ControlAffineSystem, linear_system
+from mixioc.core.system import AbstractSystem, ControlAffineSystem, linear_system
 from mixioc.core.value import AbstractValueModel, KernelValue, MLPPolicy, MLPValue
 
 __all__ = [
     "HYPER_PARAMETERS",
     "METHODS",
     "SYSTEMS",
+    "AbstractSystem",
     "AbstractValueModel",
     "ControlAffineSystem",
     "Demonstrations",
+    "DynamicsConfig",
+    "DynamicsModel",
     "FitConfig",
     "FittedModel",
     "KernelValue",
+    "LearnedSystem",
     "MLPPolicy",
     "MLPValue",
+    "Method",
     "MixiocError",
+    "Trainer",
     "discounted_lqr",
     "fit",
+    "fit_dynamics",
     "fit_many",
     "from_minari",
+    "get_method",
     "iocfdmq_loss",
     "linear_system",
     "load",

@@ -11,7 +11,9 @@ from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_npz, read_npz
 
 FORMAT_NAME = "mixioc-demonstrations"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""Version 2 added the optional `executed_controls`; a file without them is written as
+version 1, so older readers still take it."""
 
 
 def _float_matrix(name: str, value) -> np.ndarray:
@@ -47,6 +49,10 @@ class Demonstrations:
         next_states: shape (n, d_x), the state one step later, where known (needed only to
             learn dynamics); None if unknown.
         metadata: free-form JSON-serialisable facts (task, units, how the data were made).
+        executed_controls: shape (n, d_u), the control the system actually received, where
+            it differs from the demonstrated one (a demonstrator driven with injected noise
+            demonstrates its clean control but executes the noisy one); the dynamics are
+            learned from these. None: the demonstrated controls were executed.
     """
 
     states: np.ndarray
@@ -55,6 +61,7 @@ class Demonstrations:
     episode_ids: np.ndarray | None = None
     next_states: np.ndarray | None = None
     metadata: dict = dataclasses.field(default_factory=dict)
+    executed_controls: np.ndarray | None = None
 
     def __post_init__(self):
         states = _float_matrix("states", self.states)
@@ -83,12 +90,19 @@ class Demonstrations:
             if next_states.shape != states.shape:
                 raise MixiocError(f"next_states has shape {next_states.shape}, "
                                   f"states has {states.shape}")
+        executed = self.executed_controls
+        if executed is not None:
+            executed = _float_matrix("executed_controls", executed)
+            if executed.shape != controls.shape:
+                raise MixiocError(f"executed_controls has shape {executed.shape}, "
+                                  f"controls has {controls.shape}")
         try:
             json.dumps(self.metadata)
         except TypeError as error:
             raise MixiocError(f"metadata must be JSON-serialisable: {error}") from None
         for name, value in [("states", states), ("controls", controls), ("optimal", optimal),
-                            ("episode_ids", episode_ids), ("next_states", next_states)]:
+                            ("episode_ids", episode_ids), ("next_states", next_states),
+                            ("executed_controls", executed)]:
             if value is not None:
                 value = np.array(value)  # a private copy: the container is immutable
                 value.setflags(write=False)
@@ -129,7 +143,8 @@ class Demonstrations:
             return None if array is None else array[rows]
 
         return Demonstrations(self.states[rows], self.controls[rows], self.optimal[rows],
-                              pick(self.episode_ids), pick(self.next_states), dict(self.metadata))
+                              pick(self.episode_ids), pick(self.next_states), dict(self.metadata),
+                              pick(self.executed_controls))
 
     def optimal_only(self) -> Demonstrations:
         if self.n_optimal == 0:
@@ -149,7 +164,11 @@ class Demonstrations:
             arrays["episode_ids"] = self.episode_ids
         if self.next_states is not None:
             arrays["next_states"] = self.next_states
-        header = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "metadata": self.metadata}
+        version = 1
+        if self.executed_controls is not None:
+            arrays["executed_controls"] = self.executed_controls
+            version = 2
+        header = {"format": FORMAT_NAME, "version": version, "metadata": self.metadata}
         atomic_write_npz(path, header, arrays)
 
     @classmethod
@@ -160,7 +179,45 @@ class Demonstrations:
                 raise MixiocError(f"demonstration file {path} has no '{name}' array")
         return cls(arrays["states"], arrays["controls"], arrays["optimal"],
                    arrays.get("episode_ids"), arrays.get("next_states"),
-                   header.get("metadata", {}))
+                   header.get("metadata", {}), arrays.get("executed_controls"))
+
+    @classmethod
+    def concatenate(cls, parts: list[Demonstrations], metadata: dict | None = None
+                    ) -> Demonstrations:
+        """The pairs of every part, in order, as one set.
+
+        Episode ids are offset so that episodes of different parts never share an id (a part
+        without ids gets one id per pair). `next_states` survive only if every part has them;
+        parts without `executed_controls` executed their demonstrated controls. Parts of other
+        state or control sizes are refused.
+        """
+        if not parts:
+            raise MixiocError("no demonstrations to concatenate")
+        first = parts[0]
+        for i, part in enumerate(parts[1:], start=1):
+            if (part.state_dim, part.control_dim) != (first.state_dim, first.control_dim):
+                raise MixiocError(f"demonstration set {i} has d_x = {part.state_dim}, d_u = "
+                                  f"{part.control_dim}; set 0 has d_x = {first.state_dim}, "
+                                  f"d_u = {first.control_dim}")
+        ids, offset = [], 0
+        for part in parts:
+            own = (np.arange(part.n) if part.episode_ids is None
+                   else part.episode_ids - part.episode_ids.min())
+            ids.append(own + offset)
+            offset += int(own.max()) + 1
+        nexts = None
+        if all(part.next_states is not None for part in parts):
+            nexts = np.concatenate([part.next_states for part in parts])
+        executed = None
+        if any(part.executed_controls is not None for part in parts):
+            executed = np.concatenate([part.controls if part.executed_controls is None
+                                       else part.executed_controls for part in parts])
+        return cls(np.concatenate([part.states for part in parts]),
+                   np.concatenate([part.controls for part in parts]),
+                   np.concatenate([part.optimal for part in parts]),
+                   np.concatenate(ids), nexts,
+                   metadata if metadata is not None else {"parts": [p.metadata for p in parts]},
+                   executed)
 
 
 def check_against_system(demos: Demonstrations, state_dim: int, control_dim: int) -> None:

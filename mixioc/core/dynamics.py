@@ -10,9 +10,10 @@ sees O(1) numbers on any system. The returned F, G and Sigma are in physical uni
 The log-variance is squashed softly into [MIN_LOG_VARIANCE, MAX_LOG_VARIANCE] (normalised units,
 as in PETS), so it can neither collapse onto a few training points nor explode.
 
-`DynamicsModel.as_system` turns a fitted model into a `ControlAffineSystem` (F / dt, G / dt:
-the continuous-time reading of one step), which plugs into `mixioc.fit` and the policy code
-exactly as a known system does; the policy is then clip(R^-1 (G_nu(x) / dt)^T grad V(x)).
+`DynamicsModel.as_system` turns a fitted model into a `LearnedSystem` (F / dt, G / dt: the
+continuous-time reading of one step), which plugs into `mixioc.fit` and the policy code exactly
+as a known system does; the policy is then clip(R^-1 (G_nu(x) / dt)^T grad V(x)). A model file
+of a fit on a learned system holds the network, so `mixioc.load` gives the same policy back.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import optax
 from mixioc.core.data import Demonstrations
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_npz, read_npz
-from mixioc.core.system import ControlAffineSystem
+from mixioc.core.system import AbstractSystem, system_fields
 
 MIN_LOG_VARIANCE = -8.0
 MAX_LOG_VARIANCE = 2.0
@@ -133,46 +134,95 @@ class DynamicsModel(eqx.Module):
         return jnp.sum(data.weights * losses) / jnp.maximum(jnp.sum(data.weights), 1e-12)
 
     def as_system(self, control_cost, tau: float, control_bounds=None, dt: float = 1.0,
-                  name: str | None = None) -> ControlAffineSystem:
-        """The learned model as a continuous-time system: F / dt and G / dt.
+                  name: str | None = None) -> LearnedSystem:
+        """The learned model as a continuous-time system (a `LearnedSystem`): F / dt, G / dt.
 
         dt only rescales V (the policy R^-1 G^T grad V is unchanged when G and V trade a
         factor); with the true step, F and G read as rates, as in the paper's continuous-time
         eq. 2. R is taken as given (per unit of control, not rescaled by dt).
         """
-        inverse_dt = 1.0 / float(dt)
-        return ControlAffineSystem(
-            lambda x: self.drift(x) * inverse_dt,
-            lambda x: self.control_matrix(x) * inverse_dt,
-            control_cost, tau, control_bounds, state_dim=self.state_dim, name=name)
+        return LearnedSystem(self, control_cost, tau, control_bounds, dt=dt, name=name)
+
+    def describe(self) -> dict:
+        """What a file needs, besides the arrays, to rebuild this model (see `from_arrays`)."""
+        return dict(state_dim=self.state_dim, control_dim=self.control_dim,
+                    hidden=[int(layer.out_features) for layer in self.net.layers[:-1]])
+
+    def arrays(self) -> list[np.ndarray]:
+        """The model's arrays in Equinox's leaf order."""
+        return [np.asarray(leaf) for leaf in
+                jax.tree_util.tree_leaves(eqx.filter(self, eqx.is_array))]
+
+    @classmethod
+    def from_arrays(cls, description: dict, arrays: list[np.ndarray], where: str
+                    ) -> DynamicsModel:
+        """Rebuild a model from `describe()` and `arrays()`; anything malformed is refused
+        with a `MixiocError` naming `where`."""
+        try:
+            template = _template(int(description["state_dim"]), int(description["control_dim"]),
+                                 tuple(int(h) for h in description["hidden"]))
+        except (KeyError, TypeError, ValueError):
+            raise MixiocError(f"{where} has a malformed dynamics description") from None
+        arrays_part, static = eqx.partition(template, eqx.is_array)
+        leaves, structure = jax.tree_util.tree_flatten(arrays_part)
+        if len(arrays) != len(leaves):
+            raise MixiocError(f"{where} holds {len(arrays)} dynamics arrays, expected "
+                              f"{len(leaves)}")
+        loaded = []
+        for array, leaf in zip(arrays, leaves, strict=True):
+            if array is None or array.shape != leaf.shape or not np.all(np.isfinite(array)):
+                raise MixiocError(f"{where} has a malformed or non-finite dynamics array")
+            loaded.append(jnp.asarray(array, leaf.dtype))
+        return eqx.combine(jax.tree_util.tree_unflatten(structure, loaded), static)
 
     def save(self, path) -> None:
-        leaves = jax.tree_util.tree_leaves(eqx.filter(self, eqx.is_array))
-        header = dict(format=FORMAT, version=VERSION, state_dim=self.state_dim,
-                      control_dim=self.control_dim, hidden=[int(layer.out_features)
-                                                            for layer in self.net.layers[:-1]])
-        atomic_write_npz(path, header, {f"leaf{i}": np.asarray(leaf)
-                                        for i, leaf in enumerate(leaves)})
+        header = dict(format=FORMAT, version=VERSION, **self.describe())
+        atomic_write_npz(path, header, {f"leaf{i}": a for i, a in enumerate(self.arrays())})
 
     @classmethod
     def load(cls, path) -> DynamicsModel:
         header, arrays = read_npz(path, FORMAT, VERSION, "dynamics model")
-        try:
-            template = _template(int(header["state_dim"]), int(header["control_dim"]),
-                                 tuple(int(h) for h in header["hidden"]))
-        except (KeyError, TypeError, ValueError):
-            raise MixiocError(f"dynamics model {path} has a malformed header") from None
-        arrays_part, static = eqx.partition(template, eqx.is_array)
-        leaves, structure = jax.tree_util.tree_flatten(arrays_part)
-        if set(arrays) != {f"leaf{i}" for i in range(len(leaves))}:
+        count = sum(1 for name in arrays if name.startswith("leaf"))
+        if set(arrays) != {f"leaf{i}" for i in range(count)}:
             raise MixiocError(f"dynamics model {path} does not match its header")
-        loaded = []
-        for i, leaf in enumerate(leaves):
-            array = arrays[f"leaf{i}"]
-            if array.shape != leaf.shape or not np.all(np.isfinite(array)):
-                raise MixiocError(f"dynamics model {path} has a malformed or non-finite array")
-            loaded.append(jnp.asarray(array, leaf.dtype))
-        return eqx.combine(jax.tree_util.tree_unflatten(structure, loaded), static)
+        return cls.from_arrays(header, [arrays[f"leaf{i}"] for i in range(count)],
+                               f"dynamics model {path}")
+
+
+class LearnedSystem(AbstractSystem):
+    """A dynamic network read as a continuous-time system (final): F(x) = F_nu(x) / dt and
+    G(x) = G_nu(x) / dt, with the R, tau and bounds given.
+
+    The network is a pytree field, not a closure, so every learned system of one shape and
+    one (R, bounds, dt) shares a compiled policy or fit, and a stack of them can be vmapped.
+    """
+
+    dynamics: DynamicsModel
+    dt: float = eqx.field(static=True)
+
+    def __init__(self, dynamics: DynamicsModel, control_cost, tau: float, control_bounds=None,
+                 *, dt: float = 1.0, name: str | None = None):
+        if not isinstance(dynamics, DynamicsModel):
+            raise MixiocError("a LearnedSystem needs a fitted DynamicsModel")
+        dt = float(dt)
+        if not np.isfinite(dt) or dt <= 0:
+            raise MixiocError(f"dt must be a positive finite number, got {dt}")
+        for field, value in system_fields(control_cost, tau, control_bounds, dynamics.state_dim,
+                                       None).items():
+            setattr(self, field, value)
+        if self.control_dim != dynamics.control_dim:
+            raise MixiocError(f"R is {self.control_dim} x {self.control_dim} but the dynamic "
+                              f"network has d_u = {dynamics.control_dim}")
+        self.name = name
+        self.dynamics = dynamics
+        self.dt = dt
+        self._check_shapes()
+
+    def drift(self, state: jax.Array) -> jax.Array:
+        return self.dynamics.drift(state) * (1.0 / self.dt)
+
+    def control_matrix(self, state: jax.Array) -> jax.Array:
+        return self.dynamics.control_matrix(state) * (1.0 / self.dt)
 
 
 def _identity_normaliser(d_x, d_u):
@@ -193,12 +243,16 @@ def _template(d_x, d_u, hidden):
 
 
 def transitions_of(demos: Demonstrations) -> Transitions:
+    """(x_t, u_t, x_{t+1}) of every pair, u_t the executed control where it was recorded."""
     if demos.next_states is None:
         raise MixiocError("the dynamic network needs next_states (x_{t+1} for every pair)")
     if demos.n == 0:
         raise MixiocError("no transitions to learn from")
+    # The dynamics answer to the control that was executed; with injected noise that is not
+    # the demonstrated (clean) control.
+    executed = demos.controls if demos.executed_controls is None else demos.executed_controls
     return Transitions(jnp.asarray(demos.states, jnp.float32),
-                       jnp.asarray(demos.controls, jnp.float32),
+                       jnp.asarray(executed, jnp.float32),
                        jnp.asarray(demos.next_states, jnp.float32),
                        jnp.ones(demos.n, jnp.float32))
 
@@ -304,6 +358,21 @@ def stack_transitions(sets: list[Demonstrations]) -> tuple[Transitions, Normalis
         return jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *trees)
 
     return stack(padded), stack(normalisers)
+
+
+def fit_dynamics_many(sets: list[Demonstrations], seeds: list[int],
+                      config: DynamicsConfig | None = None) -> DynamicsModel:
+    """One dynamic network per data set, all in one vmapped program (sets padded to one
+    length); returns them stacked on a leading axis (`mixioc.core.trees.take` picks one)."""
+    config = config or DynamicsConfig()
+    data, normalisers = stack_transitions(sets)
+    d_x, d_u = sets[0].state_dim, sets[0].control_dim
+    train = compiled_train(d_x, d_u, config)
+    keys = jnp.stack([jax.random.key(s) for s in seeds])
+    models, losses = eqx.filter_vmap(train)(keys, data, normalisers)
+    if not np.all(np.isfinite(np.asarray(losses))):
+        raise MixiocError("a dynamics fit diverged (non-finite loss); lower learning_rate")
+    return models
 
 
 def prediction_error(model: DynamicsModel, states, controls, next_states) -> np.ndarray:

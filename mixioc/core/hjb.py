@@ -31,7 +31,7 @@ import numpy as np
 
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_npz, read_npz
-from mixioc.core.system import ControlAffineSystem
+from mixioc.core.system import AbstractSystem
 
 StateReward = Callable[[jax.Array], jax.Array]
 """q: state (d_x,) -> scalar."""
@@ -244,7 +244,7 @@ class HJBSolution(eqx.Module):
             bellman_residual=np.asarray(self.bellman_residual)))
 
     @classmethod
-    def load(cls, path: str | os.PathLike, system: ControlAffineSystem,
+    def load(cls, path: str | os.PathLike, system: AbstractSystem,
              state_reward: StateReward, step: Step | None = None) -> HJBSolution:
         """Read a solution written by `save`; `system`, `state_reward`, `step` as for `solve_hjb`.
 
@@ -288,7 +288,7 @@ class HJBSolution(eqx.Module):
 class _EulerStep(eqx.Module):
     """x + dt (F(x) + G(x) u); a module, not a closure, so that equal steps hit the jit cache."""
 
-    system: ControlAffineSystem = eqx.field(static=True)
+    system: AbstractSystem = eqx.field(static=True)
     dt: float = eqx.field(static=True)
 
     def __call__(self, state, control):
@@ -339,7 +339,7 @@ def _iterate(template: HJBSolution, max_iterations, evaluation_sweeps: int, tole
 
 
 def solve_hjb(
-    system: ControlAffineSystem,
+    system: AbstractSystem,
     state_reward: StateReward,
     dt: float,
     lows,

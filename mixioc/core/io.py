@@ -14,6 +14,14 @@ import numpy as np
 from mixioc.core.errors import MixiocError
 
 HEADER_KEY = "__header__"
+
+
+def default_cache_dir() -> Path:
+    """Where mixioc keeps what it can remake (experts' HJB solutions, demonstration pools,
+    JAX's compiled programs): $MIXIOC_CACHE, else ~/.cache/mixioc."""
+    return Path(os.environ.get("MIXIOC_CACHE") or Path.home() / ".cache" / "mixioc")
+
+
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 

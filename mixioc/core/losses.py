@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from mixioc.core.policy import batched_raw_policy
-from mixioc.core.system import ControlAffineSystem
+from mixioc.core.system import AbstractSystem
 from mixioc.core.value import AbstractValueModel
 
 _AT_BOUND = 1e-4
@@ -105,7 +105,7 @@ def value_regulariser(values, weight):
     return jnp.sum(weight * values**2) / jnp.maximum(jnp.sum(weight), 1e-12)
 
 
-def iocfdmq_loss(value: AbstractValueModel, system: ControlAffineSystem, batch: Batch,
+def iocfdmq_loss(value: AbstractValueModel, system: AbstractSystem, batch: Batch,
                  lambda_minus, margin, lambda_value, saturated: bool = True,
                  regularise_suboptimal: bool = True):
     """Eq. 14: L+ + lambda^- L- + lambda B, in control-scale units. Returns (total, parts).

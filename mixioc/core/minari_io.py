@@ -24,6 +24,8 @@ demonstrations had episode ids."""
 LABEL_KEY = "optimal"
 """The quality label: per step in `infos`, and per episode in episode metadata when homogeneous."""
 EPISODE_ID_KEY = "mixioc_episode_id"
+DEMONSTRATED_KEY = "demonstrated_action"
+"""infos key of the demonstrated (clean) control where it differs from the executed action."""
 """Episode metadata: the `Demonstrations.episode_ids` value of a Minari episode's pairs."""
 QUALITY_RULES = ("episodes", "return_quantile")
 
@@ -116,8 +118,11 @@ def to_minari(demos: Demonstrations, dataset_id: str, rewards=None, *,
         demos: the demonstrations; `next_states` is required (an episode's last observation).
         dataset_id: Minari's `(namespace/)name-vN`; refused if it exists locally.
         rewards: shape (n,), one per pair; zeros if None.
-        description, author, author_email, code_permalink: Minari's dataset metadata;
-            `description` defaults to `metadata["description"]` or a summary.
+        description: Minari's dataset description; default `metadata["description"]` or a
+            summary.
+        author: Minari's dataset metadata.
+        author_email: Minari's dataset metadata.
+        code_permalink: Minari's dataset metadata.
         data_format: Minari's storage backend: None for its default, "hdf5" (what the
             extra installs and the tests cover), or "arrow" / "parquet" (need pyarrow).
 
@@ -156,13 +161,21 @@ def to_minari(demos: Demonstrations, dataset_id: str, rewards=None, *,
         terminated = last in terminated_rows
         # Minari's infos are aligned with observations (T + 1 entries); the last repeats.
         labels = np.append(demos.optimal[rows], demos.optimal[last])
+        infos = {LABEL_KEY: labels}
+        actions = demos.controls[rows]
+        if demos.executed_controls is not None:
+            # Minari's actions drove the environment: the executed ones; the demonstrated
+            # (clean) ones travel in the infos, aligned with observations like the labels.
+            actions = demos.executed_controls[rows]
+            infos[DEMONSTRATED_KEY] = np.concatenate([demos.controls[rows],
+                                                      demos.controls[last:last + 1]])
         buffers.append(EpisodeBuffer(
             observations=observations.astype(observation_dtype),
-            actions=demos.controls[rows],
+            actions=actions,
             rewards=rewards[rows],
             terminations=ends & terminated,
             truncations=ends & (not terminated),
-            infos={LABEL_KEY: labels},
+            infos=infos,
         ))
         facts = {}
         if demos.episode_ids is not None:
@@ -297,7 +310,7 @@ def from_minari(dataset_or_id, quality: dict | None = None) -> Demonstrations:
     ours = dataset_facts.get(METADATA_KEY) or {}
 
     parts = {"states": [], "next_states": [], "controls": [], "labels": [], "ids": [],
-             "rewards": []}
+             "rewards": [], "demonstrated": []}
     unlabelled, terminated = 0, []
     for episode, facts in zip(episodes, episode_facts, strict=True):
         observations, actions = episode.observations, episode.actions
@@ -318,6 +331,17 @@ def from_minari(dataset_or_id, quality: dict | None = None) -> Demonstrations:
             terminated.append(episode_id)
         parts["states"].append(observations[:-1])
         parts["next_states"].append(observations[1:])
+        demonstrated = (episode.infos or {}).get(DEMONSTRATED_KEY)
+        if demonstrated is not None:
+            demonstrated = np.asarray(demonstrated)
+            if demonstrated.shape[:1] not in ((steps,), (steps + 1,)) or \
+                    demonstrated.shape[1:] != actions.shape[1:]:
+                raise MixiocError(f"Minari dataset {name!r}, episode {episode.id}: "
+                                  f"infos['{DEMONSTRATED_KEY}'] has shape {demonstrated.shape}, "
+                                  f"its actions {actions.shape}")
+            parts["demonstrated"].append(demonstrated[:steps])
+        else:
+            parts["demonstrated"].append(None)
         parts["controls"].append(actions)
         parts["labels"].append(labels)
         parts["ids"].append(np.full(steps, episode_id, dtype=np.int64))
@@ -347,7 +371,16 @@ def from_minari(dataset_or_id, quality: dict | None = None) -> Demonstrations:
     if quality is not None:
         (rule, value), = quality.items()
         metadata["quality_rule"] = {rule: np.asarray(value).tolist()}  # JSON: ints or a float
+    executed = None
+    if any(d is not None for d in parts["demonstrated"]):
+        # The actions were executed; where an episode kept its demonstrated controls apart,
+        # those are the demonstrations (elsewhere the executed ones were demonstrated).
+        executed = np.concatenate(parts["controls"])
+        parts["controls"] = [a if d is None else d.astype(a.dtype)
+                             for a, d in zip(parts["controls"], parts["demonstrated"],
+                                             strict=True)]
     return Demonstrations(
+        executed_controls=executed,
         states=np.concatenate(parts["states"]),
         controls=np.concatenate(parts["controls"]),
         optimal=optimal,

@@ -11,13 +11,17 @@ import numpy as np
 
 from mixioc.core import policy as closed_form
 from mixioc.core.builtin import SYSTEMS
+from mixioc.core.config import FitConfig
+from mixioc.core.dynamics import DynamicsModel, LearnedSystem
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_npz, read_npz
-from mixioc.core.system import ControlAffineSystem
+from mixioc.core.system import AbstractSystem, NominalSystem
 from mixioc.core.value import InputMap, KernelValue, MLPPolicy, MLPValue
 
 FORMAT_NAME = "mixioc-model"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""Version 2 added learned systems (the dynamic network in the file), the loss history and
+free-form metadata; version 1 files still load."""
 
 
 @eqx.filter_jit
@@ -41,21 +45,30 @@ class FittedModel:
     """What `mixioc.fit` returns.
 
     Attributes:
-        method: the method that produced it (see `mixioc.METHODS`).
-        system: the `ControlAffineSystem` it was fit on.
-        value_model: V (an `AbstractValueModel`), or None for behaviour cloning.
+        method: the method that produced it (a key of `mixioc.METHODS`).
+        system: the system it was fit on (a `ControlAffineSystem`, or a `LearnedSystem` whose
+            dynamic network the model file keeps).
+        value_model: V (an `AbstractValueModel`), or None for a method that fits a policy.
         cloned_policy: the behaviour-cloning network, or None.
         config: the `FitConfig` used.
         info: facts of the fit: steps taken, final loss, fit_seconds.
+        history: per chunk of `config.check_every` steps: `step`, `loss` and the loss's parts,
+            each an array of shape (chunks,); None for a closed-form fit.
+        metadata: free-form JSON facts: the box the training states span (`state_low`,
+            `state_high`), the environment it was fitted for (`env_id`), ...
     """
 
-    def __init__(self, method, system, value_model, cloned_policy, config, info):
+    def __init__(self, method, system, value_model, cloned_policy, config, info,
+                 history=None, metadata=None):
         self.method = method
         self.system = system
         self.value_model = value_model
         self.cloned_policy = cloned_policy
         self.config = config
         self.info = dict(info)
+        self.history = None if history is None else {k: np.asarray(v) for k, v in
+                                                      history.items()}
+        self.metadata = dict(metadata or {})
 
     def __repr__(self) -> str:
         return (f"FittedModel(method={self.method!r}, system={self.system.name!r}, "
@@ -121,21 +134,46 @@ class FittedModel:
             "info": self.info,
             "system": _describe_system(self.system),
             "network": _describe_network(network),
+            "metadata": self.metadata,
+            "history": sorted(self.history) if self.history is not None else None,
         }
         arrays = {f"leaf_{i}": np.asarray(leaf) for i, leaf in enumerate(leaves)}
+        if isinstance(self.system, LearnedSystem):
+            arrays.update({f"dynamics_leaf_{i}": a
+                           for i, a in enumerate(self.system.dynamics.arrays())})
+        for name, values in (self.history or {}).items():
+            arrays[f"history_{name}"] = values
         atomic_write_npz(path, header, arrays)
 
 
-def _describe_system(system: ControlAffineSystem) -> dict:
+def _describe_system(system: AbstractSystem) -> dict:
     bounds = system.control_bounds
-    return {
+    described = {
+        "kind": ("learned" if isinstance(system, LearnedSystem) else
+                 "nominal" if isinstance(system, NominalSystem) else "given"),
         "name": system.name,
         "state_dim": system.state_dim,
         "control_dim": system.control_dim,
         "control_cost": system.control_cost.tolist(),
         "tau": system.tau,
         "control_bounds": None if bounds is None else [bounds[0].tolist(), bounds[1].tolist()],
+        "periods": list(system.periods),
     }
+    if isinstance(system, LearnedSystem):
+        described.update(dt=system.dt, dynamics=system.dynamics.describe())
+    return described
+
+
+def _learned_system(saved: dict, arrays: dict, path) -> LearnedSystem:
+    count = sum(1 for name in arrays if name.startswith("dynamics_leaf_"))
+    leaves = [arrays.get(f"dynamics_leaf_{i}") for i in range(count)]
+    dynamics = DynamicsModel.from_arrays(saved.get("dynamics") or {}, leaves,
+                                         f"model file {path}")
+    try:
+        return LearnedSystem(dynamics, saved["control_cost"], saved["tau"],
+                             saved["control_bounds"], dt=saved["dt"], name=saved.get("name"))
+    except KeyError as missing:
+        raise MixiocError(f"model file {path}: its learned system lacks {missing}") from None
 
 
 def _describe_network(network) -> dict:
@@ -177,14 +215,13 @@ def _skeleton(description: dict, state_dim: int):
     raise MixiocError(f"model file has an unknown network kind {kind!r}")
 
 
-def load(path, system: ControlAffineSystem | None = None) -> FittedModel:
+def load(path, system: AbstractSystem | None = None) -> FittedModel:
     """Read a model written by `FittedModel.save`.
 
-    A model of a built-in system (`mixioc.SYSTEMS`) rebuilds it; for your own system pass
-    `system=`, which must agree with the one saved (dimensions, R, tau, bounds).
+    A model of a built-in system (`mixioc.SYSTEMS`) rebuilds it, and a model fit on learned
+    dynamics rebuilds them from the file (the same policy, bit for bit); for your own system
+    pass `system=`, which must agree with the one saved (dimensions, R, tau, bounds).
     """
-    from mixioc.core.fit import FitConfig  # fit imports this module
-
     header, arrays = read_npz(path, FORMAT_NAME, FORMAT_VERSION, what="model file")
     try:
         saved = header["system"]
@@ -192,10 +229,28 @@ def load(path, system: ControlAffineSystem | None = None) -> FittedModel:
         description = header["network"]
         method = header["method"]
         info = header.get("info", {})
-        if not isinstance(saved, dict) or not isinstance(description, dict):
-            raise TypeError("system and network must be objects")
+        metadata = header.get("metadata") or {}
+        history_names = header.get("history") or []
+        if not isinstance(saved, dict) or not isinstance(description, dict) or not isinstance(
+                metadata, dict):
+            raise TypeError("system, network and metadata must be objects")
     except (KeyError, TypeError, AttributeError, MixiocError) as error:
         raise MixiocError(f"model file {path} has an incomplete header ({error})") from None
+    history = None
+    if history_names:
+        missing = [n for n in history_names if f"history_{n}" not in arrays]
+        if missing:
+            raise MixiocError(f"model file {path} lacks its history arrays {missing}")
+        history = {n: arrays.pop(f"history_{n}") for n in history_names}
+    if saved.get("kind") == "learned" and system is None:
+        system = _learned_system(saved, arrays, path)
+    if saved.get("kind") == "nominal" and system is None:
+        try:
+            system = NominalSystem(saved["state_dim"], saved["control_cost"], saved["tau"],
+                                   saved["control_bounds"], name=saved.get("name"))
+        except KeyError as missing:
+            raise MixiocError(f"model file {path}: its system lacks {missing}") from None
+    arrays = {k: v for k, v in arrays.items() if not k.startswith("dynamics_leaf_")}
     if system is None:
         if saved.get("name") not in SYSTEMS:
             raise MixiocError(f"model file {path} was fit on a user-defined system "
@@ -222,10 +277,10 @@ def load(path, system: ControlAffineSystem | None = None) -> FittedModel:
         loaded.append(jnp.asarray(array, leaf.dtype))
     network = eqx.combine(jax.tree_util.tree_unflatten(treedef, loaded), static)
     value, cloned = (None, network) if description["kind"] == "mlp-policy" else (network, None)
-    return FittedModel(method, system, value, cloned, config, info)
+    return FittedModel(method, system, value, cloned, config, info, history, metadata)
 
 
-def _check_same_system(system: ControlAffineSystem, saved: dict, path) -> None:
+def _check_same_system(system: AbstractSystem, saved: dict, path) -> None:
     problems = []
     if system.state_dim != saved.get("state_dim") or system.control_dim != saved.get(
             "control_dim"):

@@ -12,11 +12,11 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mixioc.core.system import ControlAffineSystem
+from mixioc.core.system import AbstractSystem
 from mixioc.core.value import AbstractValueModel
 
 
-def control_gradient(system: ControlAffineSystem, value: AbstractValueModel,
+def control_gradient(system: AbstractSystem, value: AbstractValueModel,
                      state: jax.Array) -> jax.Array:
     """G(x)^T grad V(x), shape (d_u,), by d_u forward-mode products instead of a full gradient:
     each entry is the derivative of V along one column of G."""
@@ -24,19 +24,19 @@ def control_gradient(system: ControlAffineSystem, value: AbstractValueModel,
     return jax.vmap(lambda column: jax.jvp(value, (state,), (column,))[1])(columns)
 
 
-def raw_policy(system: ControlAffineSystem, value: AbstractValueModel,
+def raw_policy(system: AbstractSystem, value: AbstractValueModel,
                state: jax.Array) -> jax.Array:
     """R^-1 G(x)^T grad V(x) for one state (eq. 5), ignoring bounds."""
     inverse = jnp.asarray(system.control_cost_inverse, state.dtype)
     return inverse @ control_gradient(system, value, state)
 
 
-def control_columns(system: ControlAffineSystem, states: jax.Array) -> jax.Array:
+def control_columns(system: AbstractSystem, states: jax.Array) -> jax.Array:
     """G(x)^T for a batch of states (n, d_x): shape (n, d_u, d_x)."""
     return jnp.swapaxes(jax.vmap(system.control_matrix)(states), 1, 2)
 
 
-def batched_raw_policy(system: ControlAffineSystem, value: AbstractValueModel,
+def batched_raw_policy(system: AbstractSystem, value: AbstractValueModel,
                        states: jax.Array, columns: jax.Array | None = None):
     """(V (n,), R^-1 G^T grad V (n, d_u)) for a batch of states (n, d_x), in one forward-mode
     pass along the d_u columns of G (see `AbstractValueModel.values_and_derivatives`).
@@ -49,17 +49,17 @@ def batched_raw_policy(system: ControlAffineSystem, value: AbstractValueModel,
     return values, derivatives @ inverse.T
 
 
-def batched_policy(system: ControlAffineSystem, value: AbstractValueModel, states: jax.Array):
+def batched_policy(system: AbstractSystem, value: AbstractValueModel, states: jax.Array):
     """The HJB-optimal controls (n, d_u) for states (n, d_x): eq. 5, clipped to the box."""
     return system.clip(batched_raw_policy(system, value, states)[1])
 
 
-def policy(system: ControlAffineSystem, value: AbstractValueModel, state: jax.Array):
+def policy(system: AbstractSystem, value: AbstractValueModel, state: jax.Array):
     """The HJB-optimal control for one state: eq. 5, clipped to the box when there is one."""
     return system.clip(raw_policy(system, value, state))
 
 
-def reward(system: ControlAffineSystem, value: AbstractValueModel, state: jax.Array):
+def reward(system: AbstractSystem, value: AbstractValueModel, state: jax.Array):
     """The state reward q(x) recovered from V (eq. 6; its bounded form with a box).
 
     Policy matching determines G^T grad V only, so q is known up to what V leaves free: a

@@ -1,12 +1,13 @@
 """Control-affine systems  x' = F(x) + G(x) u  with reward  q(x) - 1/2 u^T R u  (paper, Sec. III).
 
 Everything downstream (the closed-form policy of eq. 5, the losses, the HJB solver) is written
-against `ControlAffineSystem`, so a user's own system plugs in by giving two JAX-traceable
-functions and a control cost.
+against `AbstractSystem`, so a user's own system plugs in as a `ControlAffineSystem` by giving
+two JAX-traceable functions and a control cost, and a learned one as a `LearnedSystem`.
 """
 
 from __future__ import annotations
 
+import abc
 from collections.abc import Callable
 
 import equinox as eqx
@@ -31,23 +32,69 @@ def _finite_array(name: str, value, ndim: int | None = None) -> np.ndarray:
     return array
 
 
-class ControlAffineSystem(eqx.Module):
-    """A continuous-time control-affine system with a control-quadratic reward.
+def system_fields(control_cost, tau, control_bounds, state_dim, periods) -> dict:
+    """The checked, hashable fields every system shares (see `AbstractSystem`)."""
+    cost = _finite_array("control_cost R", control_cost)
+    if cost.ndim == 0:
+        cost = cost.reshape(1, 1)
+    if cost.ndim != 2 or cost.shape[0] != cost.shape[1]:
+        raise MixiocError(f"control_cost R must be a square (d_u, d_u) matrix, got {cost.shape}")
+    if not np.allclose(cost, cost.T, rtol=1e-10, atol=1e-12):
+        raise MixiocError("control_cost R must be symmetric")
+    if np.linalg.eigvalsh(cost).min() <= 0:
+        raise MixiocError("control_cost R must be positive definite")
+    tau = float(tau)
+    if not np.isfinite(tau) or tau <= 0:
+        raise MixiocError(f"tau must be a positive finite number, got {tau}")
+    if int(state_dim) < 1:
+        raise MixiocError(f"state_dim must be at least 1, got {state_dim}")
+    d_u = cost.shape[0]
+    bounds = None
+    if control_bounds is not None:
+        if len(control_bounds) != 2:
+            raise MixiocError("control_bounds must be None or a pair (low, high)")
+        try:
+            low = np.broadcast_to(_finite_array("control_bounds low", control_bounds[0]), (d_u,))
+            high = np.broadcast_to(_finite_array("control_bounds high", control_bounds[1]),
+                                   (d_u,))
+        except ValueError as error:
+            if isinstance(error, MixiocError):
+                raise
+            raise MixiocError(f"control_bounds must be two arrays of shape ({d_u},)") from None
+        if not np.all(low < high):
+            raise MixiocError("control_bounds must satisfy low < high in every dimension")
+        if not np.allclose(cost, np.diag(np.diag(cost))):
+            raise MixiocError(
+                "control_bounds need a diagonal R: with a non-diagonal R the bounded optimum "
+                "is a box QP, which mixioc does not solve"
+            )
+        bounds = (tuple(float(v) for v in low), tuple(float(v) for v in high))
+    if periods is None:
+        periods = (0.0,) * int(state_dim)
+    periods = tuple(float(p) for p in periods)
+    if len(periods) != int(state_dim) or any(p < 0 or not np.isfinite(p) for p in periods):
+        raise MixiocError(f"periods must be {state_dim} non-negative numbers, got {periods}")
+    return dict(_control_cost=tuple(tuple(float(v) for v in row) for row in cost), tau=tau,
+                _control_bounds=bounds, state_dim=int(state_dim), periods=periods)
+
+
+class AbstractSystem(eqx.Module):
+    """A continuous-time control-affine system x' = F(x) + G(x) u with a control-quadratic
+    reward q(x) - 1/2 u^T R u (paper, Sec. III).
+
+    Everything downstream (the closed-form policy of eq. 5, the losses, the HJB solver, the
+    model files) is written against this interface. Concrete systems are final:
+    `ControlAffineSystem` (F and G given as functions) and
+    `mixioc.core.dynamics.LearnedSystem` (F and G from a dynamic network).
 
     Attributes:
-        drift: F(x), state (d_x,) -> (d_x,). JAX-traceable.
-        control_matrix: G(x), state (d_x,) -> (d_x, d_u). JAX-traceable.
-        control_cost: R, shape (d_u, d_u), symmetric positive definite.
         tau: discount time constant of eq. 1 (reward weighted by exp(-t / tau)).
-        control_bounds: None, or (low, high), each shape (d_u,), low < high.
-        state_dim: d_x. F and G are traced once on a state of this shape to check their shapes.
+        state_dim: d_x.
         name: a key of `mixioc.SYSTEMS`, so that a saved model can rebuild its system.
         periods: per state dimension, its period (0 for none), e.g. 2 pi for an angle; used by
-            the HJB solver's grid.
+            the input normalisation and the HJB solver's grid.
     """
 
-    drift: Drift = eqx.field(static=True)
-    control_matrix: ControlMatrix = eqx.field(static=True)
     # Stored as nested tuples: static fields must be hashable. Read them through the properties.
     _control_cost: tuple[tuple[float, ...], ...] = eqx.field(static=True)
     tau: float = eqx.field(static=True)
@@ -56,72 +103,13 @@ class ControlAffineSystem(eqx.Module):
     name: str | None = eqx.field(static=True)
     periods: tuple[float, ...] = eqx.field(static=True)
 
-    def __init__(
-        self,
-        drift: Drift,
-        control_matrix: ControlMatrix,
-        control_cost,
-        tau: float,
-        control_bounds=None,
-        *,
-        state_dim: int,
-        name: str | None = None,
-        periods=None,
-    ):
-        if not callable(drift) or not callable(control_matrix):
-            raise MixiocError("drift and control_matrix must be callables of one state (d_x,)")
-        cost = _finite_array("control_cost R", control_cost)
-        if cost.ndim == 0:
-            cost = cost.reshape(1, 1)
-        if cost.ndim != 2 or cost.shape[0] != cost.shape[1]:
-            raise MixiocError(f"control_cost R must be a square (d_u, d_u) matrix, "
-                              f"got {cost.shape}")
-        if not np.allclose(cost, cost.T, rtol=1e-10, atol=1e-12):
-            raise MixiocError("control_cost R must be symmetric")
-        if np.linalg.eigvalsh(cost).min() <= 0:
-            raise MixiocError("control_cost R must be positive definite")
-        tau = float(tau)
-        if not np.isfinite(tau) or tau <= 0:
-            raise MixiocError(f"tau must be a positive finite number, got {tau}")
-        if int(state_dim) < 1:
-            raise MixiocError(f"state_dim must be at least 1, got {state_dim}")
-        d_u = cost.shape[0]
-        bounds = None
-        if control_bounds is not None:
-            if len(control_bounds) != 2:
-                raise MixiocError("control_bounds must be None or a pair (low, high)")
-            try:
-                low = np.broadcast_to(_finite_array("control_bounds low", control_bounds[0]),
-                                      (d_u,))
-                high = np.broadcast_to(_finite_array("control_bounds high", control_bounds[1]),
-                                       (d_u,))
-            except ValueError as error:
-                if isinstance(error, MixiocError):
-                    raise
-                raise MixiocError(f"control_bounds must be two arrays of shape ({d_u},)") from None
-            if not np.all(low < high):
-                raise MixiocError("control_bounds must satisfy low < high in every dimension")
-            if not np.allclose(cost, np.diag(np.diag(cost))):
-                raise MixiocError(
-                    "control_bounds need a diagonal R: with a non-diagonal R the bounded optimum "
-                    "is a box QP, which mixioc does not solve"
-                )
-            bounds = (low.copy(), high.copy())
-        if periods is None:
-            periods = (0.0,) * int(state_dim)
-        periods = tuple(float(p) for p in periods)
-        if len(periods) != int(state_dim) or any(p < 0 or not np.isfinite(p) for p in periods):
-            raise MixiocError(f"periods must be {state_dim} non-negative numbers, got {periods}")
-        self.drift = drift
-        self.control_matrix = control_matrix
-        self._control_cost = tuple(tuple(float(v) for v in row) for row in cost)
-        self.tau = tau
-        self._control_bounds = None if bounds is None else (
-            tuple(float(v) for v in bounds[0]), tuple(float(v) for v in bounds[1]))
-        self.state_dim = int(state_dim)
-        self.name = name
-        self.periods = periods
-        self._check_shapes()
+    @abc.abstractmethod
+    def drift(self, state: jax.Array) -> jax.Array:
+        """F(x): state (d_x,) -> (d_x,)."""
+
+    @abc.abstractmethod
+    def control_matrix(self, state: jax.Array) -> jax.Array:
+        """G(x): state (d_x,) -> (d_x, d_u)."""
 
     @property
     def control_cost(self) -> np.ndarray:
@@ -171,7 +159,7 @@ class ControlAffineSystem(eqx.Module):
                 f"({self.state_dim}, {self.control_dim}); d_u comes from R"
             )
 
-    # --- the closed form of eq. 5, written once for every value model -------------------------
+    # --- the closed form of eq. 5, written once for every system -------------------------------
 
     def raw_policy(self, value_gradient: jax.Array, state: jax.Array) -> jax.Array:
         """R^-1 G(x)^T grad V(x) for one state (eq. 5), ignoring bounds."""
@@ -198,6 +186,52 @@ class ControlAffineSystem(eqx.Module):
         return -0.5 * control @ cost @ control + gtv @ control, control
 
 
+class ControlAffineSystem(AbstractSystem):
+    """A system whose F and G are given as JAX-traceable functions (final).
+
+    Args:
+        drift: F(x), state (d_x,) -> (d_x,).
+        control_matrix: G(x), state (d_x,) -> (d_x, d_u).
+        control_cost: R, shape (d_u, d_u), symmetric positive definite.
+        tau: discount time constant of eq. 1.
+        control_bounds: None, or (low, high), each shape (d_u,), low < high (needs a diagonal R).
+        state_dim: d_x. F and G are traced once on a state of this shape to check their shapes.
+        name: a key of `mixioc.SYSTEMS`, so that a saved model can rebuild its system.
+        periods: per state dimension, its period (0 for none).
+    """
+
+    _drift: Drift = eqx.field(static=True)
+    _control_matrix: ControlMatrix = eqx.field(static=True)
+
+    def __init__(
+        self,
+        drift: Drift,
+        control_matrix: ControlMatrix,
+        control_cost,
+        tau: float,
+        control_bounds=None,
+        *,
+        state_dim: int,
+        name: str | None = None,
+        periods=None,
+    ):
+        if not callable(drift) or not callable(control_matrix):
+            raise MixiocError("drift and control_matrix must be callables of one state (d_x,)")
+        for field, value in system_fields(control_cost, tau, control_bounds, state_dim,
+                                       periods).items():
+            setattr(self, field, value)
+        self.name = name
+        self._drift = drift
+        self._control_matrix = control_matrix
+        self._check_shapes()
+
+    def drift(self, state: jax.Array) -> jax.Array:
+        return self._drift(state)
+
+    def control_matrix(self, state: jax.Array) -> jax.Array:
+        return self._control_matrix(state)
+
+
 def linear_system(a, b, control_cost, tau: float, control_bounds=None,
                   name: str | None = None) -> ControlAffineSystem:
     """x' = A x + B u, with A (d_x, d_x) and B (d_x, d_u)."""
@@ -215,3 +249,22 @@ def linear_system(a, b, control_cost, tau: float, control_bounds=None,
 
     return ControlAffineSystem(drift, control_matrix, control_cost, tau, control_bounds,
                                state_dim=a.shape[0], name=name)
+
+
+class NominalSystem(AbstractSystem):
+    """R, tau, the bounds and d_x with F = 0 and G = 0 (final): the system of a method that
+    fits a policy directly (behaviour cloning) on a task whose dynamics are not known, which
+    never reads F or G. A saved model rebuilds it from its file."""
+
+    def __init__(self, state_dim: int, control_cost, tau: float, control_bounds=None, *,
+                 name: str | None = None):
+        for field, value in system_fields(control_cost, tau, control_bounds, state_dim,
+                                          None).items():
+            setattr(self, field, value)
+        self.name = name
+
+    def drift(self, state: jax.Array) -> jax.Array:
+        return jnp.zeros_like(state)
+
+    def control_matrix(self, state: jax.Array) -> jax.Array:
+        return jnp.zeros((self.state_dim, self.control_dim), state.dtype)

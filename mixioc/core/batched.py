@@ -1,0 +1,163 @@
+"""Many fits as one compiled program, and their policies as one batched function.
+
+`fit_stack` fits methods of one trainer on data sets of one size (seeds, mixes, grid points,
+each with its own system if the dynamics were learned per data set) in one vmapped program;
+`StackedPolicy` evaluates all of them on a batch of states in one pass. Sweeps and searches
+are built from these two.
+"""
+
+from __future__ import annotations
+
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mixioc.core.config import FitConfig
+from mixioc.core.data import Demonstrations
+from mixioc.core.errors import MixiocError
+from mixioc.core.fit import compiled_train, prepare
+from mixioc.core.methods import get_method
+from mixioc.core.model import FittedModel
+from mixioc.core.policy import batched_policy
+from mixioc.core.system import AbstractSystem
+from mixioc.core.trees import stack, take
+
+_STACKED_RUNS: dict = {}
+
+
+def _stacked_run(train):
+    if train not in _STACKED_RUNS:
+        _STACKED_RUNS[train] = eqx.filter_jit(jax.vmap(train))
+    return _STACKED_RUNS[train]
+
+
+class StackedPolicy(eqx.Module):
+    """`count` fitted policies of one trainer, stacked on a leading axis; called on
+    (count * E, d_x) states (E per model, model-major) it returns (count * E, d_u) controls in
+    one pass.
+
+    `system` is the one system of every fit, or, with `per_fit`, a stack of systems (learned
+    dynamics, one per fit) vmapped beside the models.
+    """
+
+    system: AbstractSystem
+    value_models: eqx.Module | None
+    cloned: eqx.Module | None
+    count: int = eqx.field(static=True)
+    per_fit: bool = eqx.field(static=True, default=False)
+
+    def __call__(self, states):
+        grouped = states.reshape(self.count, -1, states.shape[-1])
+        if self.per_fit:
+            controls = eqx.filter_vmap(
+                lambda system, value, cloned, x: _policy(system, value, cloned, x))(
+                self.system, self.value_models, self.cloned, grouped)
+        elif self.cloned is not None:
+            controls = jax.vmap(lambda net, x: self.system.clip(jax.vmap(net)(x)))(
+                self.cloned, grouped)
+        else:
+            controls = jax.vmap(lambda v, x: batched_policy(self.system, v, x))(
+                self.value_models, grouped)
+        return controls.reshape(states.shape[0], -1)
+
+
+def _policy(system, value, cloned, states):
+    if cloned is not None:
+        return system.clip(jax.vmap(cloned)(states))
+    return batched_policy(system, value, states)
+
+
+def fit_stack(system, demos: list[Demonstrations], methods: list, seeds: list[int],
+              configs: list[FitConfig]):
+    """Fit methods[i] on demos[i] with seeds[i] and configs[i], all in one program.
+
+    `system` is one system for every fit, or a list of one per fit (learned dynamics, one per
+    data set) sharing R, the bounds and d_x. The methods must share one trainer; for an
+    iterative trainer the configs may differ only in the traced hyper-parameters, and every
+    fit must have the same number of training pairs. Returns (StackedPolicy, list of per-fit
+    info dicts with steps, loss and fit_seconds).
+    """
+    several = isinstance(system, (list, tuple))
+    systems = list(system) if several else [system] * len(demos)
+    if len({s.training_signature for s in systems}) != 1 or len(systems) != len(demos):
+        raise MixiocError("one stack needs one system per fit, all with the same R, bounds "
+                          "and state size")
+    methods = [get_method(m) for m in methods]
+    trainers = {m.trainer for m in methods}
+    if len(trainers) != 1:
+        raise MixiocError(f"one stack holds one trainer's methods, got "
+                          f"{sorted({m.name for m in methods})}")
+    trainer = trainers.pop()
+    per_fit = several and not all(s is systems[0] for s in systems)
+    started = time.perf_counter()
+    if trainer.iterative and len({c.static() for c in configs}) != 1:
+        raise MixiocError("configs of one stack may differ only in hyper-parameters")
+    ready = [prepare(s, d, m, c)
+             for s, d, m, c in zip(systems, demos, methods, configs, strict=True)]
+    keys = [jax.random.key(s) for s in seeds]
+    if not trainer.iterative:
+        models = [trainer.solve(s, r.pairs, k, c, r.input_map, r.control_scale)
+                  for s, r, k, c in zip(systems, ready, keys, configs, strict=True)]
+        info = [{"steps": 0} for _ in models]
+        stacked_models = stack(models)
+    else:
+        if len({r.batch.states.shape for r in ready}) != 1:
+            raise MixiocError("every fit of one stack needs the same number of training pairs")
+        train = compiled_train(systems[0], configs[0], methods[0])
+        result = _stacked_run(train)(
+            jnp.stack(keys), stack([r.batch for r in ready]), stack([r.input_map for r in ready]),
+            jnp.asarray([r.output_scale for r in ready], jnp.float32),
+            stack([c.hyper() for c in configs]))
+        stacked_models = result.model
+        info = [{"steps": int(s), "loss": float(v)}
+                for s, v in zip(result.steps, result.loss, strict=True)]
+    value, cloned = ((stacked_models, None) if trainer.produces == "value"
+                     else (None, stacked_models))
+    shared = stack(systems) if per_fit else systems[0]
+    stacked = StackedPolicy(shared, value, cloned, len(seeds), per_fit)
+    jax.block_until_ready(stacked)
+    elapsed = (time.perf_counter() - started) / len(seeds)
+    for item in info:
+        item["fit_seconds"] = elapsed
+    return stacked, info
+
+
+def unstack(stacked: StackedPolicy, index: int, method, config: FitConfig,
+            info: dict) -> FittedModel:
+    """One fit of a stack as an ordinary `FittedModel` (to save, or to use alone)."""
+    system = take(stacked.system, index) if stacked.per_fit else stacked.system
+
+    def pick(tree):
+        return None if tree is None else take(tree, index)
+
+    return FittedModel(get_method(method).name, system, pick(stacked.value_models),
+                       pick(stacked.cloned), config, info)
+
+
+def episode_returns(rewards: jax.Array, count: int) -> np.ndarray:
+    """Per-model returns (count, E) from rollout rewards (count * E, T)."""
+    return np.asarray(rewards.sum(axis=1)).reshape(count, -1)
+
+
+def policy_count(policy) -> int:
+    """How many fits a policy holds: a `StackedPolicy`'s count, 1 for any other."""
+    return getattr(policy, "count", 1)
+
+
+class PolicyChain(eqx.Module):
+    """Several stacks (or single policies) called as one policy: each takes its share of the
+    states, in order (every fit sees the same number of states)."""
+
+    stacks: tuple
+
+    def __call__(self, states):
+        per_model = states.shape[0] // sum(policy_count(p) for p in self.stacks)
+        parts, start = [], 0
+        for p in self.stacks:
+            stop = start + policy_count(p) * per_model
+            parts.append(p(states[start:stop]))
+            start = stop
+        return jnp.concatenate(parts)

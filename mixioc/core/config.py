@@ -1,0 +1,137 @@
+"""Settings of a fit: one frozen dataclass, each field documented, validated in one place."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mixioc.core.errors import MixiocError
+from mixioc.core.value import ACTIVATIONS
+
+HYPER_PARAMETERS = ("learning_rate", "lambda_minus", "margin", "lambda_value", "output_gain")
+"""The fields of FitConfig that a compiled fit takes as traced inputs (and so can vmap over)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class FitConfig:
+    """Everything a fit needs besides the system, the data and the seed."""
+
+    hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer widths of the value (or BC) network; the paper's is (64, 64)."""
+    activations: tuple[str, ...] = ("tanh", "cosh")
+    """One activation per hidden layer; the paper's value network uses tanh then cosh."""
+    periodic_features: bool = True
+    """Feed periodic state dimensions (system.periods) as (cos, sin); the paper feeds raw x."""
+    saturated: bool = True
+    """With bounds, match the clipped policy (see losses.py); False is the paper's raw form."""
+    learning_rate: float = 3e-3
+    """Adam's peak step size; a cosine schedule decays it to 2% over max_steps."""
+    lambda_minus: float = 0.1
+    """Weight of the hinge L- (eq. 14). Small by default: a flipped control -u* lies within the
+    margin of u* wherever u* is near zero, and there the hinge pulls against the truth (on the
+    LQ test 1.0 tripled the gain error); the pendulum searches chose 0.1 too."""
+    margin: float = 1.0
+    """epsilon, the hinge margin, in units of control_scale^2."""
+    lambda_value: float = 1e-4
+    """lambda, the weight of B = mean (V / output_scale)^2 (eq. 14)."""
+    suboptimal_in_regulariser: bool = True
+    """IOCfDMQ: B sums over D+ and D- (the paper's "entire training demonstrations"); False
+    sums over D+ only (an ablation)."""
+    suboptimal_in_normaliser: bool = True
+    """IOCfDMQ: the input normalisation and scales come from all pairs; False: from D+ only (an
+    ablation)."""
+    state_box: tuple[tuple[float, float], ...] | None = None
+    """Normalise the network's input by this box, one (low, high) per state dimension (shift
+    its centre, divide by (high - low) / sqrt(12), the spread of a uniform on it), instead of
+    by the training states' mean and spread; periodic dimensions enter as (cos, sin) either
+    way. None (the default): from the data."""
+    output_gain: float = 1.0
+    """Multiplies the data-derived value scale s (see data_scales): larger lets the raw policy
+    reach well past the control bounds, as a bang-bang optimum does."""
+    max_steps: int = 2000
+    """Most optimiser steps (on the pendulum 4000 did no better than 2000)."""
+    batch_size: int | None = None
+    """Pairs per optimiser step, drawn uniformly with replacement at each step; None (the
+    default) uses every pair at every step. Fits on many thousands of pairs need it."""
+    check_every: int = 100
+    """Steps per compiled chunk; convergence is tested between chunks."""
+    tolerance: float = 1e-3
+    """A chunk counts as an improvement if it lowers the best mean loss by this fraction."""
+    patience: int = 4
+    """Stop after this many chunks in a row without improvement."""
+    loss_floor: float = 1e-5
+    """Stop once the mean loss (in control-scale units) is below this: a fit that good has
+    nothing left to gain."""
+    kernel_centers: int = 256
+    """IOCfOD-kernel: most kernel centres, drawn from the optimal states."""
+    kernel_width: float = 0.5
+    """IOCfOD-kernel: sigma of eq. 8 in normalised-state units."""
+    kernel_ridge: float = 1e-6
+    """IOCfOD-kernel: ridge on alpha, relative to the mean diagonal of the normal equations."""
+    bc_activations: tuple[str, ...] = ("tanh", "tanh")
+    """Behaviour cloning's hidden activations."""
+
+    def __post_init__(self):
+        # A box given as lists (or read back from JSON) becomes tuples, so that configs stay
+        # hashable; anything that does not convert is left for validate() to refuse.
+        if self.state_box is not None:
+            try:
+                box = tuple((float(low), float(high)) for low, high in self.state_box)
+            except (TypeError, ValueError):
+                return
+            object.__setattr__(self, "state_box", box)
+
+    def replace(self, **changes) -> FitConfig:
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise MixiocError(f"unknown fit setting(s) {sorted(unknown)}")
+        return dataclasses.replace(self, **changes)
+
+    def hyper(self) -> dict[str, jax.Array]:
+        """The traced hyper-parameters (HYPER_PARAMETERS) as float32 scalars."""
+        return {name: jnp.float32(getattr(self, name)) for name in HYPER_PARAMETERS}
+
+    def static(self) -> FitConfig:
+        """What a compiled fit is specialised on: every traced hyper-parameter zeroed, and
+        the state box (which shapes only the input map, built outside the compiled fit)
+        dropped. Fits whose configs share this share one compiled program."""
+        return self.replace(state_box=None, **{name: 0.0 for name in HYPER_PARAMETERS})
+
+    def validate(self) -> None:
+        positive = ["learning_rate", "margin", "kernel_width", "max_steps", "check_every",
+                    "patience", "output_gain"]
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise MixiocError(f"{name} must be positive, got {getattr(self, name)}")
+        for name in ["lambda_minus", "lambda_value", "kernel_ridge", "tolerance", "loss_floor"]:
+            if not getattr(self, name) >= 0:
+                raise MixiocError(f"{name} must be non-negative, got {getattr(self, name)}")
+        if not 0 <= self.tolerance < 1:
+            raise MixiocError(f"tolerance must be in [0, 1), got {self.tolerance}")
+        if self.batch_size is not None and int(self.batch_size) < 1:
+            raise MixiocError(f"batch_size must be None or at least 1, got {self.batch_size}")
+        if self.state_box is not None:
+            try:
+                box = np.asarray(self.state_box, dtype=float)
+            except (TypeError, ValueError):
+                box = np.zeros((0,))
+            if box.ndim != 2 or box.shape[1] != 2 or not np.all(np.isfinite(box)) or not np.all(
+                    box[:, 1] > box[:, 0]):
+                raise MixiocError(f"state_box must be one finite (low, high) with low < high per "
+                                  f"state dimension, got {self.state_box}")
+        if int(self.kernel_centers) < 1:
+            raise MixiocError(f"kernel_centers must be at least 1, got {self.kernel_centers}")
+        if not self.hidden or any(int(width) < 1 for width in self.hidden):
+            raise MixiocError(f"hidden must be positive layer widths, got {self.hidden}")
+        for name in ("activations", "bc_activations"):
+            names = getattr(self, name)
+            if len(names) != len(self.hidden):
+                raise MixiocError(f"hidden {self.hidden} needs one of {name} per layer, "
+                                  f"got {names}")
+            unknown = [a for a in names if a not in ACTIVATIONS]
+            if unknown:
+                raise MixiocError(f"unknown activation(s) {unknown} in {name}; choose from "
+                                  f"{', '.join(sorted(ACTIVATIONS))}")

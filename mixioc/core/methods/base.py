@@ -1,0 +1,113 @@
+"""What a method is: how it sees the demonstrations, and the trainer that fits it.
+
+A `Trainer` holds the training functions of a family of methods (the value network of eq. 14,
+the SE-kernel least squares, behaviour cloning). A `Method` is a trainer plus how it reads the
+data: which pairs it trains on, whether it reads their labels, how it is searched, and how it
+is named in tables and figures. Methods of one trainer stack into one compiled program.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import numpy as np
+
+from mixioc.core.data import Demonstrations
+from mixioc.core.errors import MixiocError
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    """The training functions of one family of methods.
+
+    Either iterative (`initial` and `loss`, trained by the compiled Adam loop of
+    `mixioc.core.fit`) or in closed form (`solve`).
+    """
+
+    name: str
+    """Short name of the family ('value', 'kernel', 'bc'), for progress bars."""
+    produces: str
+    """'value': a value model V whose policy is eq. 5 (so the fit reads G); 'policy': a policy
+    network that maps states to controls directly (G is never read)."""
+    initial: Callable | None = None
+    """(key, input_map, output_scale, system, config) -> the untrained model."""
+    loss: Callable | None = None
+    """(model, system, batch, hyper, config) -> (scalar loss, dict of its parts): pure."""
+    solve: Callable | None = None
+    """(system, pairs, key, config, input_map, control_scale) -> the fitted model."""
+
+    def __post_init__(self):
+        if self.produces not in ("value", "policy"):
+            raise ValueError(f"a trainer produces 'value' or 'policy', not {self.produces!r}")
+        if (self.solve is None) == (self.initial is None or self.loss is None):
+            raise ValueError("a trainer has either initial and loss, or solve")
+
+    @property
+    def iterative(self) -> bool:
+        """Whether the compiled gradient loop trains it (and so it can be vmapped)."""
+        return self.solve is None
+
+    @property
+    def reads_dynamics(self) -> bool:
+        """Whether the fit needs G(x) (a value model's policy is R^-1 G^T grad V)."""
+        return self.produces == "value"
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    """One entry of `mixioc.METHODS`."""
+
+    name: str
+    """Its key in the registry, as the CLI and the tables spell it."""
+    label: str
+    """How tables and figures name it (a mixed method adds its mix, e.g. 'IOCfDMQ 95/5')."""
+    summary: str
+    """One line: what it fits, on which pairs."""
+    trainer: Trainer
+    uses_suboptimal: bool
+    """Whether D- pairs are in its training set at all (else it sees D+ only)."""
+    labels: bool
+    """Whether it reads the quality labels (False: every pair it sees counts as optimal)."""
+    search_grid: tuple[tuple[tuple[str, float], ...], ...] = ()
+    """The brute-force grid of its hyper-parameters, one tuple of (FitConfig field, value)
+    per point."""
+    search_base: str | None = None
+    """A method whose searched choice this one starts from (its grid varies only its own
+    settings on top), or None."""
+    plot_style: str | tuple = "-"
+    """matplotlib line style in the figures."""
+
+    def display(self, fraction: float) -> str:
+        """Its label in a table: a mixed method's carries its optimal/sub-optimal shares."""
+        if self.uses_suboptimal:
+            return f"{self.label} {100 - 100 * fraction:.0f}/{100 * fraction:.0f}"
+        return self.label
+
+    def grid(self) -> list[dict]:
+        """The search grid as a list of {field: value} settings."""
+        return [dict(point) for point in self.search_grid]
+
+    def training_pairs(self, demos: Demonstrations) -> Demonstrations:
+        """The pairs it trains on (and normalises by): all, or the optimal ones only."""
+        if not self.uses_suboptimal:
+            return demos.optimal_only()
+        if demos.n_optimal == 0:
+            raise MixiocError("demonstrations have no optimal pairs")
+        return demos
+
+    def weights(self, demos: Demonstrations) -> tuple[np.ndarray, np.ndarray]:
+        """Per pair of `training_pairs(demos)`, its weight in D+ and in D- (each 0 or 1)."""
+        optimal = (demos.optimal.astype(np.float32) if self.labels
+                   else np.ones(demos.n, np.float32))
+        suboptimal = 1.0 - optimal if self.uses_suboptimal else np.zeros(demos.n, np.float32)
+        return optimal, suboptimal
+
+
+def product_grid(**axes) -> tuple[tuple[tuple[str, float], ...], ...]:
+    """Every combination of the given values, the first axis varying slowest:
+    product_grid(a=(1, 2), b=(3,)) -> (((a, 1), (b, 3)), ((a, 2), (b, 3)))."""
+    points = [()]
+    for name, values in axes.items():
+        points = [point + ((name, float(value)),) for point in points for value in values]
+    return tuple(points)

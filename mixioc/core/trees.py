@@ -1,0 +1,27 @@
+"""Stacking pytrees of Equinox modules on a leading axis, and taking one back out.
+
+A stack of fits (one vmapped program) returns its models stacked; these two functions are the
+only way the package goes between one model and many.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+
+def stack(trees: list):
+    """Stack the array leaves of trees of one structure on a new leading axis; the
+    non-array parts (static fields, functions) are taken from the first tree."""
+    if not trees:
+        raise ValueError("nothing to stack")
+    arrays = [eqx.filter(tree, eqx.is_array) for tree in trees]
+    rest = eqx.filter(trees[0], eqx.is_array, inverse=True)
+    stacked = jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *arrays)
+    return eqx.combine(stacked, rest)
+
+
+def take(tree, index: int):
+    """Entry `index` of a stacked tree: every array leaf indexed on its leading axis."""
+    return jax.tree_util.tree_map(lambda a: a[index] if eqx.is_array(a) else a, tree)
