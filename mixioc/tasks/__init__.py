@@ -1,29 +1,13 @@
-"""Tasks: simulators, experts and demonstration generators for the paper's experiments."""
+"""Tasks: what an experiment runs on. `Task` is the interface; the registry `TASKS` holds the
+paper's (the pendulum, bounded and unbounded, and MuJoCo Hopper and Walker2d), and any other
+gymnasium environment id works through `get_task` without registering anything."""
 
-from mixioc.tasks.pendulum import (
-    Rollout,
-    default_cache_dir,
-    evaluate,
-    evaluate_random,
-    make_demonstrations,
-    rollout,
-    sample_start_states,
-    solve_expert,
-    state_reward,
-    step,
-    zero_policy,
-)
+from mixioc.tasks.base import SPLITS, TASKS, Task, get_task
+from mixioc.tasks.gym import GymTask, record_episodes, run_episodes
+from mixioc.tasks.mujoco import HOPPER, WALKER2D
+from mixioc.tasks.pendulum import PENDULUM, PENDULUM_UNBOUNDED, PendulumTask
 
-__all__ = [
-    "Rollout",
-    "default_cache_dir",
-    "evaluate",
-    "evaluate_random",
-    "make_demonstrations",
-    "rollout",
-    "sample_start_states",
-    "solve_expert",
-    "state_reward",
-    "step",
-    "zero_policy",
-]
+TASKS.update({task.name: task for task in (PENDULUM, PENDULUM_UNBOUNDED, HOPPER, WALKER2D)})
+
+__all__ = ["HOPPER", "PENDULUM", "PENDULUM_UNBOUNDED", "SPLITS", "TASKS", "WALKER2D", "GymTask",
+           "PendulumTask", "Task", "get_task", "record_episodes", "run_episodes"]

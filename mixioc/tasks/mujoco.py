@@ -1,83 +1,43 @@
-"""MuJoCo Hopper-v5 and Walker2d-v5 (Sec. V-B): experts, batched evaluation, demonstrations.
-
-The state x is gymnasium's observation (Hopper 11, Walker2d 17 numbers); the control u the
-action, in [-1, 1]^d_u. Both tasks charge ctrl_cost_weight * ||u||^2 = 1e-3 ||u||^2 per step,
-which is 1/2 u^T R u with R = 0.002 I: the R every fit on these tasks uses. The dynamics are
-not given to the library; they are learned (`mixioc.core.dynamics`).
-
-Experts are sbx CrossQ actors trained by `mixioc.tasks.train_expert` (optional extra
-`experts`) and shipped as small npz files in `mixioc/tasks/experts/`; `load_expert` runs them
-with this module's own JAX code, so demonstrations need neither sbx nor torch.
-
-Evaluation steps many gymnasium environments side by side and evaluates the policy once per
-step for all of them (one compiled call); episodes that have ended are held, not stepped.
+"""MuJoCo Hopper-v5 and Walker2d-v5 (Sec. V-B): the shipped sbx CrossQ experts, read and run
+by this package's own JAX code (so making demonstrations needs neither sbx nor torch), the two
+tasks as configured `GymTask`s, and the simulator's own control matrix for diagnostics.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+import hashlib
 from pathlib import Path
-from typing import NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mixioc.core.data import Demonstrations
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_npz, read_npz
+from mixioc.tasks.gym import GymTask, env_spec, environments
 
 EXPERT_DIR = Path(__file__).with_name("experts")
 EXPERT_FORMAT = "mixioc-expert-actor"
 EXPERT_VERSION = 1
 BATCH_RENORM_EPSILON = 1e-3
 """sbx's BatchRenorm epsilon; at evaluation it divides by sqrt(running var + epsilon)."""
-
-TEST_SEED = 0
-"""Test episodes reset with seeds TEST_SEED, TEST_SEED + 1, ...; nothing else uses them."""
-VALIDATION_SEED = 100_000
-"""Validation episodes (expert checkpoints, hyper-parameter choice)."""
-DEMONSTRATION_SEED = 1_000_000
-"""Episodes that make demonstrations start here (optimal) and at 2 * this (sub-optimal)."""
+TAU = 0.8
+"""Discount time constant: exp(-dt / tau) = 0.99 per step at dt = 0.008 (the experts' gamma).
+It enters neither the fit nor the policy, only a recovered reward."""
+CTRL_COST_WEIGHT = 1e-3
+"""Both tasks' control cost 1e-3 ||u||^2 = 1/2 u^T R u, so R = 0.002 I."""
 
 
-@dataclass(frozen=True)
-class MujocoTask:
-    name: str
-    env_id: str
-    state_dim: int
-    control_dim: int
-    ctrl_cost_weight: float = 1e-3
-    episode_steps: int = 1000
-    dt: float = 0.008
-    """Seconds per environment step (frame_skip 4 x MuJoCo's 0.002)."""
-
-    @property
-    def control_cost(self) -> np.ndarray:
-        """R with 1/2 u^T R u = ctrl_cost_weight ||u||^2."""
-        return 2.0 * self.ctrl_cost_weight * np.eye(self.control_dim)
-
-    def make_env(self, **kwargs):
-        try:
-            import gymnasium
-        except ImportError:
-            raise MixiocError("the MuJoCo tasks need gymnasium and mujoco: "
-                              "pip install 'mixioc[mujoco]'") from None
-        return gymnasium.make(self.env_id, **kwargs)
+def _mujoco_task(name: str, env_id: str, control_dim: int) -> GymTask:
+    cost = tuple(tuple(2.0 * CTRL_COST_WEIGHT * (i == j) for j in range(control_dim))
+                 for i in range(control_dim))
+    return GymTask(env_id=env_id, task_name=name, expert=name, cost=cost, discount_time=TAU)
 
 
-TASKS = {
-    "hopper": MujocoTask("hopper", "Hopper-v5", state_dim=11, control_dim=3),
-    "walker2d": MujocoTask("walker2d", "Walker2d-v5", state_dim=17, control_dim=6),
-}
-
-
-def get_task(name: str) -> MujocoTask:
-    if name not in TASKS:
-        raise MixiocError(f"unknown MuJoCo task {name!r}; choose from {sorted(TASKS)}")
-    return TASKS[name]
+HOPPER = _mujoco_task("hopper", "Hopper-v5", 3)
+WALKER2D = _mujoco_task("walker2d", "Walker2d-v5", 6)
+MUJOCO_TASKS = {"hopper": HOPPER, "walker2d": WALKER2D}
 
 
 # --- the expert actor ------------------------------------------------------------------------
@@ -145,18 +105,21 @@ def save_expert(path, arrays: dict[str, np.ndarray], header: dict) -> None:
     atomic_write_npz(path, dict(format=EXPERT_FORMAT, version=EXPERT_VERSION, **header), arrays)
 
 
-def expert_path(task: str) -> Path:
-    return EXPERT_DIR / f"{get_task(task).name}.npz"
+def expert_path(name: str) -> Path:
+    """Where the shipped expert of that name lives (mixioc/tasks/experts/NAME.npz)."""
+    return EXPERT_DIR / f"{name}.npz"
 
 
-def load_expert(task_or_path) -> tuple[ExpertActor, dict]:
-    """The shipped expert of a task (by name) or an expert file; returns (actor, header)."""
-    path = Path(task_or_path)
-    if str(task_or_path) in TASKS:
-        path = expert_path(str(task_or_path))
+def load_expert(name_or_path) -> tuple[ExpertActor, dict]:
+    """The shipped expert of that name (e.g. 'hopper') or an expert file; returns (actor,
+    header)."""
+    path = Path(name_or_path)
+    if path.suffix != ".npz":
+        path = expert_path(str(name_or_path))
         if not path.is_file():
-            raise MixiocError(f"no expert is shipped for {task_or_path} ({path}); train one: "
-                              f"mixioc train-expert {task_or_path}")
+            shipped = sorted(p.stem for p in EXPERT_DIR.glob("*.npz"))
+            raise MixiocError(f"no expert is shipped as {name_or_path!r} (shipped: "
+                              f"{', '.join(shipped)}); train one: mixioc train-expert TASK")
     header, arrays = read_npz(path, EXPERT_FORMAT, EXPERT_VERSION, "expert file")
     try:
         actor = actor_from_arrays(arrays)
@@ -165,168 +128,18 @@ def load_expert(task_or_path) -> tuple[ExpertActor, dict]:
     return actor, header
 
 
-# --- batched rollouts ------------------------------------------------------------------------
-
-class Episodes(NamedTuple):
-    """Episodes stepped side by side; per-step arrays are (episodes, steps, ...) with `lengths`
-    valid steps each (the rest zero)."""
-
-    returns: np.ndarray        # (E,)
-    lengths: np.ndarray        # (E,) steps taken
-    terminated: np.ndarray     # (E,) bool: ended in a fall, not by the time limit
-    states: np.ndarray | None  # (E, T, d_x) x_t
-    controls: np.ndarray | None
-    next_states: np.ndarray | None
+def expert_fingerprint(reference: str | None) -> str | None:
+    """A digest of an expert (its file's bytes where it is a file), so that results and
+    pools made with one expert are never mixed with another's."""
+    if reference is None:
+        return None
+    path = Path(reference) if str(reference).endswith(".npz") else expert_path(str(reference))
+    if path.is_file():
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    return str(reference)
 
 
-@eqx.filter_jit
-def _call(policy_fn, states):
-    return policy_fn(states)
-
-
-def _numpy_policy(policy_fn: Callable) -> Callable:
-    def evaluate(states: np.ndarray) -> np.ndarray:
-        return np.asarray(_call(policy_fn, jnp.asarray(states, jnp.float32)), np.float64)
-
-    return evaluate
-
-
-_ENV_POOLS: dict[str, list] = {}
-
-
-def _environments(task: MujocoTask, count: int) -> list:
-    """`count` unwrapped environments of the task, made once per process and reused (making
-    one costs milliseconds; evaluations step thousands side by side)."""
-    pool = _ENV_POOLS.setdefault(task.name, [])
-    while len(pool) < count:
-        pool.append(task.make_env(disable_env_checker=True).unwrapped)
-    return pool[:count]
-
-
-def run_episodes(task: str | MujocoTask, policy_fn: Callable | None, seeds, max_steps: int | None
-                 = None, record: bool = False, random_key: int | None = None,
-                 action_noise: float = 0.0) -> Episodes:
-    """Run one episode per seed, all side by side; the policy maps (E, d_x) -> (E, d_u) and is
-    called once per step for every episode (ended ones included, so it compiles once).
-
-    Episodes end when the task terminates (a fall) or after `max_steps` (default: the task's
-    1000, gymnasium's time limit). `policy_fn=None` is the uniformly random policy; each
-    episode draws its own actions from (random_key, its seed), so an episode does not depend
-    on which others run beside it. `action_noise` adds Gaussian noise of that standard
-    deviation to the policy's actions (drawn the same way). Actions are clipped to the box."""
-    task = get_task(task) if isinstance(task, str) else task
-    seeds = [int(s) for s in seeds]
-    if not seeds:
-        raise MixiocError("no episodes to run")
-    steps = task.episode_steps if max_steps is None else int(max_steps)
-    envs = _environments(task, len(seeds))
-    count = len(envs)
-    observations = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)])
-    low, high = envs[0].action_space.low, envs[0].action_space.high
-    policy = None if policy_fn is None else _numpy_policy(policy_fn)
-    rngs = [np.random.default_rng([0 if random_key is None else int(random_key), s])
-            for s in seeds]
-    returns = np.zeros(count)
-    lengths = np.zeros(count, dtype=np.int64)
-    terminated = np.zeros(count, dtype=bool)
-    alive = np.ones(count, dtype=bool)
-    if record:
-        states = np.zeros((steps, count, task.state_dim))
-        controls = np.zeros((steps, count, task.control_dim))
-        next_states = np.zeros((steps, count, task.state_dim))
-    for t in range(steps):
-        live = np.flatnonzero(alive)
-        if policy is None:
-            actions = np.zeros((count, task.control_dim))
-            for i in live:
-                actions[i] = rngs[i].uniform(low, high)
-        else:
-            actions = policy(observations)
-            if actions.shape != (count, task.control_dim) or not np.all(
-                    np.isfinite(actions[live])):
-                raise MixiocError(f"the policy returned {actions.shape} controls, or non-finite "
-                                  f"ones; expected finite ({count}, {task.control_dim})")
-            if action_noise > 0:
-                for i in live:
-                    actions[i] = actions[i] + action_noise * rngs[i].normal(size=task.control_dim)
-        actions = np.clip(actions, low, high)
-        if record:
-            states[t, live], controls[t, live] = observations[live], actions[live]
-        for i in live:
-            observation, reward, fell, _, _ = envs[i].step(actions[i])
-            returns[i] += reward
-            observations[i] = observation
-            if fell:
-                alive[i] = False
-                terminated[i] = True
-        lengths[live] += 1
-        if record:
-            next_states[t, live] = observations[live]
-        if not alive.any():
-            break
-    if not record:
-        return Episodes(returns, lengths, terminated, None, None, None)
-    used = int(lengths.max())
-    swap = lambda a: np.ascontiguousarray(np.swapaxes(a[:used], 0, 1))  # noqa: E731
-    return Episodes(returns, lengths, terminated, swap(states), swap(controls),
-                    swap(next_states))
-
-
-def evaluate(task, policy_fn: Callable | None, episodes: int = 100, seed: int = TEST_SEED,
-             max_steps: int | None = None) -> np.ndarray:
-    """Undiscounted returns of `episodes` episodes reset with seeds seed, seed + 1, ..."""
-    return run_episodes(task, policy_fn, range(seed, seed + episodes), max_steps).returns
-
-
-# --- demonstrations (Sec. V-B) ---------------------------------------------------------------
-
-SEGMENT = 5
-"""Sub-optimal demonstrations keep the last SEGMENT pairs of each random episode that fell."""
-
-
-def expert_pairs(task: str, actor, seeds) -> Demonstrations:
-    """Every (x_t, u_t, x_{t+1}) of the expert's episodes (one per seed), labelled optimal."""
-    episodes = run_episodes(task, actor, seeds, record=True)
-    return _flatten(episodes, np.asarray(list(seeds)), optimal=True,
-                    keep=lambda length: (0, length))
-
-
-def fall_segments(task: str, seeds, keep: int = SEGMENT,
-                  max_steps: int | None = None) -> Demonstrations:
-    """The last `keep` pairs of every uniformly random episode that ended in a fall
-    (terminated, not truncated), the final, fallen state included as the last x_{t+1};
-    labelled sub-optimal. Episodes shorter than `keep` give all their pairs; episodes that
-    survive to the time limit give none."""
-    seeds = np.asarray(list(seeds))
-    episodes = run_episodes(task, None, seeds, max_steps, record=True, random_key=7)
-    fell = episodes.terminated
-
-    def keep_rows(length):
-        return max(0, length - keep), length
-
-    if not fell.any():
-        raise MixiocError(f"none of {len(seeds)} random episodes fell")
-    chosen = Episodes(*(None if a is None else a[fell] for a in episodes))
-    return _flatten(chosen, seeds[fell], optimal=False, keep=keep_rows)
-
-
-def _flatten(episodes: Episodes, episode_ids, optimal: bool, keep) -> Demonstrations:
-    states, controls, next_states, ids = [], [], [], []
-    for i, length in enumerate(episodes.lengths):
-        first, last = keep(int(length))
-        states.append(episodes.states[i, first:last])
-        controls.append(episodes.controls[i, first:last])
-        next_states.append(episodes.next_states[i, first:last])
-        ids.append(np.full(last - first, int(episode_ids[i])))
-    if not states:
-        raise MixiocError("no episodes to take pairs from")
-    states = np.concatenate(states)
-    return Demonstrations(states, np.concatenate(controls), np.full(len(states), optimal),
-                          episode_ids=np.concatenate(ids),
-                          next_states=np.concatenate(next_states))
-
-
-def simulator_control_matrix(task: str, states, controls, eps: float = 0.05,
+def simulator_control_matrix(task: GymTask, states, controls, eps: float = 0.05,
                              env=None) -> np.ndarray:
     """The simulator's own one-step control matrix dx_{t+1}/du at (x, u), by central
     differences of gymnasium's step, shape (n, d_x, d_u): what a learned G_nu(x) tries to be.
@@ -336,9 +149,9 @@ def simulator_control_matrix(task: str, states, controls, eps: float = 0.05,
     state whose speed hits the clip is rebuilt inexactly; such states are rare on the experts'
     paths.
     """
-    spec = get_task(task)
+    spec = env_spec(task.env_id)
     if env is None:  # a pooled environment: it is reset before any rollout uses it
-        env = _environments(spec, 1)[0]
+        env = environments(task.env_id, 1)[0]
         env.reset(seed=0)
     nq = env.model.nq
     states, controls = np.asarray(states, np.float64), np.asarray(controls, np.float64)

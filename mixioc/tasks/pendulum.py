@@ -14,6 +14,7 @@ discrete problem (`mixioc.core.hjb`); it does not use gymnasium.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -27,10 +28,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mixioc.core.batched import episode_returns, policy_count
 from mixioc.core.builtin import PENDULUM_DT, pendulum_system
 from mixioc.core.data import Demonstrations
 from mixioc.core.errors import MixiocError
 from mixioc.core.hjb import HJBSolution, solve_hjb
+from mixioc.core.io import default_cache_dir
+from mixioc.tasks.base import Task
 
 GRAVITY = 10.0
 MASS = 1.0
@@ -191,11 +195,6 @@ def _expert_settings(bounded: bool, grid: int) -> dict:
                 **_EXPERT_SOLVER_SETTINGS)
 
 
-def default_cache_dir() -> Path:
-    """$MIXIOC_CACHE, else ~/.cache/mixioc."""
-    return Path(os.environ.get("MIXIOC_CACHE") or Path.home() / ".cache" / "mixioc")
-
-
 def solve_expert(bounded: bool = True, grid: int = 201,
                  cache_dir: str | os.PathLike | None = None, use_cache: bool = True
                  ) -> HJBSolution:
@@ -317,3 +316,143 @@ def make_demonstrations(expert: HJBSolution, key: jax.Array, n_pairs: int,
                       suboptimal_fraction=float(suboptimal_fraction),
                       episode_steps=episode_steps),
     )
+
+
+# --- the sweep task ----------------------------------------------------------------------------
+
+TEST_KEY = 10_000
+"""Seed of the test episodes' start states; no fit or search ever sees them."""
+VALIDATION_KEY = 20_000
+"""Seed of the validation start states used by the hyper-parameter search."""
+SPLIT_KEYS = {"test": TEST_KEY, "validation": VALIDATION_KEY}
+
+
+@dataclasses.dataclass(frozen=True)
+class PendulumTask(Task):
+    """The paper's Sec. V-A task: the pendulum with its known model and the HJB expert;
+    sub-optimal pairs flip the expert's control."""
+
+    bounded: bool = True
+    """Torque in [-2, 2] as in gymnasium; False is the unbounded task."""
+    mode: str = "rollout"
+    """Sub-optimal pairs: 'rollout' of the flipped policy, or 'label-flip' at expert states."""
+    expert_grid: int = 201
+    """HJB grid points per dimension for the expert."""
+
+    def __post_init__(self):
+        if self.mode not in ("rollout", "label-flip"):
+            raise MixiocError(f"mode must be 'rollout' or 'label-flip', got {self.mode!r}")
+
+    @property
+    def name(self) -> str:
+        return "pendulum" if self.bounded else "pendulum-unbounded"
+
+    @property
+    def title(self) -> str:
+        torque = "bounded" if self.bounded else "unbounded"
+        return f"Pendulum ({torque} torque), sub-optimal pairs by {self.mode}"
+
+    state_dim = 2
+    control_dim = 1
+    dt = PENDULUM_DT
+    episode_steps = EPISODE_STEPS
+
+    @property
+    def control_cost(self) -> np.ndarray:
+        return self.system().control_cost
+
+    @property
+    def control_bounds(self):
+        return self.system().control_bounds
+
+    @property
+    def tau(self) -> float:
+        return self.system().tau
+
+    def system(self):
+        return _SYSTEMS[bool(self.bounded)]
+
+    def prepare(self, work=None, progress: bool = False) -> HJBSolution:
+        """The HJB expert (cached on disk after its first solve)."""
+        return solve_expert(bounded=self.bounded, grid=self.expert_grid)
+
+    def demonstrations(self, expert, fraction, n_pairs, seed) -> Demonstrations:
+        if not 0.0 <= fraction <= 1.0:
+            raise MixiocError(f"suboptimal fraction must be in [0, 1], got {fraction}")
+        key = jax.random.fold_in(jax.random.fold_in(jax.random.key(seed), n_pairs),
+                                 round(fraction * 1000))
+        return make_demonstrations(expert, key, n_pairs, fraction, mode=self.mode,
+                                   bounded=self.bounded)
+
+    def first_seed(self, split: str = "test") -> int:
+        self.check_split(split)
+        return SPLIT_KEYS[split]
+
+    def references(self, expert, episodes, split="test", seed=None) -> dict:
+        """Expert, zero-torque and random returns on the split's start states (or those of
+        the start key `seed`)."""
+        self.check_split(split)
+        start = jax.random.key(SPLIT_KEYS[split] if seed is None else seed)
+        out = {}
+        for name, returns in [
+            ("expert", evaluate(expert.policy, start, episodes, self.bounded)),
+            ("zero", evaluate(zero_policy, start, episodes, self.bounded)),
+            ("random", evaluate_random(start, episodes, self.bounded)),
+        ]:
+            out[name] = {"mean": float(np.mean(returns)), "std": float(np.std(returns))}
+        return out
+
+    def evaluate(self, expert, policies, episodes, split="test", seed=None) -> np.ndarray:
+        """Each stack's fits on the same start states, one batched rollout per stack."""
+        self.check_split(split)
+        key = jax.random.key(SPLIT_KEYS[split] if seed is None else seed)
+        starts = np.asarray(sample_start_states(key, episodes))
+        out = []
+        for stacked in policies:
+            count = policy_count(stacked)
+            rewards = rollout(stacked, np.tile(starts, (count, 1)), bounded=self.bounded).rewards
+            out.append(episode_returns(rewards, count))
+        return np.concatenate(out)
+
+    def protocol(self, quick: bool = False) -> dict:
+        """Fig. 1: N = 25 ... 1600, 5 seeds, the paper's three mixes, every method, 100 test
+        episodes; quick: N = 50, 200, 400, the 90/10 mix, two seeds, 50 episodes."""
+        panels = (("the paper's comparison", ("iocfdmq", "iocfod", "iocfod-kernel")),
+                  ("ignoring labels or the model", ("iocfod", "label-blind", "bc")))
+        full = dict(n_pairs=(25, 50, 100, 200, 400, 800, 1600), seeds=(0, 1, 2, 3, 4),
+                    suboptimal_fractions=(0.05, 0.1, 0.3),
+                    methods=("iocfdmq", "iocfod", "iocfod-kernel", "label-blind", "bc"),
+                    episodes=100, panels=panels)
+        if quick:
+            full.update(n_pairs=(50, 200, 400), seeds=(0, 1), episodes=50,
+                        suboptimal_fractions=(0.1,))
+        return full
+
+    @property
+    def outputs(self) -> dict[str, str]:
+        return {**super().outputs, "returns_figure": "fig1_pendulum.png"}
+
+    def search_protocol(self) -> dict:
+        """Demonstration seeds 1000 and 1001, N = 50, 200, 800, 50 validation episodes, every
+        mix of the sweep."""
+        return dict(n_pairs=(50, 200, 800), seeds=(1000, 1001), episodes=50, fractions=None)
+
+    def ablations(self) -> dict:
+        """IOCfDMQ with parts switched off, to tell which part of it the sub-optimal pairs
+        help through (the hinge L-, their states in B, their states in the input
+        normalisation), the paper's unsaturated loss instead of the clipped-policy one, and
+        both methods normalised by the known state box instead of their data (does IOCfOD gain
+        what the sub-optimal states give the normaliser without any sub-optimal pair?)."""
+        return {
+            "no-hinge": (("iocfdmq",), {"lambda_minus": 0.0}),
+            "no-hinge-optimal-regulariser": (("iocfdmq",), {"lambda_minus": 0.0,
+                                                            "suboptimal_in_regulariser": False}),
+            "no-hinge-optimal-normaliser": (("iocfdmq",), {"lambda_minus": 0.0,
+                                                           "suboptimal_in_normaliser": False}),
+            "raw-loss": (("iocfdmq", "iocfod"), {"saturated": False}),
+            "box-normaliser": (("iocfdmq", "iocfod"), {"state_box": STATE_BOX}),
+        }
+
+
+PENDULUM = PendulumTask(bounded=True)
+PENDULUM_UNBOUNDED = PendulumTask(bounded=False)

@@ -1,4 +1,5 @@
-"""Train a MuJoCo expert with sbx CrossQ and ship its actor (optional extra `experts`).
+"""Train an expert for a gymnasium task with sbx CrossQ and ship its actor (optional extra
+`experts`).
 
     mixioc train-expert hopper [--steps 130000] [--work runs/experts/hopper]
 
@@ -22,14 +23,13 @@ import numpy as np
 
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_path, atomic_write_text
+from mixioc.tasks.base import get_task
+from mixioc.tasks.gym import VALIDATION_SEED, GymTask, jax_policy, run_episodes
 from mixioc.tasks.mujoco import (
-    VALIDATION_SEED,
     actor_arrays,
     actor_from_arrays,
     expert_path,
-    get_task,
     load_expert,
-    run_episodes,
     save_expert,
 )
 
@@ -55,6 +55,9 @@ def train_expert(task_name: str, steps: int = 130_000, work_dir=None, out=None, 
 
     `stop_at`: end early once an evaluation's validation return reaches it."""
     task = get_task(task_name)
+    if not isinstance(task, GymTask):
+        raise MixiocError(f"train-expert trains experts for gymnasium tasks; {task.name} is not "
+                          "one")
     sbx = _import_sbx()
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -110,7 +113,7 @@ def train_expert(task_name: str, steps: int = 130_000, work_dir=None, out=None, 
             if self.num_timesteps % eval_every:
                 return True
             arrays = export()
-            returns = run_episodes(task, actor_from_arrays(arrays),
+            returns = run_episodes(task.env_id, jax_policy(actor_from_arrays(arrays)),
                                    range(VALIDATION_SEED, VALIDATION_SEED + eval_episodes)).returns
             mean = float(returns.mean())
             seconds = time.perf_counter() - started

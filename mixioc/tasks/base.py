@@ -1,0 +1,185 @@
+"""The `Task` interface: what an experiment needs of a task, and the registry of tasks.
+
+A task is a configured, frozen description (a dataclass, so that a sweep's settings, task
+included, can be written down and compared); what it computes once per run (an expert, pools
+of demonstrations) is returned by `prepare` and handed back to its other methods. The
+experiment engine (`mixioc.experiments.engine`) is written against this interface only.
+"""
+
+from __future__ import annotations
+
+import abc
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mixioc.core.data import Demonstrations
+from mixioc.core.errors import MixiocError
+from mixioc.core.system import AbstractSystem, NominalSystem
+
+SPLITS = ("test", "validation")
+"""Episodes are drawn for one of two purposes, from start states no other purpose uses:
+'test' (the reported returns) and 'validation' (the hyper-parameter search)."""
+
+
+class Task(abc.ABC):
+    """What a sweep needs of a task. Concrete tasks are frozen dataclasses."""
+
+    @property
+    @abc.abstractmethod
+    def name(self) -> str:
+        """Its key in `TASKS` (or its gymnasium id), the name of its runs and records."""
+
+    @property
+    @abc.abstractmethod
+    def title(self) -> str:
+        """One line for table captions and figure titles."""
+
+    @property
+    @abc.abstractmethod
+    def state_dim(self) -> int: ...
+
+    @property
+    @abc.abstractmethod
+    def control_dim(self) -> int: ...
+
+    @property
+    @abc.abstractmethod
+    def control_cost(self) -> np.ndarray:
+        """R, (d_u, d_u)."""
+
+    @property
+    @abc.abstractmethod
+    def control_bounds(self) -> tuple[np.ndarray, np.ndarray] | None: ...
+
+    @property
+    @abc.abstractmethod
+    def tau(self) -> float:
+        """The discount time constant (it enters a recovered reward, not a fit's policy)."""
+
+    @property
+    @abc.abstractmethod
+    def dt(self) -> float:
+        """Seconds per step."""
+
+    @property
+    @abc.abstractmethod
+    def episode_steps(self) -> int:
+        """The most steps of an episode."""
+
+    metrics: tuple[str, ...] = ()
+    """Extra per-fit result columns the task measures (e.g. 'policy_error')."""
+
+    def system(self) -> AbstractSystem | None:
+        """The known control-affine model, or None: then it is learned from the data."""
+        return None
+
+    def nominal_system(self) -> AbstractSystem:
+        """The system a method that never reads G (behaviour cloning) is fit with: the known
+        one, or R, tau and the bounds with F = 0 and G = 0."""
+        known = self.system()
+        if known is not None:
+            return known
+        return NominalSystem(self.state_dim, self.control_cost, self.tau, self.control_bounds,
+                             name=self.name)
+
+    @abc.abstractmethod
+    def prepare(self, work: Path | None, progress: bool = False) -> Any:
+        """Make what the task's other methods need (an expert, pools of demonstrations),
+        keeping files in the folder `work` where it has any; returns it."""
+
+    def reference_data(self):
+        """What `references` and `evaluate` need, without what only a sweep needs (pools of
+        demonstrations): by default all of `prepare`."""
+        return self.prepare(None)
+
+    @abc.abstractmethod
+    def demonstrations(self, data, fraction: float, n_pairs: int, seed: int
+                       ) -> Demonstrations:
+        """N pairs, round(N * fraction) of them sub-optimal, with next states; the same
+        (fraction, N, seed) always gives the same set."""
+
+    @abc.abstractmethod
+    def references(self, data, episodes: int, split: str = "test", seed: int | None = None
+                   ) -> dict:
+        """{'expert': {'mean', 'std'}, 'random': {...}, ...} returns on the split's episodes,
+        the ones `evaluate` runs (`seed`, if given, replaces the split's first seed)."""
+
+    @abc.abstractmethod
+    def evaluate(self, data, policies: list, episodes: int, split: str = "test",
+                 seed: int | None = None) -> np.ndarray:
+        """Returns of every policy of `policies` (each a `StackedPolicy`, or any JAX policy
+        (n, d_x) -> (n, d_u), which counts as one), shape (policies' fits, episodes), each on
+        the same `episodes` episodes of the split (or from `seed`)."""
+
+    def held_out(self, data) -> tuple[Demonstrations, Demonstrations] | None:
+        """(optimal, sub-optimal) pairs no fit trains on, for the policy error and the
+        dynamics' prediction error; None if the task has none."""
+        return None
+
+    def check_pairs(self, data, needs) -> None:  # noqa: B027 - a hook most tasks keep empty
+        """Refuse, before any fit, (N, fraction) requests the task cannot supply (by default
+        it can supply any)."""
+
+    def fingerprint(self) -> str:
+        """Whatever outside the task's fields changes its results (an expert file's digest),
+        so that a sweep folder refuses results made with another."""
+        return ""
+
+    @property
+    def slug(self) -> str:
+        """The name as a file name: anything but letters, digits, '.', '_' and '-' becomes
+        '-' (a gymnasium id such as 'mixioc-test/Balance-v0' holds a '/')."""
+        return re.sub(r"[^A-Za-z0-9._-]+", "-", self.name)
+
+    @property
+    def outputs(self) -> dict[str, str]:
+        """File names of a sweep's outputs: the returns table and figure, and (tasks that learn
+        their dynamics) the dynamics table and figure."""
+        return {"returns": "results.csv", "returns_figure": f"returns_{self.slug}.png",
+                "dynamics": "dynamics.csv", "dynamics_figure": f"dynamics_{self.slug}.png"}
+
+    def protocol(self, quick: bool = False) -> dict:
+        """The task's default sweep, as `mixioc.experiments.engine.SweepConfig` fields."""
+        return {}
+
+    def search_protocol(self) -> dict:
+        """The task's default search, as `mixioc.experiments.engine.SearchConfig` fields."""
+        return {}
+
+    def ablations(self) -> dict[str, tuple[tuple[str, ...], dict]]:
+        """Named variants: name -> (the methods rerun, the FitConfig settings changed)."""
+        return {}
+
+    def first_seed(self, split: str = "test") -> int:
+        """The seed a split's episodes start from (a reset seed, or a start-state key)."""
+        self.check_split(split)
+        return 0
+
+    def has_expert(self) -> bool:
+        """Whether the task can make the paper's demonstrations and references."""
+        return True
+
+    def check_split(self, split: str) -> None:
+        if split not in SPLITS:
+            raise MixiocError(f"split must be one of {SPLITS}, got {split!r}")
+
+
+TASKS: dict[str, Task] = {}
+"""Registered tasks by name; `mixioc.tasks` fills it with the paper's. Register your own by
+adding an entry; any gymnasium id works without one (see `get_task`)."""
+
+
+def get_task(name: str) -> Task:
+    """The registered task of that name, or, for any other gymnasium environment id (also
+    'module:Env-v0', which imports the module that registers it), a `GymTask` of it."""
+    if isinstance(name, Task):
+        return name
+    if name in TASKS:
+        return TASKS[name]
+    from mixioc.tasks.gym import GymTask, check_environment
+
+    check_environment(name, known=sorted(TASKS))
+    return GymTask(env_id=name)

@@ -1,0 +1,662 @@
+"""Any gymnasium environment with Box observation and action spaces, as a mixioc task.
+
+The environment's observation is the state x and its action the control u. Its dynamics are
+not known to mixioc: a method that needs G learns it from the demonstrations' transitions with
+the paper's dynamic network. Episodes are stepped side by side in as many environments as
+there are episodes, the policy called once per step for all of them (one compiled call for a
+JAX policy); episodes that have ended are held, not stepped.
+
+`record_episodes` runs a user's own policy (numpy in, numpy out) and returns its transitions as
+demonstrations; `GymTask` makes a sweep task of an environment with an expert (the paper's
+protocol: optimal pairs from the expert's episodes, sub-optimal ones the last pairs of random
+episodes that fell). The MuJoCo tasks (`mixioc.tasks.mujoco`) are two configured instances.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import importlib
+import importlib.util
+import json
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import NamedTuple
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from mixioc.core.batched import PolicyChain, policy_count
+from mixioc.core.data import Demonstrations
+from mixioc.core.errors import MixiocError
+from mixioc.core.io import atomic_write_text
+from mixioc.tasks.base import Task
+
+TEST_SEED = 0
+"""Test episodes reset with seeds TEST_SEED, TEST_SEED + 1, ...; nothing else uses them."""
+VALIDATION_SEED = 100_000
+"""Validation episodes (expert checkpoints, hyper-parameter choice)."""
+DEMONSTRATION_SEED = 1_000_000
+"""Episodes that make demonstrations start here (optimal) and at 2 * this (sub-optimal)."""
+SPLIT_SEEDS = {"test": TEST_SEED, "validation": VALIDATION_SEED}
+SEGMENT = 5
+"""Sub-optimal demonstrations keep the last SEGMENT pairs of each random episode that fell."""
+DEFAULT_STEPS = 1000
+"""The episode length for an environment whose spec sets no time limit."""
+
+
+# --- environments ----------------------------------------------------------------------------
+
+def _gymnasium():
+    try:
+        import gymnasium
+    except ImportError:
+        raise MixiocError("gymnasium tasks need gymnasium: pip install 'mixioc[mujoco]'"
+                          ) from None
+    return gymnasium
+
+
+def make_env(env_id: str, **kwargs):
+    """gymnasium.make(env_id), with any failure as one `MixiocError` line."""
+    gymnasium = _gymnasium()
+    try:
+        return gymnasium.make(env_id, **kwargs)
+    except MixiocError:
+        raise
+    except Exception as error:  # noqa: BLE001 - gymnasium raises many kinds for a bad id
+        raise MixiocError(f"cannot make gymnasium environment {env_id!r}: "
+                          f"{type(error).__name__}: {error}") from None
+
+
+class EnvSpec(NamedTuple):
+    """What mixioc reads of an environment once."""
+
+    env_id: str
+    state_dim: int
+    control_dim: int
+    low: np.ndarray
+    high: np.ndarray
+    dt: float
+    episode_steps: int
+
+
+@functools.cache
+def env_spec(env_id: str) -> EnvSpec:
+    """The spaces, time step and episode length of `env_id`; refuses non-Box spaces."""
+    gymnasium = _gymnasium()
+    env = make_env(env_id, disable_env_checker=True)
+    try:
+        observation, action = env.observation_space, env.action_space
+        for what, space in (("observation", observation), ("action", action)):
+            if not isinstance(space, gymnasium.spaces.Box) or len(space.shape) != 1:
+                raise MixiocError(f"{env_id}: its {what} space is {space}, not a Box of shape "
+                                  f"(d,); mixioc needs vector states and controls")
+        dt = float(getattr(env.unwrapped, "dt", 1.0) or 1.0)
+        steps = env.spec.max_episode_steps if env.spec is not None else None
+        return EnvSpec(env_id, int(observation.shape[0]), int(action.shape[0]),
+                       np.asarray(action.low, np.float64), np.asarray(action.high, np.float64),
+                       dt, int(steps or DEFAULT_STEPS))
+    finally:
+        env.close()
+
+
+def check_environment(env_id: str, known=()) -> EnvSpec:
+    """`env_spec(env_id)`, refusing an unknown id with the registered task names."""
+    gymnasium = _gymnasium()
+    module, _, name = env_id.rpartition(":")
+    if module:
+        try:
+            importlib.import_module(module)
+        except ImportError as error:
+            raise MixiocError(f"cannot import {module!r} for environment {env_id!r}: "
+                              f"{error}") from None
+    if name not in gymnasium.registry:
+        tasks = f" or a task: {', '.join(known)}" if known else ""
+        raise MixiocError(f"unknown environment {env_id!r}: give a gymnasium id (registered "
+                          f"ones include Pendulum-v1, Hopper-v5){tasks}")
+    return env_spec(env_id)
+
+
+_ENV_POOLS: dict[str, list] = {}
+
+
+def environments(env_id: str, count: int) -> list:
+    """`count` unwrapped environments of `env_id`, made once per process and reused (making
+    one costs milliseconds; evaluations step thousands side by side)."""
+    pool = _ENV_POOLS.setdefault(env_id, [])
+    while len(pool) < count:
+        pool.append(make_env(env_id, disable_env_checker=True).unwrapped)
+    return pool[:count]
+
+
+# --- batched episodes ------------------------------------------------------------------------
+
+class Episodes(NamedTuple):
+    """Episodes stepped side by side; per-step arrays are (episodes, steps, ...) with `lengths`
+    valid steps each (the rest zero)."""
+
+    returns: np.ndarray        # (E,)
+    lengths: np.ndarray        # (E,) steps taken
+    terminated: np.ndarray     # (E,) bool: ended by the environment (a fall), not the limit
+    states: np.ndarray | None  # (E, T, d_x) x_t
+    controls: np.ndarray | None
+    next_states: np.ndarray | None
+    clean_controls: np.ndarray | None = None
+    """With action noise: the policy's own controls, clipped to the box (else None)."""
+
+
+@eqx.filter_jit
+def _call(policy_fn, states):
+    return policy_fn(states)
+
+
+def jax_policy(policy_fn: Callable) -> Callable:
+    """A JAX policy (n, d_x) -> (n, d_u) as a numpy one, compiled once."""
+    def evaluate(states: np.ndarray) -> np.ndarray:
+        return np.asarray(_call(policy_fn, jnp.asarray(states, jnp.float32)), np.float64)
+
+    return evaluate
+
+
+def run_episodes(env_id: str, policy: Callable | None, seeds, max_steps: int | None = None,
+                 record: bool = False, random_key: int | None = None,
+                 action_noise: float = 0.0, progress: bool = False) -> Episodes:
+    """Run one episode per seed, all side by side; `policy` maps numpy states (E, d_x) to
+    controls (E, d_u) (wrap a JAX policy with `jax_policy`) and is called once per step for
+    every episode, ended ones included.
+
+    Episodes end when the environment terminates (a fall) or after `max_steps` (default the
+    environment's time limit). `policy=None` is the uniformly random policy; each episode
+    draws its own actions from (random_key, its seed), so an episode does not depend on which
+    others run beside it. `action_noise` adds Gaussian noise of that standard deviation to the
+    policy's actions (drawn the same way). Actions are clipped to the box."""
+    spec = env_spec(env_id)
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise MixiocError("no episodes to run")
+    steps = spec.episode_steps if max_steps is None else int(max_steps)
+    envs = environments(env_id, len(seeds))
+    count = len(envs)
+    observations = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)]
+                            ).astype(np.float64)
+    low, high = spec.low, spec.high
+    d_x, d_u = spec.state_dim, spec.control_dim
+    rngs = [np.random.default_rng([0 if random_key is None else int(random_key), s])
+            for s in seeds]
+    returns = np.zeros(count)
+    lengths = np.zeros(count, dtype=np.int64)
+    terminated = np.zeros(count, dtype=bool)
+    alive = np.ones(count, dtype=bool)
+    noisy = policy is not None and action_noise > 0
+    if record:
+        states = np.zeros((steps, count, d_x))
+        controls = np.zeros((steps, count, d_u))
+        next_states = np.zeros((steps, count, d_x))
+        clean = np.zeros((steps, count, d_u)) if noisy else None
+    bar = tqdm(total=steps, desc=f"{env_id} episodes", unit="step", disable=not progress,
+               leave=False)
+    for t in range(steps):
+        live = np.flatnonzero(alive)
+        if policy is None:
+            actions = np.zeros((count, d_u))
+            for i in live:
+                actions[i] = rngs[i].uniform(low, high)
+        else:
+            actions = _checked_actions(policy(observations), count, d_u, live)
+            if noisy:
+                proposed = np.clip(actions, low, high)
+                for i in live:
+                    actions[i] = actions[i] + action_noise * rngs[i].normal(size=d_u)
+        actions = np.clip(actions, low, high)
+        if record:
+            states[t, live], controls[t, live] = observations[live], actions[live]
+            if noisy:
+                clean[t, live] = proposed[live]
+        for i in live:
+            observation, reward, fell, _, _ = envs[i].step(actions[i])
+            returns[i] += reward
+            observations[i] = observation
+            if fell:
+                alive[i] = False
+                terminated[i] = True
+        lengths[live] += 1
+        if record:
+            next_states[t, live] = observations[live]
+        bar.update(1)
+        if not alive.any():
+            break
+    bar.close()
+    if not record:
+        return Episodes(returns, lengths, terminated, None, None, None)
+    used = int(lengths.max())
+    swap = lambda a: None if a is None else np.ascontiguousarray(  # noqa: E731
+        np.swapaxes(a[:used], 0, 1))
+    return Episodes(returns, lengths, terminated, swap(states), swap(controls),
+                    swap(next_states), swap(clean))
+
+
+def _checked_actions(actions, count: int, d_u: int, live) -> np.ndarray:
+    try:
+        actions = np.array(actions, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise MixiocError(f"the policy returned {type(actions).__name__}, not an array of "
+                          f"controls ({count}, {d_u})") from None
+    if actions.shape != (count, d_u) or not np.all(np.isfinite(actions[live])):
+        raise MixiocError(f"the policy returned controls of shape {actions.shape}, or "
+                          f"non-finite ones; expected finite ({count}, {d_u})")
+    return actions
+
+
+def evaluate(env_id: str, policy: Callable | None, episodes: int = 100, seed: int = TEST_SEED,
+             max_steps: int | None = None) -> np.ndarray:
+    """Undiscounted returns of `episodes` episodes reset with seeds seed, seed + 1, ..."""
+    return run_episodes(env_id, policy, range(seed, seed + episodes), max_steps).returns
+
+
+def flatten(episodes: Episodes, episode_ids, optimal: bool, keep=None,
+            metadata: dict | None = None) -> Demonstrations:
+    """The recorded pairs of `episodes` as demonstrations; `keep(length) -> (first, last)`
+    chooses each episode's rows (default all). With clean controls (action noise) those are
+    the demonstrated controls, and the noisy ones that were executed are kept beside them."""
+    rows = {"states": [], "controls": [], "next_states": [], "clean": [], "ids": []}
+    for i, length in enumerate(episodes.lengths):
+        first, last = (0, int(length)) if keep is None else keep(int(length))
+        rows["states"].append(episodes.states[i, first:last])
+        rows["controls"].append(episodes.controls[i, first:last])
+        rows["next_states"].append(episodes.next_states[i, first:last])
+        if episodes.clean_controls is not None:
+            rows["clean"].append(episodes.clean_controls[i, first:last])
+        rows["ids"].append(np.full(last - first, int(episode_ids[i])))
+    if not rows["states"]:
+        raise MixiocError("no episodes to take pairs from")
+    states = np.concatenate(rows["states"])
+    executed = np.concatenate(rows["controls"])
+    clean = np.concatenate(rows["clean"]) if rows["clean"] else None
+    return Demonstrations(states, executed if clean is None else clean,
+                          np.full(len(states), optimal), episode_ids=np.concatenate(rows["ids"]),
+                          next_states=np.concatenate(rows["next_states"]),
+                          metadata=metadata or {},
+                          executed_controls=None if clean is None else executed)
+
+
+# --- a user's own policy ---------------------------------------------------------------------
+
+def load_function(reference: str) -> Callable:
+    """A function named 'path/to/file.py:name' or 'package.module:name'."""
+    location, colon, name = str(reference).rpartition(":")
+    if not colon or not location or not name:
+        raise MixiocError(f"a function is given as FILE.py:NAME or MODULE:NAME, got "
+                          f"{reference!r}")
+    try:
+        if location.endswith(".py"):
+            path = Path(location)
+            if not path.is_file():
+                raise MixiocError(f"policy file {path} does not exist")
+            spec = importlib.util.spec_from_file_location(f"_mixioc_user_{path.stem}", path)
+            module = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(module)
+        else:
+            module = importlib.import_module(location)
+    except MixiocError:
+        raise
+    except Exception as error:  # noqa: BLE001 - a user's file can fail in any way
+        raise MixiocError(f"cannot load {location}: {type(error).__name__}: {error}") from None
+    function = getattr(module, name, None)
+    if not callable(function):
+        raise MixiocError(f"{location} has no function {name!r}")
+    return function
+
+
+def record_episodes(env_id: str, policy: Callable, episodes: int, seed: int = 0,
+                    optimal: bool = True, noise: float = 0.0,
+                    max_steps: int | None = None, progress: bool = False) -> Demonstrations:
+    """Run `policy` (numpy states (n, d_x) -> controls (n, d_u)) for `episodes` episodes
+    reset with seeds seed, seed + 1, ... and return every transition, labelled `optimal`.
+
+    With `noise`, the environment is driven by the policy's control plus Gaussian noise of
+    that standard deviation (clipped to the action box); the demonstrated control is the
+    policy's own (clipped to the box), the executed one is kept as `executed_controls`.
+    Episode ids are the reset seeds; the episodes that terminated are listed in
+    `metadata["terminated_episodes"]`.
+    """
+    if int(episodes) < 1:
+        raise MixiocError(f"episodes must be at least 1, got {episodes}")
+    if not np.isfinite(noise) or noise < 0:
+        raise MixiocError(f"noise must be a non-negative standard deviation, got {noise}")
+    seeds = np.arange(int(seed), int(seed) + int(episodes))
+    run = run_episodes(env_id, policy, seeds, max_steps=max_steps, record=True,
+                       random_key=int(seed), action_noise=float(noise), progress=progress)
+    metadata = {"env_id": env_id, "label": "optimal" if optimal else "suboptimal",
+                "noise": float(noise), "seed": int(seed), "episodes": int(episodes),
+                "returns": run.returns.tolist(),
+                "terminated_episodes": seeds[run.terminated].tolist()}
+    return flatten(run, seeds, optimal, metadata=metadata)
+
+
+# --- the paper's protocol on any environment -------------------------------------------------
+
+def expert_pairs(env_id: str, policy, seeds) -> Demonstrations:
+    """Every (x_t, u_t, x_{t+1}) of the expert's episodes (one per seed), labelled optimal."""
+    episodes = run_episodes(env_id, policy, seeds, record=True)
+    return flatten(episodes, np.asarray(list(seeds)), optimal=True)
+
+
+def fall_segments(env_id: str, seeds, keep: int = SEGMENT,
+                  max_steps: int | None = None) -> Demonstrations:
+    """The last `keep` pairs of every uniformly random episode that ended in a fall
+    (terminated, not truncated), the final, fallen state included as the last x_{t+1};
+    labelled sub-optimal. Episodes shorter than `keep` give all their pairs; episodes that
+    survive to the time limit give none."""
+    seeds = np.asarray(list(seeds))
+    episodes = run_episodes(env_id, None, seeds, max_steps, record=True, random_key=7)
+    fell = episodes.terminated
+    if not fell.any():
+        raise MixiocError(f"none of {len(seeds)} random episodes of {env_id} ended before the "
+                          "time limit, so there are no falls to take sub-optimal pairs from")
+    chosen = Episodes(*(None if a is None else a[fell] for a in episodes))
+    return flatten(chosen, seeds[fell], optimal=False,
+                   keep=lambda length: (max(0, length - keep), length))
+
+
+@dataclasses.dataclass(frozen=True)
+class DataPools:
+    """The pools a gymnasium sweep draws its pairs from, each from its own episode seeds."""
+
+    optimal: Demonstrations
+    suboptimal: Demonstrations
+    test_optimal: Demonstrations
+    test_suboptimal: Demonstrations
+
+
+def _split(n_pairs: int, fraction: float) -> tuple[int, int]:
+    """(sub-optimal, optimal) pair counts of N pairs at a sub-optimal share."""
+    n_sub = int(round(n_pairs * fraction))
+    return n_sub, n_pairs - n_sub
+
+
+def draw(pools: DataPools, n_pairs: int, fraction: float, seed: int,
+         sampling: str = "consecutive") -> Demonstrations:
+    """N pairs, round(N * fraction) of them sub-optimal.
+
+    Sub-optimal pairs come as whole fall segments (the last one trimmed to fit, keeping its
+    fall), in random order. Optimal pairs, with `sampling="consecutive"` (the paper's
+    setting, whose time-correlated expert pairs are what mixing is said to help), are
+    N(1 - fraction) consecutive pairs of the expert's episodes (laid end to end) from a random
+    start; with "uniform" they are drawn without replacement from the whole pool.
+    """
+    n_sub, n_opt = _split(n_pairs, fraction)
+    if n_opt == 0:
+        raise MixiocError(f"N={n_pairs} at {fraction:.0%} sub-optimal leaves no optimal pair")
+    if n_opt > pools.optimal.n or n_sub > pools.suboptimal.n:
+        raise MixiocError(f"N={n_pairs} at {fraction:.0%} sub-optimal needs {n_opt} optimal and "
+                          f"{n_sub} sub-optimal pairs; the pools hold {pools.optimal.n} and "
+                          f"{pools.suboptimal.n} (raise expert_episodes / fall_episodes)")
+    rng = np.random.default_rng([int(n_pairs), int(round(fraction * 1000)), int(seed)])
+    if sampling == "consecutive":
+        start = int(rng.integers(0, pools.optimal.n - n_opt + 1))
+        optimal = pools.optimal.subset(np.arange(start, start + n_opt))
+    elif sampling == "uniform":
+        optimal = pools.optimal.subset(np.sort(rng.choice(pools.optimal.n, n_opt,
+                                                          replace=False)))
+    else:
+        raise MixiocError(f"sampling must be 'consecutive' or 'uniform', not {sampling!r}")
+    if n_sub == 0:
+        return optimal
+    episodes = np.unique(pools.suboptimal.episode_ids)
+    rows: list[int] = []
+    for episode in rng.permutation(episodes):
+        segment = np.flatnonzero(pools.suboptimal.episode_ids == episode)
+        rows.extend(segment[-(n_sub - len(rows)):])  # a segment cut to fit keeps its end
+        if len(rows) >= n_sub:
+            break
+    suboptimal = pools.suboptimal.subset(np.asarray(rows))
+    falls = sorted(int(e) for e in np.unique(suboptimal.episode_ids))
+    return Demonstrations(
+        np.concatenate([optimal.states, suboptimal.states]),
+        np.concatenate([optimal.controls, suboptimal.controls]),
+        np.concatenate([optimal.optimal, suboptimal.optimal]),
+        episode_ids=np.concatenate([optimal.episode_ids, suboptimal.episode_ids]),
+        next_states=np.concatenate([optimal.next_states, suboptimal.next_states]),
+        metadata={"terminated_episodes": falls})
+
+
+POOL_VERSION = 2
+"""Bumped whenever the way pools are made changes, so old pool files are remade."""
+
+
+@dataclasses.dataclass(frozen=True)
+class GymTask(Task):
+    """A gymnasium environment as a sweep task (the paper's Sec. V-B protocol).
+
+    The expert's episodes give the optimal pairs, the last `segment` pairs of random episodes
+    that fell give the sub-optimal ones, and test pairs of both come from episode seeds
+    nothing else uses. The dynamics are learned per data set.
+    """
+
+    env_id: str
+    """A gymnasium id (or 'module:Env-v0', importing the module that registers it)."""
+    task_name: str | None = None
+    """Its name in tables and runs (default: the env id)."""
+    expert: str | None = None
+    """The expert: the name of an actor shipped in mixioc/tasks/experts, an expert actor
+    file (.npz), or a JAX function 'FILE.py:NAME' / 'MODULE:NAME' mapping states (n, d_x) to
+    controls (n, d_u). None: a task for recording and fitting only, not for sweeps."""
+    cost: tuple[tuple[float, ...], ...] | None = None
+    """R; default the identity (its scale is absorbed by V)."""
+    discount_time: float | None = None
+    """tau; default the time constant of a per-step discount of 0.99, -dt / log 0.99."""
+    expert_episodes: int = 12
+    """Expert episodes in the optimal pool."""
+    fall_episodes: int = 1200
+    """Random episodes for the sub-optimal pool (those that fall give `segment` pairs)."""
+    test_pairs: int = 100
+    """Held-out optimal and held-out sub-optimal pairs (policy error, dynamics error)."""
+    sampling: str = "consecutive"
+    """How optimal training pairs are drawn from the pool (see `draw`)."""
+    segment: int = SEGMENT
+    """Sub-optimal pairs kept from the end of each random episode that fell."""
+
+    metrics = ("policy_error",)
+
+    def __post_init__(self):
+        if self.cost is not None:
+            object.__setattr__(self, "cost", tuple(tuple(float(v) for v in row)
+                                                   for row in np.atleast_2d(self.cost)))
+        if self.sampling not in ("consecutive", "uniform"):
+            raise MixiocError(f"sampling must be 'consecutive' or 'uniform', not "
+                              f"{self.sampling!r}")
+
+    # --- what the environment says -------------------------------------------------------
+
+    @property
+    def spec(self) -> EnvSpec:
+        return check_environment(self.env_id)
+
+    @property
+    def name(self) -> str:
+        return self.task_name or self.env_id
+
+    @property
+    def title(self) -> str:
+        return f"{self.name}: learned dynamics"
+
+    @property
+    def state_dim(self) -> int:
+        return self.spec.state_dim
+
+    @property
+    def control_dim(self) -> int:
+        return self.spec.control_dim
+
+    @property
+    def control_cost(self) -> np.ndarray:
+        if self.cost is None:
+            return np.eye(self.control_dim)
+        return np.array(self.cost)
+
+    @property
+    def control_bounds(self):
+        spec = self.spec
+        if np.all(np.isfinite(spec.low)) and np.all(np.isfinite(spec.high)):
+            return spec.low.copy(), spec.high.copy()
+        return None
+
+    @property
+    def dt(self) -> float:
+        return self.spec.dt
+
+    @property
+    def tau(self) -> float:
+        if self.discount_time is not None:
+            return float(self.discount_time)
+        return -self.dt / math.log(0.99)
+
+    @property
+    def episode_steps(self) -> int:
+        return self.spec.episode_steps
+
+    def make_env(self, **kwargs):
+        return make_env(self.env_id, **kwargs)
+
+    # --- the expert and the pools --------------------------------------------------------
+
+    def expert_policy(self) -> Callable:
+        """The expert as a JAX function of states (n, d_x) -> controls (n, d_u)."""
+        if self.expert is None:
+            raise MixiocError(f"task {self.name} has no expert, so it cannot make the paper's "
+                              "demonstrations; record your own with `mixioc record`")
+        from mixioc.tasks.mujoco import load_expert  # the actor format lives with the experts
+
+        if ":" in self.expert and not self.expert.endswith(".npz"):
+            return load_function(self.expert)
+        return load_expert(self.expert)[0]
+
+    def _pool_digest(self) -> str:
+        from mixioc.tasks.mujoco import expert_fingerprint
+
+        text = json.dumps([POOL_VERSION, self.env_id, self.expert_episodes, self.fall_episodes,
+                           self.test_pairs, self.segment, expert_fingerprint(self.expert)])
+        return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+    def make_pools(self, expert) -> DataPools:
+        """Optimal and sub-optimal pools and test sets, each from its own episode seeds."""
+        base, env = DEMONSTRATION_SEED, self.env_id
+        policy = jax_policy(expert)
+        optimal = expert_pairs(env, policy, range(base, base + self.expert_episodes))
+        suboptimal = fall_segments(env, range(2 * base, 2 * base + self.fall_episodes),
+                                   self.segment)
+        test_episodes = max(2, -(-self.test_pairs // 200) + 1)
+        test_optimal = expert_pairs(env, policy, range(base + 50_000,
+                                                       base + 50_000 + test_episodes))
+        test_suboptimal = fall_segments(
+            env, range(2 * base + 500_000, 2 * base + 500_000 + 4 * self.test_pairs // 5),
+            self.segment)
+        rng = np.random.default_rng(0)
+
+        def pick(d):
+            return d.subset(np.sort(rng.choice(d.n, min(d.n, self.test_pairs), replace=False)))
+
+        return DataPools(optimal, suboptimal, pick(test_optimal), pick(test_suboptimal))
+
+    def prepare(self, work: Path | None, progress: bool = False) -> dict:
+        """The expert and the pools, read from `work` when made there for this task and
+        expert, else made afresh (and kept there)."""
+        expert = self.expert_policy()
+        names = ("optimal", "suboptimal", "test_optimal", "test_suboptimal")
+        digest = self._pool_digest()
+        pools = None
+        if work is not None:
+            work = Path(work)
+            paths = {name: work / f"pool_{name}.npz" for name in names}
+            stamp = work / "pools.json"
+            fresh = stamp.is_file() and stamp.read_text().strip() == digest
+            if fresh and all(p.is_file() for p in paths.values()):
+                try:
+                    pools = DataPools(**{n: Demonstrations.load(p) for n, p in paths.items()})
+                except MixiocError:
+                    pools = None  # a damaged pool is remade
+        if pools is None:
+            pools = self.make_pools(expert)
+            if work is not None:
+                for name, path in paths.items():
+                    getattr(pools, name).save(path)
+                atomic_write_text(stamp, digest + "\n")
+        return {"expert": expert, "pools": pools}
+
+    def demonstrations(self, data, fraction, n_pairs, seed) -> Demonstrations:
+        return draw(data["pools"], n_pairs, fraction, seed, self.sampling)
+
+    def first_seed(self, split: str = "test") -> int:
+        self.check_split(split)
+        return SPLIT_SEEDS[split]
+
+    def references(self, data, episodes, split="test", seed=None) -> dict:
+        self.check_split(split)
+        seed = SPLIT_SEEDS[split] if seed is None else int(seed)
+        expert = evaluate(self.env_id, jax_policy(data["expert"]), episodes, seed)
+        random = evaluate(self.env_id, None, episodes, seed)
+        return {name: {"mean": float(r.mean()), "std": float(r.std())}
+                for name, r in (("expert", expert), ("random", random))}
+
+    def evaluate(self, data, policies, episodes, split="test", seed=None) -> np.ndarray:
+        """Every fit's episodes stepped side by side in one batched run."""
+        self.check_split(split)
+        fits = sum(policy_count(p) for p in policies)
+        first = SPLIT_SEEDS[split] if seed is None else int(seed)
+        seeds = [first + e for _ in range(fits) for e in range(episodes)]
+        chain = jax_policy(PolicyChain(tuple(policies)))
+        return run_episodes(self.env_id, chain, seeds).returns.reshape(fits, episodes)
+
+    def held_out(self, data):
+        pools = data["pools"]
+        return pools.test_optimal, pools.test_suboptimal
+
+    def reference_data(self) -> dict:
+        return {"expert": self.expert_policy()}
+
+    def has_expert(self) -> bool:
+        return self.expert is not None
+
+    def check_pairs(self, data, needs) -> None:
+        pools = data["pools"]
+        for n, f in needs:
+            n_sub, n_opt = _split(n, f)
+            if n_opt > pools.optimal.n or n_sub > pools.suboptimal.n:
+                raise MixiocError(f"N={n} at {f:.0%} sub-optimal needs {n_opt} optimal and "
+                                  f"{n_sub} sub-optimal pairs; the pools hold "
+                                  f"{pools.optimal.n} and {pools.suboptimal.n} (raise "
+                                  f"expert_episodes / fall_episodes)")
+
+    def fingerprint(self) -> str:
+        from mixioc.tasks.mujoco import expert_fingerprint
+
+        return expert_fingerprint(self.expert) or ""
+
+    @property
+    def outputs(self) -> dict[str, str]:
+        return {"returns": "returns.csv", "returns_figure": f"fig2b_{self.slug}.png",
+                "dynamics": "dynamics.csv", "dynamics_figure": f"fig2a_{self.slug}.png"}
+
+    def protocol(self, quick: bool = False) -> dict:
+        """Fig. 2: the paper's N = 40 ... 120 (dynamics error and returns) and N up to 10^4
+        (returns), 0-50% sub-optimal, 5 seeds, 100 test episodes, mini-batches of 512; quick:
+        N = 40, 120 and 1000, two mixes, two seeds, 10 episodes, smaller pools."""
+        full = dict(n_pairs=(40, 60, 80, 100, 120), extended_pairs=(300, 1000, 3000, 10000),
+                    dynamics_fractions=(0.0, 0.1, 0.3, 0.5),
+                    suboptimal_fractions=(0.05, 0.1, 0.3, 0.5), seeds=(0, 1, 2, 3, 4),
+                    episodes=100, methods=("iocfdmq", "iocfod", "bc"),
+                    fit=(("batch_size", 512),))
+        if quick:
+            full.update(n_pairs=(40, 120), extended_pairs=(1000,), dynamics_fractions=(0.0, 0.3),
+                        suboptimal_fractions=(0.1, 0.3), seeds=(0, 1), episodes=10,
+                        task=(("expert_episodes", 4), ("fall_episodes", 500)))
+        return full
+
+    def search_protocol(self) -> dict:
+        """Demonstration seeds 1000 and 1001, N = 120 and 1000, 10 validation episodes, the
+        mixed methods at 10% sub-optimal."""
+        return dict(n_pairs=(120, 1000), seeds=(1000, 1001), episodes=10, fractions=(0.1,))
