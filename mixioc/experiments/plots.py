@@ -1,4 +1,5 @@
-"""Figures in the manner of the paper's."""
+"""Figures: a sweep's returns against N (the paper's Fig. 1 and 2b), the dynamics' error (Fig.
+2a), and one fitted model's training curve with its value and policy over the state box."""
 
 from __future__ import annotations
 
@@ -11,59 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mixioc.core.io import atomic_path  # noqa: E402
-
-_STYLE = {"iocfdmq": "-", "iocfod": "--", "iocfod-kernel": ":", "label-blind": "-.",
-          "bc": (0, (1, 1))}
-
-
-_PANELS = (
-    ("the paper's comparison", ("iocfdmq", "iocfod", "iocfod-kernel")),
-    ("ignoring labels or the model", ("iocfod", "label-blind", "bc")),
-)
-
-
-def plot_returns(summary: dict, path, bounded: bool = True) -> None:
-    """Fig. 1: average return against N, a line per method and mix, shaded +- std over seeds,
-    the expert and the random policy as horizontal lines. Two panels: IOCfDMQ against the
-    IOCfOD baselines (the paper's figure), and the label-blind and behaviour-cloning
-    baselines."""
-    lines = summary["lines"]
-    colours = {(line["method"], line["suboptimal_fraction"]): plt.cm.tab10(i % 10)
-               for i, line in enumerate(lines)}
-    refs = summary["references"]
-    means = [p["mean"] for line in lines for p in line["points"]]
-    low = min(min(means, default=0.0), refs["random"]["mean"]) * 1.08
-    figure, panels = plt.subplots(1, 2, figsize=(12, 4.8), dpi=110, sharey=True)
-    for axes, (title, methods) in zip(panels, _PANELS, strict=True):
-        for line in lines:
-            if line["method"] not in methods:
-                continue
-            n = np.array([p["n_pairs"] for p in line["points"]])
-            mean = np.array([p["mean"] for p in line["points"]])
-            std = np.array([p["std"] for p in line["points"]])
-            colour = colours[(line["method"], line["suboptimal_fraction"])]
-            axes.plot(n, mean, linestyle=_STYLE.get(line["method"], "-"), marker="o",
-                      markersize=3, color=colour, label=line["label"])
-            axes.fill_between(n, mean - std, mean + std, color=colour, alpha=0.12,
-                              linewidth=0)
-        for name, colour in (("expert", "black"), ("random", "grey")):
-            axes.axhline(refs[name]["mean"], color=colour, linewidth=1.0, linestyle="--",
-                         label=f"{name} ({refs[name]['mean']:.1f})")
-        axes.set_xscale("log")
-        axes.set_xlabel("demonstrated state-control pairs N")
-        axes.set_title(title, fontsize=10)
-        axes.set_ylim(low, 0.0)
-        axes.grid(alpha=0.3)
-        axes.legend(fontsize=7, loc="lower right")
-    panels[0].set_ylabel(f"average return ({summary['episodes']} test episodes)")
-    task = "bounded torque" if bounded else "unbounded torque"
-    figure.suptitle(f"Pendulum ({task}), sub-optimal pairs by {summary['mode']}: mean ± std "
-                    f"over {len(summary['seeds'])} seeds", fontsize=11)
-    figure.tight_layout()
-    path = Path(path)
-    with atomic_path(path) as temporary:
-        figure.savefig(temporary, format="png")
-    plt.close(figure)
+from mixioc.core.methods import get_method  # noqa: E402
 
 
 def _save(figure, path) -> None:
@@ -73,9 +22,53 @@ def _save(figure, path) -> None:
     plt.close(figure)
 
 
+def plot_returns(summary: dict, path, panels=()) -> None:
+    """Average return against N, a line per method and mix, shaded +- std over seeds, the
+    expert and the random policy as horizontal lines; one panel per (title, methods) of
+    `panels` (default one panel of every line)."""
+    lines = summary["lines"]
+    panels = tuple(panels) or (("", tuple(dict.fromkeys(line["method"] for line in lines))),)
+    colours = {(line["method"], line["suboptimal_fraction"]): plt.cm.tab10(i % 10)
+               for i, line in enumerate(lines)}
+    refs = summary["references"]
+    means = [p["mean"] for line in lines for p in line["points"]]
+    negative = max(means + [refs["expert"]["mean"]], default=0.0) <= 0.0
+    width = 12 if len(panels) > 1 else 7.5
+    figure, axes_list = plt.subplots(1, len(panels), figsize=(width, 4.8), dpi=110,
+                                     sharey=True, squeeze=False)
+    for axes, (title, methods) in zip(axes_list[0], panels, strict=True):
+        for line in lines:
+            if line["method"] not in methods:
+                continue
+            n = np.array([p["n_pairs"] for p in line["points"]])
+            mean = np.array([p["mean"] for p in line["points"]])
+            std = np.array([p["std"] for p in line["points"]])
+            colour = colours[(line["method"], line["suboptimal_fraction"])]
+            axes.plot(n, mean, linestyle=get_method(line["method"]).plot_style, marker="o",
+                      markersize=3, color=colour, label=line["label"])
+            axes.fill_between(n, mean - std, mean + std, color=colour, alpha=0.12,
+                              linewidth=0)
+        for name, colour in (("expert", "black"), ("random", "grey")):
+            axes.axhline(refs[name]["mean"], color=colour, linewidth=1.0, linestyle="--",
+                         label=f"{name} ({refs[name]['mean']:.1f})")
+        axes.set_xscale("log")
+        axes.set_xlabel("demonstrated state-control pairs N")
+        if title:
+            axes.set_title(title, fontsize=10)
+        if negative:  # returns are costs: the expert near zero, failures far below
+            axes.set_ylim(min(min(means, default=0.0), refs["random"]["mean"]) * 1.08, 0.0)
+        axes.grid(alpha=0.3)
+        axes.legend(fontsize=7, loc="lower right" if negative else "upper left")
+    axes_list[0][0].set_ylabel(f"average return ({summary['episodes']} test episodes)")
+    figure.suptitle(f"{summary['title']}: mean ± std over {len(summary['seeds'])} seeds",
+                    fontsize=11)
+    figure.tight_layout()
+    _save(figure, path)
+
+
 def plot_dynamics_error(summary: dict, path) -> None:
-    """Fig. 2a: the dynamic network's next-state L2 error against N, a line per sub-optimal
-    share of the training pairs, on held-out optimal (left) and sub-optimal (right) pairs."""
+    """The dynamic network's next-state L2 error against N, a line per sub-optimal share of
+    the training pairs, on held-out optimal (left) and sub-optimal (right) pairs."""
     figure, panels = plt.subplots(1, 2, figsize=(11, 4.2), dpi=110)
     for axes, which in zip(panels, ("optimal", "suboptimal"), strict=True):
         for i, line in enumerate(summary["dynamics"]):
@@ -97,28 +90,43 @@ def plot_dynamics_error(summary: dict, path) -> None:
     _save(figure, path)
 
 
-def plot_mujoco_returns(summary: dict, path) -> None:
-    """Fig. 2b: average return against N (log scale), a line per method and mix, shaded
-    +- std over seeds, with the expert and the random policy as horizontal lines."""
-    figure, axes = plt.subplots(figsize=(7.5, 4.8), dpi=110)
-    refs = summary["references"]
-    for i, line in enumerate(summary["lines"]):
-        n = np.array([p["n_pairs"] for p in line["points"]])
-        mean = np.array([p["mean"] for p in line["points"]])
-        std = np.array([p["std"] for p in line["points"]])
-        colour = plt.cm.tab10(i % 10)
-        axes.plot(n, mean, linestyle=_STYLE.get(line["method"], "-"), marker="o", markersize=3,
-                  color=colour, label=line["label"])
-        axes.fill_between(n, mean - std, mean + std, color=colour, alpha=0.12, linewidth=0)
-    for name, colour in (("expert", "black"), ("random", "grey")):
-        axes.axhline(refs[name]["mean"], color=colour, linewidth=1.0, linestyle="--",
-                     label=f"{name} ({refs[name]['mean']:.0f})")
-    axes.set_xscale("log")
-    axes.set_xlabel("demonstrated pairs N")
-    axes.set_ylabel(f"average return ({summary['episodes']} test episodes)")
-    axes.grid(alpha=0.3)
-    axes.legend(fontsize=7, loc="upper left")
-    axes.set_title(f"{summary['task']}: learned dynamics, mean ± std over "
-                   f"{len(summary['seeds'])} seeds", fontsize=11)
+def plot_model(model, path, resolution: int = 81) -> None:
+    """A fitted model: its training curve (loss and its parts per chunk of steps), and, for a
+    2-D state, V and the policy's first control over the box its training states span."""
+    history = model.history
+    two_d = model.system.state_dim == 2 and "state_low" in model.metadata
+    columns = 1 + (2 if two_d else 0)
+    figure, axes = plt.subplots(1, columns, figsize=(5.2 * columns, 4.2), dpi=110,
+                                squeeze=False)
+    axes = axes[0]
+    curve = axes[0]
+    if history is not None and len(history.get("step", ())):
+        for name, values in history.items():
+            if name != "step" and np.any(np.asarray(values) > 0):
+                curve.plot(history["step"], values, label=name, linewidth=1.2)
+        curve.set_yscale("log")
+        curve.legend(fontsize=8)
+    else:
+        curve.text(0.5, 0.5, "no training history\n(a closed-form fit)", ha="center",
+                   va="center", transform=curve.transAxes)
+    curve.set_xlabel("optimiser step")
+    curve.set_title(f"{model.method}: loss (control-scale units)", fontsize=10)
+    curve.grid(alpha=0.3)
+    if two_d:
+        low, high = model.metadata["state_low"], model.metadata["state_high"]
+        x0, x1 = (np.linspace(a, b, resolution) for a, b in zip(low, high, strict=True))
+        mesh = np.stack(np.meshgrid(x0, x1, indexing="xy"), axis=-1).reshape(-1, 2)
+        panels = [("policy u[0]", model.policy(mesh)[:, 0])]
+        if model.value_model is not None:
+            panels.insert(0, ("value V", model.value(mesh)))
+        else:
+            panels.insert(0, ("(no value function)", np.full(len(mesh), np.nan)))
+        for ax, (title, values) in zip(axes[1:], panels, strict=True):
+            shown = ax.pcolormesh(x0, x1, values.reshape(resolution, resolution),
+                                  shading="auto", cmap="viridis")
+            figure.colorbar(shown, ax=ax)
+            ax.set_xlabel("x[0]")
+            ax.set_ylabel("x[1]")
+            ax.set_title(title, fontsize=10)
     figure.tight_layout()
     _save(figure, path)

@@ -47,3 +47,24 @@ def write_rows(path: Path, rows: list[dict], columns, order) -> None:
     writer.writeheader()
     writer.writerows(sorted(rows, key=order))
     atomic_write_text(path, buffer.getvalue())
+
+
+class ResultTable:
+    """A results CSV that a sweep appends to: rows keyed by their cells, kept sorted, and
+    rewritten atomically after every block, so an interrupted sweep resumes where it
+    stopped and no row is ever written twice."""
+
+    def __init__(self, path: Path, columns, key):
+        self.path = Path(path)
+        self.columns = tuple(columns)
+        self.key = key
+        self.rows = read_rows(self.path, self.columns)
+        self.done = {key(row) for row in self.rows}
+
+    def add(self, rows: list[dict]) -> None:
+        fresh = [row for row in rows if self.key(row) not in self.done]
+        if not fresh:
+            return
+        self.rows.extend(fresh)
+        self.done.update(self.key(row) for row in fresh)
+        write_rows(self.path, self.rows, self.columns, self.key)

@@ -1,0 +1,653 @@
+"""The experiment engine: one sweep, one search, for every task.
+
+A sweep is data: its cells (method, mix, N, seed) are pure functions of a frozen
+`SweepConfig`, its blocks (the cells of one N) are the units the engine batches (one compiled
+program per trainer, one batched evaluation for the block), and its results go into a table
+that is rewritten atomically after every block, so that an interrupted sweep started again
+resumes where it stopped. An executor decides only where blocks run. The task (a `Task`)
+supplies the data and the evaluation; the methods (`mixioc.METHODS`) supply the fits.
+
+Tasks without a known model learn their dynamics per training set with the paper's dynamic
+network, and also get the dynamics' prediction error on held-out pairs (the paper's Fig. 2a).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import time
+import warnings
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+import scipy.stats
+from tqdm.auto import tqdm
+
+from mixioc.core.batched import PolicyChain, fit_stack
+from mixioc.core.config import FitConfig
+from mixioc.core.data import Demonstrations
+from mixioc.core.dynamics import DynamicsConfig, fit_dynamics_many, prediction_error
+from mixioc.core.errors import MixiocError
+from mixioc.core.io import atomic_write_text, default_cache_dir
+from mixioc.core.methods import METHODS, get_method
+from mixioc.core.trees import take
+from mixioc.experiments.records import ResultTable, claim, read_rows
+from mixioc.tasks.base import Task, get_task
+
+BASE_COLUMNS = ("method", "suboptimal_fraction", "n_pairs", "seed", "average_return",
+                "normalized_score")
+DYNAMICS_COLUMNS = ("task", "suboptimal_fraction", "n_pairs", "seed", "error_optimal",
+                    "error_suboptimal")
+RECORDED = Path(__file__).with_name("hyperparameters.json")
+"""The package's recorded search choices (read-only), keyed by task name (and ablation):
+what `default_config` uses. `mixioc search` writes to a file the user names."""
+
+
+class Cell(NamedTuple):
+    """One fit of a sweep."""
+
+    method: str
+    fraction: float
+    n_pairs: int
+    seed: int
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+    """One sweep of a task: every (method, mix, N, seed) fit and evaluated."""
+
+    task: Task
+    """What to run on (a `mixioc.tasks.Task`)."""
+    n_pairs: tuple[int, ...]
+    """Numbers of demonstrated pairs N (optimal plus sub-optimal), for the returns and, for a
+    task that learns its dynamics, the dynamics' prediction error."""
+    extended_pairs: tuple[int, ...] = ()
+    """Further N for the returns only."""
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    """Seeds; each draws its own demonstrations and network initialisation."""
+    suboptimal_fractions: tuple[float, ...] = (0.05, 0.1, 0.3)
+    """Sub-optimal shares for the methods that use sub-optimal pairs; the others see N
+    optimal pairs (the 100/0 mix)."""
+    methods: tuple[str, ...] = ("iocfdmq", "iocfod", "bc")
+    """Keys of `mixioc.METHODS`."""
+    episodes: int = 100
+    """Test episodes per fit (and for the references)."""
+    dynamics_fractions: tuple[float, ...] = ()
+    """Sub-optimal shares of the training pairs for the dynamics' prediction error (tasks
+    that learn their dynamics only)."""
+    fit: FitConfig = FitConfig()
+    """Settings shared by every fit."""
+    hyper: tuple[tuple[str, tuple[tuple[str, float], ...]], ...] = ()
+    """Per-method settings (the search's choices), ((method, ((name, value), ...)), ...)."""
+    dynamics: DynamicsConfig = DynamicsConfig()
+    """The dynamic network's settings, for tasks that learn their dynamics."""
+    panels: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    """The returns figure's panels, ((title, methods), ...); empty: one panel of all."""
+
+    def all_pairs(self) -> tuple[int, ...]:
+        return tuple(sorted(set(self.n_pairs) | set(self.extended_pairs)))
+
+    def fractions(self, method: str) -> tuple[float, ...]:
+        """The mixes `method` is run at."""
+        return self.suboptimal_fractions if get_method(method).uses_suboptimal else (0.0,)
+
+    def cells(self) -> list[Cell]:
+        """Every fit, block by block (one N), method-major within a block."""
+        return [cell for n in self.all_pairs() for cell in self.block(n)]
+
+    def block(self, n_pairs: int, seeds=None) -> list[Cell]:
+        return [Cell(m, f, n_pairs, s) for m in self.methods for f in self.fractions(m)
+                for s in (self.seeds if seeds is None else seeds)]
+
+    def fit_config(self, method: str) -> FitConfig:
+        """The shared settings with `method`'s chosen hyper-parameters."""
+        return self.fit.replace(**dict(dict(self.hyper).get(method, ())))
+
+    def digest(self) -> str:
+        text = json.dumps(dataclasses.asdict(self), sort_keys=True, default=str)
+        text += json.dumps([type(self.task).__name__, self.task.fingerprint()])
+        return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+    def validate(self) -> None:
+        for method in self.methods:
+            get_method(method)
+            self.fit_config(method).validate()
+        if not self.seeds or not self.n_pairs or self.episodes < 1:
+            raise MixiocError("a sweep needs seeds, pair counts and episodes")
+        for f in self.suboptimal_fractions + self.dynamics_fractions:
+            if not 0.0 <= f < 1.0:
+                raise MixiocError(f"sub-optimal fractions must lie in [0, 1), got {f}")
+        if any(int(n) < 1 for n in self.all_pairs()):
+            raise MixiocError(f"pair counts must be positive, got {self.all_pairs()}")
+        self.dynamics.validate()
+
+
+@dataclasses.dataclass(frozen=True)
+class SearchConfig:
+    """A brute-force search of every method's grid (`Method.search_grid`), scored on
+    validation episodes only, with demonstration seeds the sweep never uses."""
+
+    n_pairs: tuple[int, ...] = (50, 200, 800)
+    """N the score averages over."""
+    seeds: tuple[int, ...] = (1000, 1001)
+    """Demonstration and initialisation seeds: disjoint from the sweep's."""
+    episodes: int = 50
+    """Validation episodes per fit."""
+    fractions: tuple[float, ...] | None = None
+    """The mixes a mixed method is scored at; None: the sweep's."""
+
+
+# --- configurations --------------------------------------------------------------------------
+
+def chosen_hyper(task_name: str, ablation: str | None = None, path=None) -> tuple:
+    """The recorded search choices for a task (and ablation) as `SweepConfig.hyper`: from
+    `path` (a file `mixioc search` wrote), else the package's record; empty if none."""
+    path = Path(path) if path is not None else RECORDED
+    key = task_name + (f"/{ablation}" if ablation else "")
+    if not path.is_file():
+        if path != RECORDED:
+            raise MixiocError(f"hyper-parameter file {path} does not exist")
+        return ()
+    try:
+        chosen = json.loads(path.read_text()).get(key, {}).get("chosen", {})
+    except (OSError, json.JSONDecodeError, AttributeError):
+        raise MixiocError(f"{path} is not a readable hyper-parameter record") from None
+    return tuple((m, tuple(sorted(v.items()))) for m, v in sorted(chosen.items()))
+
+
+def default_config(task, quick: bool = False, ablation: str | None = None,
+                   hyperparameters=None, **changes) -> SweepConfig:
+    """The task's own protocol (`Task.protocol`), full or quick, on the recorded search
+    choices (or those in the file `hyperparameters`), with `changes` to SweepConfig fields.
+
+    An `ablation` (a key of `Task.ablations()`) runs only its methods, with its settings
+    changed, on the hyper-parameters of its own search when one is recorded, else on the main
+    search's.
+    """
+    task = get_task(task)
+    protocol = dict(task.protocol(quick))
+    task_changes = dict(protocol.pop("task", ()))
+    if task_changes:
+        task = dataclasses.replace(task, **task_changes)
+    fit = FitConfig().replace(**dict(protocol.pop("fit", ())))
+    hyper = chosen_hyper(task.name, path=hyperparameters)
+    config = SweepConfig(task=task, fit=fit, hyper=hyper, **protocol)
+    if ablation is not None:
+        ablations = task.ablations()
+        if ablation not in ablations:
+            known = ", ".join(ablations) or "none"
+            raise MixiocError(f"unknown ablation {ablation!r} for {task.name}; choose from "
+                              f"{known}")
+        methods, changed = ablations[ablation]
+        own = dict(chosen_hyper(task.name, ablation, path=hyperparameters))
+        settings = dict(config.hyper)
+        for method in methods:
+            base = dict(own.get(method, settings.get(method, ())))
+            settings[method] = tuple(sorted({**base, **changed}.items()))
+        config = dataclasses.replace(config, methods=methods,
+                                     hyper=tuple(sorted(settings.items())))
+    return dataclasses.replace(config, **changes)
+
+
+def default_search(task) -> SearchConfig:
+    return SearchConfig(**get_task(task).search_protocol())
+
+
+# --- fitting and evaluating a block ----------------------------------------------------------
+
+class BlockResult(NamedTuple):
+    cells: list[Cell]
+    returns: np.ndarray
+    """Per cell, the returns of each episode, (cells, episodes)."""
+    fit_seconds: np.ndarray
+    metrics: dict[str, np.ndarray]
+
+
+def _demonstrations(task: Task, data, cells: list[Cell]) -> dict:
+    """Each (fraction, N, seed) drawn once: methods of one mix and seed share their data."""
+    drawn: dict = {}
+    for cell in cells:
+        key = (cell.fraction, cell.n_pairs, cell.seed)
+        if key not in drawn:
+            drawn[key] = task.demonstrations(data, cell.fraction, cell.n_pairs, cell.seed)
+    return drawn
+
+
+def _systems(task: Task, config: SweepConfig, cells: list[Cell], demos: list[Demonstrations],
+             reads_dynamics: bool):
+    """The system of every fit: the known one, the nominal one (for methods that never read
+    G), or, for a task without a model, one learned from each fit's own training pairs (an
+    IOCfOD fit learns from the optimal pairs only, as it would be given them)."""
+    known = task.system()
+    if not reads_dynamics:
+        return task.nominal_system()
+    if known is not None:
+        return known
+    sets: dict = {}
+    index = []
+    for cell, d in zip(cells, demos, strict=True):
+        key = (cell.fraction, cell.n_pairs, cell.seed, get_method(cell.method).uses_suboptimal)
+        if key not in sets:
+            sets[key] = get_method(cell.method).training_pairs(d)
+        index.append(list(sets).index(key))
+    models = fit_dynamics_many(list(sets.values()), [key[2] for key in sets], config.dynamics)
+    learned = [take(models, i).as_system(task.control_cost, task.tau, task.control_bounds,
+                                         dt=task.dt) for i in range(len(sets))]
+    return [learned[i] for i in index]
+
+
+def fit_block(config: SweepConfig, data, cells: list[Cell], configs: list[FitConfig]):
+    """Fit every cell (one N), one program per trainer. Returns (policies, cells in their
+    order, fit seconds per cell)."""
+    task = config.task
+    drawn = _demonstrations(task, data, cells)
+    by_trainer: dict = {}
+    for cell, fit_config in zip(cells, configs, strict=True):
+        by_trainer.setdefault(get_method(cell.method).trainer, []).append((cell, fit_config))
+    policies, order, seconds = [], [], []
+    for trainer, members in by_trainer.items():
+        group = [cell for cell, _ in members]
+        demos = [drawn[(c.fraction, c.n_pairs, c.seed)] for c in group]
+        started = time.perf_counter()
+        systems = _systems(task, config, group, demos, trainer.reads_dynamics)
+        learning = time.perf_counter() - started
+        stacked, info = fit_stack(systems, demos, [c.method for c in group],
+                                  [c.seed for c in group], [c for _, c in members])
+        policies.append(stacked)
+        order += group
+        seconds += [item["fit_seconds"] + learning / len(group) for item in info]
+    return policies, order, np.asarray(seconds)
+
+
+def policy_errors(policies, test: Demonstrations) -> np.ndarray:
+    """Per fit, the RMS difference (over pairs and control dimensions) from the expert's
+    controls at held-out expert states."""
+    fits = sum(p.count for p in policies)
+    states = jnp.asarray(np.tile(test.states, (fits, 1)), jnp.float32)
+    controls = np.asarray(PolicyChain(tuple(policies))(states)).reshape(fits, test.n, -1)
+    return np.sqrt(np.mean((controls - test.controls[None]) ** 2, axis=(1, 2)))
+
+
+def run_block(config: SweepConfig, data, cells: list[Cell], split: str = "test",
+              episodes: int | None = None, configs: list[FitConfig] | None = None
+              ) -> BlockResult:
+    """Fit and evaluate one block of cells: a pure function of (config, task data, cells)."""
+    if configs is None:
+        configs = [config.fit_config(cell.method) for cell in cells]
+    policies, order, seconds = fit_block(config, data, cells, configs)
+    returns = config.task.evaluate(data, policies, episodes or config.episodes, split)
+    metrics = {}
+    if "policy_error" in config.task.metrics:
+        metrics["policy_error"] = policy_errors(policies, config.task.held_out(data)[0])
+    # fit_block groups the cells by trainer; give the results back in the cells' order.
+    where = {cell: i for i, cell in enumerate(order)}
+    rows = [where[cell] for cell in cells]
+    return BlockResult(list(cells), returns[rows], seconds[rows],
+                       {name: values[rows] for name, values in metrics.items()})
+
+
+class LocalExecutor:
+    """Runs blocks one after another in this process (each block is already one vmapped
+    program per trainer, which keeps both cores busy)."""
+
+    def map(self, function: Callable, blocks: Iterable) -> Iterable:
+        for block in blocks:
+            yield block, function(block)
+
+
+# --- the sweep -------------------------------------------------------------------------------
+
+def _share(fraction) -> float:
+    """A sub-optimal share as the tables write it (two decimals), so cells and rows agree."""
+    return float(f"{float(fraction):.2f}")
+
+
+def _cell_key(row) -> tuple:
+    return (row["method"], _share(row["suboptimal_fraction"]), int(row["n_pairs"]),
+            int(row["seed"]))
+
+
+def _dynamics_key(row) -> tuple:
+    return (_share(row["suboptimal_fraction"]), int(row["n_pairs"]), int(row["seed"]))
+
+
+def result_columns(task: Task) -> tuple[str, ...]:
+    return BASE_COLUMNS + tuple(task.metrics) + ("fit_seconds",)
+
+
+def _references(task: Task, data, config: SweepConfig, out: Path) -> dict:
+    path = out / "references.json"
+    if path.is_file():
+        try:
+            return json.loads(path.read_text())
+        except json.JSONDecodeError:
+            pass  # damaged: measured again
+    refs = task.references(data, config.episodes, "test")
+    atomic_write_text(path, json.dumps(refs, indent=2))
+    return refs
+
+
+def run_dynamics(config: SweepConfig, data, out: Path, progress: bool = True) -> list[dict]:
+    """The dynamic network's next-state error on held-out optimal and sub-optimal pairs,
+    per (N, training mix, seed) (the paper's Fig. 2a); resumable like the returns."""
+    task = config.task
+    if task.system() is not None or not config.dynamics_fractions:
+        return []
+    held_out = task.held_out(data)
+    if held_out is None:
+        return []
+    table = ResultTable(out / task.outputs["dynamics"], DYNAMICS_COLUMNS, _dynamics_key)
+    bar = tqdm(total=len(config.n_pairs), desc=f"{task.name} dynamics", unit="N",
+               disable=not progress)
+    for n in config.n_pairs:
+        cells = [(f, s) for f in config.dynamics_fractions for s in config.seeds
+                 if (_share(f), n, s) not in table.done]
+        if cells:
+            sets = [task.demonstrations(data, f, n, s) for f, s in cells]
+            models = fit_dynamics_many(sets, [s for _, s in cells], config.dynamics)
+            rows = []
+            for i, (f, s) in enumerate(cells):
+                model = take(models, i)
+                errors = [float(prediction_error(model, t.states, t.controls,
+                                                 t.next_states).mean()) for t in held_out]
+                rows.append({"task": task.name, "suboptimal_fraction": f"{f:.2f}",
+                             "n_pairs": n, "seed": s, "error_optimal": f"{errors[0]:.6f}",
+                             "error_suboptimal": f"{errors[1]:.6f}"})
+            table.add(rows)
+        bar.update(1)
+    bar.close()
+    return table.rows
+
+
+def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
+              executor: LocalExecutor | None = None) -> dict:
+    """Run (or resume) the sweep into `out_dir`: the results table, the dynamics table (tasks
+    that learn their dynamics), summary.json, table.md and the figures. Returns the summary."""
+    config.validate()
+    task = config.task
+    out = Path(out_dir)
+    claim(out, config.digest(), {"config": dataclasses.asdict(config)})
+    data = task.prepare(out, progress)
+    task.check_pairs(data, [(n, f) for n in config.n_pairs for f in config.dynamics_fractions]
+                     + [(c.n_pairs, c.fraction) for c in config.cells()])
+    refs = _references(task, data, config, out)
+    dynamics_rows = run_dynamics(config, data, out, progress)
+    table = ResultTable(out / task.outputs["returns"], result_columns(task), _cell_key)
+    spread = refs["expert"]["mean"] - refs["random"]["mean"]
+    blocks = []
+    for n in config.all_pairs():
+        pending = [c for c in config.block(n) if
+                   (c.method, _share(c.fraction), c.n_pairs, c.seed) not in table.done]
+        if pending:
+            blocks.append(pending)
+    bar = tqdm(total=len(config.cells()), initial=len(config.cells()) - sum(map(len, blocks)),
+               disable=not progress, desc=f"{task.name} sweep", unit="fit")
+    for block, result in (executor or LocalExecutor()).map(
+            lambda cells: run_block(config, data, cells), blocks):
+        bar.set_postfix_str(f"N={block[0].n_pairs}")
+        table.add(_rows(result, refs, spread))
+        bar.update(len(block))
+    bar.close()
+    summary = summarise(table.rows, refs, config, dynamics_rows)
+    if "policy_error" in task.metrics:
+        held_out = task.held_out(data)
+        summary["control_rms"] = float(np.sqrt(np.mean(held_out[0].controls ** 2)))
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    atomic_write_text(out / "table.md", markdown_table(summary))
+    from mixioc.experiments.plots import plot_dynamics_error, plot_returns  # matplotlib
+
+    plot_returns(summary, out / task.outputs["returns_figure"], config.panels)
+    if summary["dynamics"]:
+        plot_dynamics_error(summary, out / task.outputs["dynamics_figure"])
+    return summary
+
+
+def _rows(result: BlockResult, refs: dict, spread: float) -> list[dict]:
+    rows = []
+    means = result.returns.mean(axis=1)
+    for i, cell in enumerate(result.cells):
+        value = means[i]
+        row = {"method": cell.method, "suboptimal_fraction": f"{cell.fraction:.2f}",
+               "n_pairs": cell.n_pairs, "seed": cell.seed, "average_return": f"{value:.4f}",
+               "normalized_score": f"{(value - refs['random']['mean']) / spread:.4f}"}
+        for name, values in result.metrics.items():
+            row[name] = f"{values[i]:.4f}"
+        row["fit_seconds"] = f"{result.fit_seconds[i]:.3f}"
+        rows.append(row)
+    return rows
+
+
+# --- summaries -------------------------------------------------------------------------------
+
+def bootstrap_ci(values, confidence: float = 0.95, resamples: int = 9999) -> tuple[float, float]:
+    """A percentile bootstrap interval of the mean (scipy.stats.bootstrap, seeded); NaN for
+    fewer than two values, the value itself when they all agree."""
+    values = np.asarray(values, np.float64)
+    if len(values) < 2:
+        return float("nan"), float("nan")
+    if np.all(values == values[0]):
+        return float(values[0]), float(values[0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", scipy.stats.DegenerateDataWarning)
+        result = scipy.stats.bootstrap((values,), np.mean, confidence_level=confidence,
+                                       n_resamples=resamples, method="percentile",
+                                       rng=np.random.default_rng(0))
+    return float(result.confidence_interval.low), float(result.confidence_interval.high)
+
+
+def summarise(rows: list[dict], refs: dict, config: SweepConfig,
+              dynamics_rows: list[dict] | None = None) -> dict:
+    """Per (method, mix, N): mean and std over seeds of the average return, the mean
+    normalised score with its 95% bootstrap interval over seeds, the mean fit time and the
+    task's metrics; per (training mix, N), the dynamics' errors."""
+    metrics = tuple(config.task.metrics)
+    groups: dict = {}
+    for r in rows:
+        key = (r["method"], float(r["suboptimal_fraction"]))
+        groups.setdefault(key, {}).setdefault(int(r["n_pairs"]), []).append(
+            [float(r["average_return"]), float(r["normalized_score"]), float(r["fit_seconds"])]
+            + [float(r[name]) for name in metrics])
+    lines = []
+    for (method, fraction), by_n in sorted(groups.items()):
+        points = []
+        for n in sorted(by_n):
+            values = np.array(by_n[n])
+            low, high = bootstrap_ci(values[:, 1])
+            point = {"n_pairs": n, "mean": float(values[:, 0].mean()),
+                     "std": float(values[:, 0].std()), "seeds": len(values),
+                     "normalized": float(values[:, 1].mean()), "normalized_ci": [low, high],
+                     "fit_seconds": float(values[:, 2].mean())}
+            point.update({name: float(values[:, 3 + i].mean())
+                          for i, name in enumerate(metrics)})
+            points.append(point)
+        lines.append({"method": method, "suboptimal_fraction": fraction,
+                      "label": get_method(method).display(fraction), "points": points})
+    dynamics: dict = {}
+    for r in dynamics_rows or []:
+        dynamics.setdefault(float(r["suboptimal_fraction"]), {}).setdefault(
+            int(r["n_pairs"]), []).append((float(r["error_optimal"]),
+                                           float(r["error_suboptimal"])))
+    dynamics_lines = []
+    for fraction, by_n in sorted(dynamics.items()):
+        points = []
+        for n, values in sorted(by_n.items()):
+            v = np.array(values)
+            points.append({"n_pairs": n, "optimal_mean": float(v[:, 0].mean()),
+                           "optimal_std": float(v[:, 0].std()),
+                           "suboptimal_mean": float(v[:, 1].mean()),
+                           "suboptimal_std": float(v[:, 1].std()), "seeds": len(v)})
+        dynamics_lines.append({"suboptimal_fraction": fraction, "points": points})
+    return {"task": config.task.name, "title": config.task.title, "references": refs,
+            "lines": lines, "dynamics": dynamics_lines, "metrics": list(metrics),
+            "episodes": config.episodes, "seeds": list(config.seeds)}
+
+
+_REFERENCE_NAMES = {"zero": "zero torque"}
+
+
+def _digits(summary: dict) -> int:
+    """Decimals for returns: one for returns of order 10-100 (the pendulum), none from 1000."""
+    scale = max(abs(r["mean"]) for r in summary["references"].values())
+    return 0 if scale >= 1000 else 1
+
+
+def markdown_table(summary: dict) -> str:
+    """The returns (rows: method and mix; columns: N; cells: mean ± std (normalised score)),
+    then each metric, the dynamics' errors where measured, and the normalised scores' 95%
+    intervals."""
+    digits = _digits(summary)
+    ns = sorted({p["n_pairs"] for line in summary["lines"] for p in line["points"]})
+
+    def grid(cell) -> list[str]:
+        out = ["| method | " + " | ".join(f"N={n}" for n in ns) + " |",
+               "|" + "---|" * (len(ns) + 1)]
+        for line in summary["lines"]:
+            by_n = {p["n_pairs"]: p for p in line["points"]}
+            out.append(f"| {line['label']} | "
+                       + " | ".join(cell(by_n[n]) if n in by_n else "" for n in ns) + " |")
+        return out
+
+    lines = grid(lambda p: f"{p['mean']:.{digits}f} ± {p['std']:.{digits}f} "
+                           f"({p['normalized']:.2f})")
+    described = ", ".join(f"{_REFERENCE_NAMES.get(name, name)} {r['mean']:.{digits}f} ± "
+                          f"{r['std']:.{digits}f}" for name, r in summary["references"].items())
+    lines += ["", f"{summary['title']}; average return over {summary['episodes']} test "
+              f"episodes, mean ± std over {len(summary['seeds'])} seeds; (normalised score). "
+              f"{described[0].upper()}{described[1:]}."]
+    for name in summary.get("metrics", []):
+        lines += ["", f"{name.replace('_', ' ').capitalize()} at held-out expert states (RMS, "
+                  f"control units; the expert's controls' own RMS is "
+                  f"{summary.get('control_rms', float('nan')):.2f}):", ""]
+        lines += grid(lambda p, name=name: f"{p[name]:.3f}")
+    if summary.get("dynamics"):
+        dns = sorted({p["n_pairs"] for line in summary["dynamics"] for p in line["points"]})
+        lines += ["", "Next-state L2 error of the dynamic network on held-out pairs, mean ± std "
+                  "over seeds:", "",
+                  "| sub-optimal share | test set | " + " | ".join(f"N={n}" for n in dns) + " |",
+                  "|" + "---|" * (len(dns) + 2)]
+        for line in summary["dynamics"]:
+            by_n = {p["n_pairs"]: p for p in line["points"]}
+            for which in ("optimal", "suboptimal"):
+                cells = [f"{by_n[n][which + '_mean']:.3f} ± {by_n[n][which + '_std']:.3f}"
+                         if n in by_n else "" for n in dns]
+                lines.append(f"| {line['suboptimal_fraction']:.0%} | {which} | "
+                             + " | ".join(cells) + " |")
+    lines += ["", "Normalised score, mean over seeds [95% bootstrap interval over seeds]:", ""]
+    lines += grid(lambda p: f"{p['normalized']:.2f} [{p['normalized_ci'][0]:.2f}, "
+                            f"{p['normalized_ci'][1]:.2f}]")
+    return "\n".join(lines) + "\n"
+
+
+# --- the hyper-parameter search --------------------------------------------------------------
+
+def search_order(methods) -> list[str]:
+    """The methods to search, each after the method its search builds on (`search_base`)."""
+    order: list[str] = []
+    pending = [m for m in METHODS if m in methods]
+    while pending:
+        for name in pending:
+            base = METHODS[name].search_base
+            if base is None or base in order or base not in pending:
+                order.append(name)
+                pending.remove(name)
+                break
+    return order
+
+
+def search(config: SweepConfig, protocol: SearchConfig | None = None, work=None,
+           progress: bool = True, record: Callable | None = None, fixed: dict | None = None,
+           prior: dict | None = None) -> dict:
+    """Choose each method's hyper-parameters by the mean return on validation episodes.
+
+    Every grid point of a method (`Method.search_grid`, on top of its `search_base`'s choice)
+    is fit on the protocol's demonstration seeds and scored over its N, seeds and mixes on
+    validation episodes; test episodes are never used. `fixed` settings (an ablation's)
+    apply under every grid point and are not recorded as choices. `prior` ({method:
+    settings}) stands in for choices this search does not make. `record(partial_result)`, if
+    given, is called after each method. Returns {"chosen": {method: settings}, "table":
+    [...]}.
+    """
+    protocol = protocol or default_search(config.task)
+    task = config.task
+    data = task.prepare(work, progress)
+    order = search_order(config.methods)
+    chosen: dict[str, dict] = {}
+    table = []
+    bar = tqdm(total=sum(len(METHODS[m].search_grid) for m in order) * len(protocol.n_pairs),
+               disable=not progress, desc=f"{task.name} search", unit="setting")
+    for name in order:
+        method = METHODS[name]
+        base = {}
+        if method.search_base is not None:
+            base = dict(chosen.get(method.search_base,
+                                   dict(prior or {}).get(method.search_base, {})))
+        fractions = (protocol.fractions or config.suboptimal_fractions
+                     if method.uses_suboptimal else (0.0,))
+        points = [{**base, **point} for point in method.grid()]
+        scores = np.zeros(len(points))
+        for n in protocol.n_pairs:
+            cells = [Cell(name, f, n, s) for _ in points for f in fractions
+                     for s in protocol.seeds]
+            configs = [config.fit.replace(**{**point, **dict(fixed or {})})
+                       for point in points for _ in fractions for _ in protocol.seeds]
+            result = run_block(config, data, cells, "validation", protocol.episodes, configs)
+            per_point = result.returns.mean(axis=1).reshape(len(points), -1).mean(axis=1)
+            scores += per_point / len(protocol.n_pairs)
+            for point, value in zip(points, per_point, strict=True):
+                table.append({"method": name, "n_pairs": n, **point,
+                              "validation_return": float(value)})
+            bar.update(len(points))
+        chosen[name] = points[int(np.argmax(scores))]
+        if record is not None:
+            record({"chosen": dict(chosen), "table": list(table)})
+    bar.close()
+    return {"chosen": chosen, "table": table}
+
+
+def run_search(task, path, quick: bool = False, ablation: str | None = None,
+               progress: bool = True, hyperparameters=None, protocol: SearchConfig | None = None,
+               config: SweepConfig | None = None, command: str | None = None) -> dict:
+    """Run `search` and record its choices, whole table and cost in the JSON file `path`
+    (never the package's record) under the task's name (and ablation), merged with what the
+    file holds. With an `ablation`, only its methods are searched, with its settings fixed;
+    the methods it does not search build on the choices of `hyperparameters` (default the
+    package's record)."""
+    path = Path(path)
+    if path.resolve() == RECORDED.resolve():
+        raise MixiocError(f"{RECORDED} is the package's read-only record; write the search to "
+                          f"a file of your own")
+    started = time.perf_counter()
+    base = config or default_config(task, quick, ablation, hyperparameters)
+    config = dataclasses.replace(base, hyper=())
+    name = config.task.name
+    fixed = config.task.ablations()[ablation][1] if ablation else {}
+    prior = {m: dict(v) for m, v in chosen_hyper(name, path=hyperparameters)} if ablation else {}
+    key = name + (f"/{ablation}" if ablation else "")
+    protocol = protocol or default_search(config.task)
+    work = default_cache_dir() / "search" / config.task.slug
+
+    def record(result):
+        result["seconds"] = time.perf_counter() - started
+        result["command"] = command or f"mixioc search {name}"
+        result["protocol"] = dataclasses.asdict(protocol)
+        recorded = {}
+        if path.is_file():
+            try:
+                recorded = json.loads(path.read_text())
+            except json.JSONDecodeError:
+                recorded = {}
+        recorded[key] = result
+        atomic_write_text(path, json.dumps(recorded, indent=1) + "\n")
+
+    result = search(config, protocol, work, progress, record, fixed, prior)
+    record(result)
+    return result
+
+
+def read_results(path: Path, task: Task) -> list[dict]:
+    """A sweep's results table, checked against the task's columns."""
+    return read_rows(Path(path), result_columns(task))
