@@ -1,0 +1,5 @@
+import sys
+
+from mixioc.cli import main
+
+sys.exit(main())
