@@ -15,7 +15,9 @@ import pytest
 
 import mixioc
 from mixioc import cli
-from mixioc.experiments import pendulum as pendulum_experiment
+from mixioc.experiments import engine
+from mixioc.tasks import PENDULUM
+from mixioc.tasks.pendulum import TEST_KEY
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -68,9 +70,7 @@ def test_demos_fit_evaluate_round_trip(tmp_path, capsys):
     assert demos.metadata["seed"] == 3 and demos.metadata["bounded"] is True
 
     # Exactly the sweep's set for the cell (0.1, 60, seed 3).
-    config = pendulum_experiment.default_config()
-    expert = cli._expert(True)
-    sweep_set = pendulum_experiment.demonstrations(expert, config, 0.1, 60, 3)
+    sweep_set = PENDULUM.demonstrations(PENDULUM.prepare(None), 0.1, 60, 3)
     np.testing.assert_array_equal(demos.states, sweep_set.states)
     np.testing.assert_array_equal(demos.optimal, sweep_set.optimal)
 
@@ -84,7 +84,7 @@ def test_demos_fit_evaluate_round_trip(tmp_path, capsys):
     status, out, _ = run(capsys, "evaluate", model_path, "--episodes", 10, "--json")
     assert status == 0
     report = json.loads(out)
-    assert report["episodes"] == 10 and report["seed_key"] == pendulum_experiment.TEST_KEY
+    assert report["episodes"] == 10 and report["seed"] == TEST_KEY
     for value in (report["mean_return"], report["std_return"], report["normalized_score"]):
         assert math.isfinite(value)
     refs = report["references"]
@@ -95,11 +95,18 @@ def test_demos_fit_evaluate_round_trip(tmp_path, capsys):
 
     status, out, _ = run(capsys, "evaluate", model_path, "--episodes", 10)
     assert status == 0 and "normalised score" in out
+    written = tmp_path / "report.json"
+    status, out, _ = run(capsys, "evaluate", model_path, "--episodes", 10, "--env", "pendulum",
+                         "--json", written)
+    assert status == 0 and json.loads(written.read_text())["mean_return"] == report[
+        "mean_return"]
+    assert_refused(*run(capsys, "evaluate", model_path, "--env", "pendulum-unbounded")[::2],
+                   "fitted for pendulum")
 
 
 def test_fit_starts_from_the_sweep_settings(small_demos, tmp_path, capsys, monkeypatch):
     chosen = (("iocfdmq", (("lambda_minus", 0.25), ("margin", 2.0))),)
-    monkeypatch.setattr(pendulum_experiment, "chosen_hyper", lambda bounded=True: chosen)
+    monkeypatch.setattr(engine, "chosen_hyper", lambda name, ablation=None, path=None: chosen)
     model_path = tmp_path / "model.npz"
     status, _, _ = run(capsys, "fit", small_demos, "--system", "pendulum", "--out", model_path,
                        "--set", "max_steps=100", "--set", "hidden=8,8")
@@ -146,7 +153,7 @@ def test_reproduce_writes_results_and_resumes(tmp_path, capsys, monkeypatch):
     def no_refit(*args, **kwargs):
         raise AssertionError("a finished cell was fit again")
 
-    monkeypatch.setattr(pendulum_experiment, "evaluate_group", no_refit)
+    monkeypatch.setattr(engine, "run_block", no_refit)
     status, _, _ = run(capsys, *argv)
     assert status == 0
     assert results.read_bytes() == before and results.stat().st_mtime_ns == stamp
@@ -252,7 +259,7 @@ def test_interrupt_exits_130_with_one_line(small_demos, tmp_path, capsys, monkey
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(cli, "fit", interrupted)
+    monkeypatch.setattr(cli.fit, "fit", interrupted)
     status, _, err = run(capsys, "fit", small_demos, "--system", "pendulum", "--out",
                          tmp_path / "m.npz")
     assert status == 130 and len(err.strip().splitlines()) == 1
@@ -276,7 +283,7 @@ def test_compilation_cache_goes_under_the_mixioc_cache(small_demos, tmp_path, ca
 
 
 def test_help_of_every_command(capsys):
-    for command in ("demos", "fit", "evaluate", "reproduce"):
+    for command in cli.COMMANDS:
         status, out, _ = run(capsys, command, "--help")
         assert status == 0 and f"mixioc {command}" in out and "default" in out
 

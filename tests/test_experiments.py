@@ -1,23 +1,33 @@
-"""The pendulum sweep: its cells, its files, resuming and determinism, at tiny budgets."""
+"""The experiment engine: its cells and blocks, its files, resuming (also after a kill) and
+determinism, its search and its ablations, on the pendulum and on a gymnasium task that mixioc
+does not know, at tiny budgets."""
 
 import csv
 import dataclasses
+import json
 import os
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
+import numpy as np
 import pytest
 
 import mixioc
-from mixioc.experiments import pendulum as sweep
+from mixioc.core.methods import METHODS
+from mixioc.experiments import engine
+from mixioc.tasks import PendulumTask
+
+TESTS = Path(__file__).parent
+TINY_FIT = mixioc.FitConfig(max_steps=100, check_every=50)
 
 
 def _tiny(**changes):
-    config = sweep.SweepConfig(n_pairs=(30, 40), seeds=(0, 1), suboptimal_fractions=(0.1,),
-                               episodes=4, expert_grid=51,
-                               fit=mixioc.FitConfig(max_steps=100, check_every=50))
+    config = engine.SweepConfig(task=PendulumTask(expert_grid=51), n_pairs=(30, 40),
+                                seeds=(0, 1), suboptimal_fractions=(0.1,), episodes=4,
+                                methods=tuple(METHODS), fit=TINY_FIT)
     return dataclasses.replace(config, **changes)
 
 
@@ -30,125 +40,204 @@ def _without_timing(rows):
     return [{k: v for k, v in r.items() if k != "fit_seconds"} for r in rows]
 
 
-def test_groups_cover_every_cell_once():
-    config = sweep.default_config()
-    covered = [(m, f, n) for n, _, cells in sweep.groups(config) for m, f in cells]
-    assert sorted(covered) == sorted(config.cells())
-    # 3 mixes x (iocfdmq, label-blind) + iocfod + kernel + bc, for each of 7 N
-    assert len(config.cells()) == 9 * 7
+def test_blocks_cover_every_cell_once():
+    config = engine.default_config("pendulum")
+    cells = config.cells()
+    assert len(cells) == len(set(cells)) == 9 * 7 * 5  # 3 mixes x 2 mixed methods + 3, 7 N
+    assert [c for n in config.all_pairs() for c in config.block(n)] == cells
+    gym = engine.default_config("hopper")
+    assert gym.all_pairs() == (40, 60, 80, 100, 120, 300, 1000, 3000, 10000)
+    assert len(gym.cells()) == 9 * (4 + 1 + 1) * 5
 
 
 def test_tiny_sweep_writes_its_files_and_resumes(tmp_path, monkeypatch):
     config = _tiny()
-    summary = sweep.run_sweep(config, tmp_path, progress=False)
+    summary = engine.run_sweep(config, tmp_path, progress=False)
     rows = _rows(tmp_path / "results.csv")
-    assert list(rows[0]) == list(sweep.COLUMNS)
-    assert len(rows) == len(config.cells()) * len(config.seeds)
+    assert list(rows[0]) == list(engine.BASE_COLUMNS) + ["fit_seconds"]
+    assert len(rows) == len(config.cells())
     for name in ("fig1_pendulum.png", "table.md", "summary.json", "sweep.json"):
         assert (tmp_path / name).stat().st_size > 0
-    assert "IOCfDMQ 90/10" in (tmp_path / "table.md").read_text()
+    table = (tmp_path / "table.md").read_text()
+    assert "IOCfDMQ 90/10" in table and "95% bootstrap interval" in table
     assert summary["references"]["expert"]["mean"] > summary["references"]["random"]["mean"]
+    for line in summary["lines"]:
+        for point in line["points"]:
+            low, high = point["normalized_ci"]
+            assert low <= point["normalized"] <= high
 
     def refuse(*args, **kwargs):
         raise AssertionError("a finished cell was fitted again")
 
-    monkeypatch.setattr(sweep, "evaluate_group", refuse)
-    sweep.run_sweep(config, tmp_path, progress=False)
+    monkeypatch.setattr(engine, "run_block", refuse)
+    engine.run_sweep(config, tmp_path, progress=False)
     assert _rows(tmp_path / "results.csv") == rows
 
 
 def test_sweep_refuses_a_folder_of_another_configuration(tmp_path):
-    sweep.run_sweep(_tiny(n_pairs=(30,), methods=("bc",)), tmp_path, progress=False)
+    engine.run_sweep(_tiny(n_pairs=(30,), methods=("bc",)), tmp_path, progress=False)
     with pytest.raises(mixioc.MixiocError, match="other settings"):
-        sweep.run_sweep(_tiny(n_pairs=(30,), methods=("iocfod",)), tmp_path, progress=False)
+        engine.run_sweep(_tiny(n_pairs=(30,), methods=("iocfod",)), tmp_path, progress=False)
+
+
+def test_methods_of_one_mix_and_seed_share_their_data(monkeypatch):
+    config = _tiny(n_pairs=(30,), methods=("iocfdmq", "label-blind", "iocfod", "bc"))
+    data = config.task.prepare(None)
+    drawn = []
+    original = PendulumTask.demonstrations
+
+    def counted(self, data, fraction, n_pairs, seed):
+        drawn.append((fraction, n_pairs, seed))
+        return original(self, data, fraction, n_pairs, seed)
+
+    monkeypatch.setattr(PendulumTask, "demonstrations", counted)
+    engine.fit_block(config, data, config.block(30), [TINY_FIT] * len(config.block(30)))
+    # iocfdmq and label-blind share (0.1, seed); iocfod and bc share (0.0, seed)
+    assert sorted(drawn) == [(0.0, 30, 0), (0.0, 30, 1), (0.1, 30, 0), (0.1, 30, 1)]
 
 
 _CHILD = """
-import dataclasses, sys, mixioc
-from mixioc.experiments import pendulum as sweep
-config = sweep.SweepConfig(n_pairs=(30, 40, 50), seeds=(0,), suboptimal_fractions=(0.1,),
-                           episodes=4, expert_grid=51, methods=("iocfdmq", "iocfod", "bc"),
-                           fit=mixioc.FitConfig(max_steps=100, check_every=50))
-sweep.run_sweep(config, sys.argv[1], progress=False)
+import dataclasses, os, sys
+import jax
+sys.path.insert(0, sys.argv[2])
+# The three runs of one test share their compiled programs, as the CLI's runs do.
+jax.config.update("jax_compilation_cache_dir", os.environ["MIXIOC_CACHE"] + "/jax")
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+import envs, mixioc
+from mixioc.experiments import engine
+from mixioc.tasks import GymTask, PendulumTask
+fit = mixioc.FitConfig(max_steps=100, check_every=50)
+if sys.argv[3] == "pendulum":
+    config = engine.SweepConfig(task=PendulumTask(expert_grid=51), n_pairs=(30, 40, 50),
+                                seeds=(0,), suboptimal_fractions=(0.1,), episodes=4,
+                                methods=("iocfdmq", "iocfod", "bc"), fit=fit)
+else:
+    task = GymTask(env_id=envs.ENV_ID, expert=sys.argv[2] + "/envs.py:expert",
+                   expert_episodes=2, fall_episodes=40, test_pairs=20)
+    config = engine.SweepConfig(task=task, n_pairs=(40, 50, 60), seeds=(0,),
+                                suboptimal_fractions=(0.2,), episodes=3,
+                                methods=("iocfdmq", "iocfod", "bc"), fit=fit,
+                                dynamics_fractions=(0.0, 0.2),
+                                dynamics=mixioc.DynamicsConfig(steps=100))
+engine.run_sweep(config, sys.argv[1], progress=False)
 """
 
 
 @pytest.mark.slow
-def test_sweep_killed_mid_way_resumes_to_the_same_table(tmp_path):
+@pytest.mark.parametrize("which,results", [("pendulum", "results.csv"),
+                                           ("balance", "returns.csv")])
+def test_sweep_killed_mid_way_resumes_to_the_same_table(tmp_path, which, results):
     env = dict(os.environ, MIXIOC_CACHE=str(tmp_path / "cache"))
+    argv = [sys.executable, "-c", _CHILD]
     killed = tmp_path / "killed"
-    process = subprocess.Popen([sys.executable, "-c", _CHILD, str(killed)], env=env)
-    deadline = time.time() + 120
+    process = subprocess.Popen(argv + [str(killed), str(TESTS), which], env=env)
+    deadline = time.time() + 180
     while time.time() < deadline and process.poll() is None:
-        if (killed / "results.csv").exists() and len(_rows(killed / "results.csv")) >= 1:
+        if (killed / results).exists() and len(_rows(killed / results)) >= 1:
             break
         time.sleep(0.05)
     process.send_signal(signal.SIGKILL)
     process.wait()
-    partial = _rows(killed / "results.csv")
-    assert 0 < len(partial) < 9, len(partial)  # killed after some cells, before all
-    subprocess.run([sys.executable, "-c", _CHILD, str(killed)], env=env, check=True)
+    partial = _rows(killed / results)
+    assert 0 < len(partial) < 9, len(partial)  # killed after a block, before all three
+    subprocess.run(argv + [str(killed), str(TESTS), which], env=env, check=True)
     whole = tmp_path / "whole"
-    subprocess.run([sys.executable, "-c", _CHILD, str(whole)], env=env, check=True)
-    resumed, uninterrupted = _rows(killed / "results.csv"), _rows(whole / "results.csv")
+    subprocess.run(argv + [str(whole), str(TESTS), which], env=env, check=True)
+    resumed, uninterrupted = _rows(killed / results), _rows(whole / results)
     assert len(resumed) == 9
     # Same seed, same machine: every measured figure is bit-identical; only wall time differs.
     assert _without_timing(resumed) == _without_timing(uninterrupted)
     assert not list(killed.glob(".*.tmp"))
+    if which == "balance":  # a task without a model: its dynamics learned and measured too
+        assert list(resumed[0]) == list(engine.BASE_COLUMNS) + ["policy_error", "fit_seconds"]
+        assert all(np.isfinite(float(r["policy_error"])) for r in resumed)
+        dynamics = _rows(whole / "dynamics.csv")
+        assert len(dynamics) == 3 * 2 and _rows(killed / "dynamics.csv") == dynamics
+        assert all(0 < float(r["error_optimal"]) < 1 for r in dynamics)
+        for name in ("fig2a_mixioc-test-Balance-v0.png", "fig2b_mixioc-test-Balance-v0.png"):
+            assert (whole / name).stat().st_size > 0
+        refs = json.loads((whole / "summary.json").read_text())["references"]
+        assert refs["expert"]["mean"] > 90 > refs["random"]["mean"]  # 100 steps up vs falls
 
 
-def _tiny_default(bounded=True, ablation=None):
-    config = _tiny(bounded=bounded)
-    return dataclasses.replace(config, methods=sweep.ABLATIONS[ablation][0]) if ablation else config
-
-
-def test_search_runs_every_method_and_records_choices(tmp_path, monkeypatch):
-    grids = {"iocfod": [{"learning_rate": 1e-3}, {"learning_rate": 3e-3}],
-             "iocfdmq": [{"lambda_minus": 0.1}, {"lambda_minus": 1.0}],
-             "label-blind": [{"learning_rate": 3e-3}],
-             "bc": [{"learning_rate": 3e-3}],
-             "iocfod-kernel": [{"kernel_width": 0.5}, {"kernel_width": 1.0}]}
-    monkeypatch.setattr(sweep, "SEARCH_GRIDS", grids)
-    monkeypatch.setattr(sweep, "default_config", _tiny_default)
+def test_search_runs_every_method_and_records_its_choices(tmp_path, monkeypatch):
+    small = {"iocfod": ((("learning_rate", 1e-3),), (("learning_rate", 3e-3),)),
+             "iocfdmq": ((("lambda_minus", 0.1),), (("lambda_minus", 1.0),)),
+             "label-blind": ((("learning_rate", 3e-3),),),
+             "bc": ((("learning_rate", 3e-3),),),
+             "iocfod-kernel": ((("kernel_width", 0.5),), (("kernel_width", 1.0),))}
+    for name, grid in small.items():
+        monkeypatch.setitem(METHODS, name, dataclasses.replace(METHODS[name], search_grid=grid))
+    protocol = engine.SearchConfig(n_pairs=(30,), seeds=(5,), episodes=3)
     path = tmp_path / "chosen.json"
-    result = sweep.run_search(path=path, progress=False, n_pairs=(30,), seeds=(5,), episodes=3)
-    assert set(result["chosen"]) == set(grids)
+    result = engine.run_search("pendulum", path, progress=False, protocol=protocol,
+                               config=_tiny())
+    assert set(result["chosen"]) == set(small)
     # IOCfDMQ searches on top of IOCfOD's choice (same network and optimiser)
     assert result["chosen"]["iocfdmq"]["learning_rate"] == result["chosen"]["iocfod"][
         "learning_rate"]
-    assert len(result["table"]) == sum(len(g) for g in grids.values())
-    recorded = __import__("json").loads(path.read_text())
-    assert recorded["bounded"]["chosen"] == result["chosen"]
+    assert len(result["table"]) == sum(len(g) for g in small.values())
+    recorded = json.loads(path.read_text())
+    assert recorded["pendulum"]["chosen"] == result["chosen"]
+    # The record is what reproduce reads back with --hyperparameters.
+    config = engine.default_config("pendulum", hyperparameters=path)
+    assert config.fit_config("iocfdmq").lambda_minus == result["chosen"]["iocfdmq"][
+        "lambda_minus"]
 
     # Under an ablation: only its methods, its settings fixed under every point (so the scores
     # change) but never recorded as choices, and kept apart from the main search.
-    boxed = sweep.run_search(path=path, progress=False, ablation="box-normaliser",
-                             n_pairs=(30,), seeds=(5,), episodes=3)
+    boxed = engine.run_search("pendulum", path, ablation="box-normaliser", progress=False,
+                              protocol=protocol, hyperparameters=path,
+                              config=dataclasses.replace(_tiny(), methods=("iocfdmq", "iocfod")))
     assert set(boxed["chosen"]) == {"iocfod", "iocfdmq"}
     assert all("state_box" not in row for row in boxed["table"])
     plain = [r["validation_return"] for r in result["table"] if r["method"] == "iocfod"]
     assert [r["validation_return"] for r in boxed["table"] if r["method"] == "iocfod"] != plain
-    recorded = __import__("json").loads(path.read_text())
-    assert recorded["bounded/box-normaliser"]["chosen"] == boxed["chosen"]
-    assert recorded["bounded"]["chosen"] == result["chosen"]
+    recorded = json.loads(path.read_text())
+    assert recorded["pendulum/box-normaliser"]["chosen"] == boxed["chosen"]
+    assert recorded["pendulum"]["chosen"] == result["chosen"]
     # An ablation without IOCfOD builds IOCfDMQ on the main search's IOCfOD choice.
-    main = dict(dict(sweep.chosen_hyper(True))["iocfod"])
-    hinge = sweep.run_search(path=path, progress=False, ablation="no-hinge", n_pairs=(30,),
-                             seeds=(5,), episodes=3)
+    hinge = engine.run_search("pendulum", path, ablation="no-hinge", progress=False,
+                              protocol=protocol, hyperparameters=path,
+                              config=dataclasses.replace(_tiny(), methods=("iocfdmq",)))
     assert set(hinge["chosen"]) == {"iocfdmq"}
+    main = result["chosen"]["iocfod"]
     assert {k: hinge["chosen"]["iocfdmq"][k] for k in main} == main
 
 
+def test_search_never_writes_the_package_record(tmp_path):
+    before = engine.RECORDED.read_bytes()
+    with pytest.raises(mixioc.MixiocError, match="read-only"):
+        engine.run_search("pendulum", engine.RECORDED, progress=False)
+    assert engine.RECORDED.read_bytes() == before
+
+
+def test_search_order_puts_a_method_after_the_one_it_builds_on():
+    assert engine.search_order(("iocfdmq", "bc", "iocfod")) == ["iocfod", "iocfdmq", "bc"]
+    assert engine.search_order(("iocfdmq",)) == ["iocfdmq"]
+
+
 def test_ablations_run_only_their_methods_with_only_their_settings_changed():
-    base = sweep.default_config()
-    for name, (methods, changed) in sweep.ABLATIONS.items():
-        config = sweep.default_config(ablation=name)
+    base = engine.default_config("pendulum")
+    for name, (methods, changed) in PendulumTask().ablations().items():
+        config = engine.default_config("pendulum", ablation=name)
         assert config.methods == methods
-        own = dict(sweep.chosen_hyper(True, name))  # the ablation's own search, if recorded
+        own = dict(engine.chosen_hyper("pendulum", name))  # its own search, if recorded
         for method in methods:
             settings = dict(own.get(method, dict(base.hyper).get(method, ())))
             expected = base.fit.replace(**settings).replace(**changed)
             assert config.fit_config(method) == expected, (name, method)
         assert config.digest() != base.digest()
     with pytest.raises(mixioc.MixiocError, match="unknown ablation"):
-        sweep.default_config(ablation="no-such-thing")
+        engine.default_config("pendulum", ablation="no-such-thing")
+    with pytest.raises(mixioc.MixiocError, match="unknown ablation"):
+        engine.default_config("hopper", ablation="no-hinge")
+
+
+def test_bootstrap_interval_brackets_the_mean_and_handles_few_seeds():
+    low, high = engine.bootstrap_ci([0.1, 0.5, 0.9, 0.3, 0.7])
+    assert low < 0.5 < high and 0.1 <= low and high <= 0.9
+    assert engine.bootstrap_ci([0.4, 0.4]) == (0.4, 0.4)
+    assert all(np.isnan(engine.bootstrap_ci([0.4])))
+    # seeded: the same values give the same interval
+    assert engine.bootstrap_ci([1.0, 2.0, 4.0]) == engine.bootstrap_ci([1.0, 2.0, 4.0])

@@ -3,7 +3,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import mixioc
-from mixioc.core.fit import FitConfig, fit_kernel
+from mixioc.core.config import FitConfig
+from mixioc.core.methods import fit_kernel
 from mixioc.core.value import make_input_map
 
 

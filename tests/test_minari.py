@@ -69,6 +69,21 @@ def test_round_trip_preserves_every_pair_bit_for_bit():
     assert back.metadata == demos.metadata
 
 
+def test_executed_controls_are_minari_actions_and_come_back():
+    demos = _mixed_demos()
+    executed = (demos.controls + 0.5).astype(np.float32)
+    noisy = mixioc.Demonstrations(demos.states, demos.controls, demos.optimal, demos.episode_ids,
+                                  demos.next_states, demos.metadata, executed)
+    dataset = to_minari(noisy, "mixioc/noisy-v0")
+    # Minari's actions are what drove the environment; the clean controls ride in the infos
+    first = next(iter(dataset.iterate_episodes()))
+    rows = np.flatnonzero(noisy.episode_ids == 7)
+    np.testing.assert_array_equal(first.actions, executed[rows])
+    back = from_minari("mixioc/noisy-v0")
+    assert _same_bits(back.controls, noisy.controls)
+    assert _same_bits(back.executed_controls, noisy.executed_controls)
+
+
 def test_minari_layout_of_an_export():
     dataset = to_minari(_mixed_demos(), "toy-v0")
     episodes = list(dataset.iterate_episodes())

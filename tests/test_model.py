@@ -71,3 +71,78 @@ def test_policy_refuses_bad_states(pendulum_demos):
         model.policy(np.zeros((3, 3)))
     with pytest.raises(MixiocError, match="NaN"):
         model.policy(np.array([[np.nan, 0.0]]))
+
+
+def _learned_system(seed=0):
+    """A dynamic network fit (briefly) to pendulum steps, as a system."""
+    rng = np.random.default_rng(seed)
+    states = np.column_stack([rng.uniform(-2, 2, 300), rng.uniform(-3, 3, 300)])
+    controls = rng.uniform(-2, 2, (300, 1))
+    from mixioc.tasks import pendulum
+
+    next_states = np.asarray(pendulum.step(states, controls))
+    demos = mixioc.Demonstrations(states, controls, np.ones(300, bool), next_states=next_states)
+    dynamics = mixioc.fit_dynamics(demos, seed=seed, steps=200)
+    return dynamics.as_system([[0.002]], 5.0, ([-2.0], [2.0]), dt=0.05)
+
+
+@pytest.mark.parametrize("method", ["iocfdmq", "iocfod-kernel"])
+def test_a_model_on_learned_dynamics_round_trips_bit_for_bit(tmp_path, pendulum_demos, method):
+    system = _learned_system()
+    model = mixioc.fit(system, pendulum_demos, method=method, max_steps=200)
+    model.save(tmp_path / "m.npz")
+    back = mixioc.load(tmp_path / "m.npz")  # no system: the file holds the dynamic network
+    assert isinstance(back.system, mixioc.LearnedSystem) and back.system.dt == 0.05
+    states = pendulum_demos.states
+    np.testing.assert_array_equal(back.policy(states), model.policy(states))
+    np.testing.assert_array_equal(back.value(states), model.value(states))
+    np.testing.assert_array_equal(back.reward(states), model.reward(states))
+    # two learned systems of one shape share one compiled policy: the network is data, not
+    # part of the program's static structure
+    import jax
+
+    other = _learned_system(seed=1)
+    assert jax.tree_util.tree_structure(other) == jax.tree_util.tree_structure(system)
+    assert not np.array_equal(other.control_matrix(np.ones(2, np.float32)),
+                              system.control_matrix(np.ones(2, np.float32)))
+
+
+def test_a_cloned_policy_without_a_model_round_trips(tmp_path, pendulum_demos):
+    system = mixioc.core.system.NominalSystem(2, [[0.002]], 5.0, ([-2.0], [2.0]), name="mine")
+    model = mixioc.fit(system, pendulum_demos, method="bc", max_steps=100)
+    model.save(tmp_path / "m.npz")
+    back = mixioc.load(tmp_path / "m.npz")
+    np.testing.assert_array_equal(back.policy(pendulum_demos.states),
+                                  model.policy(pendulum_demos.states))
+    with pytest.raises(MixiocError, match=r"G\(x\) is zero"):
+        mixioc.fit(system, pendulum_demos, method="iocfod")  # G = 0 informs no V
+
+
+def test_history_and_state_range_are_kept_and_saved(tmp_path, pendulum_demos):
+    model = mixioc.fit(mixioc.pendulum_system(), pendulum_demos, max_steps=300, check_every=50,
+                       patience=100)
+    history = model.history
+    np.testing.assert_array_equal(history["step"], [50, 100, 150, 200, 250, 300])
+    assert set(history) == {"step", "loss", "positive", "negative", "regulariser"}
+    # the loss is the weighted sum of its parts, chunk by chunk (to float32 rounding)
+    config = model.config
+    combined = (history["positive"] + config.lambda_minus * history["negative"]
+                + config.lambda_value * history["regulariser"])
+    np.testing.assert_allclose(combined, history["loss"], rtol=1e-4)
+    assert history["loss"][-1] < history["loss"][0]
+    assert history["loss"][-1] == pytest.approx(model.info["loss"])
+    np.testing.assert_allclose(model.metadata["state_low"], pendulum_demos.states.min(0))
+    model.save(tmp_path / "m.npz")
+    back = mixioc.load(tmp_path / "m.npz")
+    for name, values in history.items():
+        np.testing.assert_array_equal(back.history[name], values)
+    assert back.metadata == model.metadata
+
+
+def test_unknown_method_is_refused_with_the_known_ones(pendulum_demos):
+    with pytest.raises(MixiocError, match="unknown method 'gail'; choose from iocfdmq, iocfod"):
+        mixioc.fit(mixioc.pendulum_system(), pendulum_demos, method="gail")
+    with pytest.raises(MixiocError, match="unknown method"):
+        mixioc.get_method("IOCfDMQ")
+    for name, method in mixioc.METHODS.items():
+        assert method.name == name and method.trainer.produces in ("value", "policy")

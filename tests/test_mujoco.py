@@ -6,13 +6,16 @@ import numpy as np
 import pytest
 
 from mixioc.cli import main
-from mixioc.tasks import mujoco
+from mixioc.core.errors import MixiocError
+from mixioc.core.io import read_npz
+from mixioc.tasks import get_task, gym, mujoco
 
 
 @pytest.mark.parametrize("task", ["hopper", "walker2d"])
 def test_batched_rollout_matches_gymnasium_step_by_step(task):
-    episodes = mujoco.run_episodes(task, None, [3, 4, 5], record=True, random_key=11)
-    env = gymnasium.make(mujoco.get_task(task).env_id)
+    env_id = get_task(task).env_id
+    episodes = gym.run_episodes(env_id, None, [3, 4, 5], record=True, random_key=11)
+    env = gymnasium.make(env_id)
     for i, seed in enumerate((3, 4, 5)):
         observation, _ = env.reset(seed=seed)
         total = 0.0
@@ -28,13 +31,13 @@ def test_batched_rollout_matches_gymnasium_step_by_step(task):
 
 def test_fall_segments_keep_exactly_the_last_five_pairs_of_falls():
     seeds = range(40, 60)
-    full = mujoco.run_episodes("hopper", None, seeds, record=True, random_key=7)
-    segments = mujoco.fall_segments("hopper", seeds)
+    full = gym.run_episodes("Hopper-v5", None, seeds, record=True, random_key=7)
+    segments = gym.fall_segments("Hopper-v5", seeds)
     assert full.terminated.all() and not segments.optimal.any()
     for i, seed in enumerate(seeds):
         rows = segments.episode_ids == seed
         length = full.lengths[i]
-        assert rows.sum() == min(mujoco.SEGMENT, length)
+        assert rows.sum() == min(gym.SEGMENT, length)
         last = slice(max(0, length - 5), length)
         np.testing.assert_array_equal(segments.states[rows], full.states[i, last])
         np.testing.assert_array_equal(segments.controls[rows], full.controls[i, last])
@@ -42,12 +45,12 @@ def test_fall_segments_keep_exactly_the_last_five_pairs_of_falls():
         np.testing.assert_array_equal(segments.next_states[rows][-1],
                                       full.next_states[i, length - 1])
     # an episode's random actions are its own, whoever runs beside it
-    alone = mujoco.run_episodes("hopper", None, [45], record=True, random_key=7)
+    alone = gym.run_episodes("Hopper-v5", None, [45], record=True, random_key=7)
     np.testing.assert_array_equal(alone.controls[0], full.controls[5, :alone.lengths[0]])
     # episodes cut by the time limit did not fall: they give no pairs
-    short = mujoco.run_episodes("hopper", None, seeds, max_steps=12, record=True,
-                                random_key=7)
-    kept = mujoco.fall_segments("hopper", seeds, max_steps=12)
+    short = gym.run_episodes("Hopper-v5", None, seeds, max_steps=12, record=True,
+                             random_key=7)
+    kept = gym.fall_segments("Hopper-v5", seeds, max_steps=12)
     assert set(np.unique(kept.episode_ids)) == {s for s, t in zip(seeds, short.terminated,
                                                                   strict=True) if t}
     assert short.terminated.sum() < len(seeds)
@@ -56,24 +59,26 @@ def test_fall_segments_keep_exactly_the_last_five_pairs_of_falls():
 @pytest.mark.parametrize("task,threshold", [("hopper", 600.0), ("walker2d", 600.0)])
 def test_shipped_expert_acts_as_sbx_did_and_walks(task, threshold):
     actor, header = mujoco.load_expert(task)
-    _, arrays = mujoco.read_npz(mujoco.expert_path(task), mujoco.EXPERT_FORMAT,
-                                mujoco.EXPERT_VERSION, "expert file")
+    _, arrays = read_npz(mujoco.expert_path(task), mujoco.EXPERT_FORMAT,
+                         mujoco.EXPERT_VERSION, "expert file")
     np.testing.assert_allclose(np.asarray(actor(arrays["probe_states"])),
                                arrays["probe_actions"], atol=1e-4)
     # three short episodes of 250 steps, far above the random policy's whole-episode ~20
-    returns = mujoco.evaluate(task, actor, episodes=3, seed=mujoco.VALIDATION_SEED,
-                              max_steps=250)
+    returns = gym.evaluate(get_task(task).env_id, gym.jax_policy(actor), episodes=3,
+                           seed=gym.VALIDATION_SEED, max_steps=250)
     assert returns.min() > threshold, returns
-    assert header["env_id"] == mujoco.get_task(task).env_id
+    assert header["env_id"] == get_task(task).env_id
 
 
 def test_expert_loader_refuses_garbage(tmp_path):
     path = tmp_path / "expert.npz"
     path.write_bytes(b"not a zip")
-    with pytest.raises(mujoco.MixiocError, match="corrupt or truncated"):
+    with pytest.raises(MixiocError, match="corrupt or truncated"):
         mujoco.load_expert(path)
-    with pytest.raises(mujoco.MixiocError, match="unknown MuJoCo task"):
-        mujoco.get_task("cheetah")
+    with pytest.raises(MixiocError, match="no expert is shipped"):
+        mujoco.load_expert("cheetah")
+    with pytest.raises(MixiocError, match="unknown environment 'cheetah'.*hopper"):
+        get_task("cheetah")
 
 
 @pytest.mark.slow
@@ -95,7 +100,6 @@ def test_reproduce_smoke_run_writes_everything_and_resumes(task, tmp_path, capsy
 
 def _fake_pools():
     from mixioc.core.data import Demonstrations
-    from mixioc.experiments.mujoco import DataPools
 
     def make(n, optimal, ids):
         states = np.arange(n, dtype=float)[:, None] * np.ones((1, 3))
@@ -104,13 +108,12 @@ def _fake_pools():
 
     optimal = make(500, True, np.repeat(np.arange(5), 100))
     suboptimal = make(200, False, np.repeat(np.arange(40), 5))
-    return DataPools(optimal, suboptimal, optimal.subset(np.arange(10)),
-                     suboptimal.subset(np.arange(10)))
+    return gym.DataPools(optimal, suboptimal, optimal.subset(np.arange(10)),
+                         suboptimal.subset(np.arange(10)))
 
 
 def test_draw_takes_consecutive_expert_pairs_and_whole_fall_segments():
-    from mixioc.experiments.mujoco import draw
-
+    draw = gym.draw
     pools = _fake_pools()
     demos = draw(pools, 60, 0.3, seed=2)
     assert demos.n == 60 and demos.n_suboptimal == 18
@@ -125,7 +128,7 @@ def test_draw_takes_consecutive_expert_pairs_and_whole_fall_segments():
     assert len(np.unique(uniform.states[:, 0])) == 60  # without replacement
     again = draw(pools, 60, 0.3, seed=2)
     np.testing.assert_array_equal(again.states, demos.states)  # seeded
-    with pytest.raises(mujoco.MixiocError, match="pools hold"):
+    with pytest.raises(MixiocError, match="pools hold"):
         draw(pools, 1000, 0.1, seed=0)
 
 
@@ -154,10 +157,10 @@ def test_simulator_control_matrix_predicts_small_control_changes():
     """dx_{t+1}/du by central differences: stepping with u + delta moves the next state by
     G delta, to first order, from states on a real episode."""
     actor, _ = mujoco.load_expert("hopper")
-    episode = mujoco.run_episodes("hopper", actor, [mujoco.VALIDATION_SEED], max_steps=40,
-                                  record=True)
+    episode = gym.run_episodes("Hopper-v5", gym.jax_policy(actor), [gym.VALIDATION_SEED],
+                               max_steps=40, record=True)
     states, controls = episode.states[0, 10:40:10], episode.controls[0, 10:40:10]
-    g = mujoco.simulator_control_matrix("hopper", states, controls)
+    g = mujoco.simulator_control_matrix(mujoco.HOPPER, states, controls)
     env = gymnasium.make("Hopper-v5").unwrapped
     env.reset(seed=0)
     delta = np.array([0.02, -0.01, 0.015])
@@ -171,11 +174,9 @@ def test_simulator_control_matrix_predicts_small_control_changes():
 
 
 def test_draw_and_sweep_refuse_impossible_requests():
-    from mixioc.experiments.mujoco import MujocoConfig, check_pools, draw
-
-    pools = _fake_pools()
-    with pytest.raises(mujoco.MixiocError, match="no optimal pair"):
-        draw(pools, 3, 0.9, seed=0)
-    with pytest.raises(mujoco.MixiocError, match="pools hold"):
-        check_pools(MujocoConfig(n_pairs=(40,), extended_pairs=(600,)), pools)
-    check_pools(MujocoConfig(n_pairs=(40, 120), extended_pairs=(300,)), pools)  # fits
+    pools = {"pools": _fake_pools()}
+    with pytest.raises(MixiocError, match="no optimal pair"):
+        gym.draw(pools["pools"], 3, 0.9, seed=0)
+    with pytest.raises(MixiocError, match="pools hold"):
+        mujoco.HOPPER.check_pairs(pools, [(40, 0.1), (600, 0.0)])
+    mujoco.HOPPER.check_pairs(pools, [(40, 0.5), (300, 0.1)])  # fits

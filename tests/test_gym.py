@@ -1,0 +1,184 @@
+"""A gymnasium environment mixioc has never seen (tests/envs.py), end to end from the command
+line: record a policy's episodes (clean and noisy), fit with dynamics learned from the files,
+save, load and evaluate; and everything such a user can get wrong, refused in one line."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import envs
+import numpy as np
+import pytest
+
+import mixioc
+from mixioc import cli
+from mixioc.tasks import get_task, gym
+
+TESTS = Path(__file__).parent
+POLICIES = TESTS / "envs.py"
+
+
+@pytest.fixture(autouse=True)
+def no_jax_cache(monkeypatch):
+    monkeypatch.setenv(cli.NO_JAX_CACHE, "1")
+
+
+def run(capsys, *argv):
+    status = cli.main([str(a) for a in argv])
+    captured = capsys.readouterr()
+    return status, captured.out, captured.err
+
+
+def assert_refused(status, err, *words):
+    assert status == 2 and "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mixioc: error:"), err
+    for word in words:
+        assert word in lines[0], lines[0]
+
+
+def test_an_unknown_environment_becomes_a_task_without_registering():
+    task = get_task(envs.ENV_ID)
+    assert (task.state_dim, task.control_dim, task.dt, task.episode_steps) == (2, 1, 0.05, 100)
+    np.testing.assert_array_equal(task.control_cost, np.eye(1))
+    assert task.system() is None and not task.has_expert()
+    np.testing.assert_array_equal(task.control_bounds[1], [1.0])
+
+
+def test_record_keeps_clean_and_executed_controls(tmp_path, capsys):
+    clean, noisy = tmp_path / "clean.npz", tmp_path / "noisy.npz"
+    status, out, _ = run(capsys, "record", envs.ENV_ID, "--policy",
+                         f"{POLICIES}:numpy_expert", "--episodes", 3, "--seed", 5, "--label",
+                         "optimal", "--out", clean, "--no-progress")
+    assert status == 0 and "300 optimal pairs" in out  # 3 episodes held up for 100 steps
+    demos = mixioc.Demonstrations.load(clean)
+    assert demos.n == 300 and demos.optimal.all() and demos.executed_controls is None
+    assert set(np.unique(demos.episode_ids)) == {5, 6, 7}
+    np.testing.assert_allclose(demos.controls, envs.numpy_expert(demos.states))
+    # each pair's next state is the environment's step from it
+    env = envs.Balance()
+    env.reset(seed=0)
+    env.state = demos.states[10].astype(np.float64)
+    np.testing.assert_allclose(env.step(demos.controls[10])[0], demos.next_states[10])
+
+    status, _, _ = run(capsys, "record", envs.ENV_ID, "--policy", f"{POLICIES}:numpy_expert",
+                       "--episodes", 3, "--seed", 5, "--label", "optimal", "--noise", 0.5,
+                       "--out", noisy, "--no-progress")
+    assert status == 0
+    shaken = mixioc.Demonstrations.load(noisy)
+    # the demonstrated control is the policy's own at each visited state; the executed one
+    # carries the noise, clipped to the action box, and drove the environment
+    np.testing.assert_allclose(shaken.controls, envs.numpy_expert(shaken.states), atol=1e-12)
+    executed = shaken.executed_controls
+    assert np.abs(executed - shaken.controls).mean() > 0.1 and np.abs(executed).max() <= 1.0
+    env.state = shaken.states[20].astype(np.float64)
+    np.testing.assert_allclose(env.step(executed[20])[0], shaken.next_states[20])
+    assert not np.allclose(env.step(shaken.controls[20])[0], shaken.next_states[20])
+
+
+@pytest.mark.slow
+def test_record_fit_save_load_evaluate_with_learned_dynamics(tmp_path, capsys):
+    good, bad = tmp_path / "good.npz", tmp_path / "bad.npz"
+    model_path = tmp_path / "model.npz"
+    assert run(capsys, "record", envs.ENV_ID, "--policy", f"{POLICIES}:numpy_expert",
+               "--episodes", 8, "--label", "optimal", "--noise", 0.3, "--out", good,
+               "--no-progress")[0] == 0
+    assert run(capsys, "record", envs.ENV_ID, "--policy", f"{POLICIES}:push_right",
+               "--episodes", 8, "--seed", 100, "--label", "suboptimal", "--out", bad,
+               "--no-progress")[0] == 0
+    status, out, _ = run(capsys, "fit", good, bad, "--env", envs.ENV_ID, "--method", "iocfdmq",
+                         "--out", model_path, "--set", "max_steps=1500")
+    assert status == 0 and "dynamics learned from the files" in out, out
+    model = mixioc.load(model_path)  # no system given: the file holds the learned dynamics
+    assert isinstance(model.system, mixioc.LearnedSystem)
+    assert model.metadata["env_id"] == envs.ENV_ID
+    # the learned G is the environment's one-step control matrix, [dt^2 2, dt 2] / dt
+    g = np.asarray(model.system.control_matrix(np.zeros(2, np.float32)))[:, 0]
+    np.testing.assert_allclose(g, [2 * envs.DT, 2.0], rtol=0.1, atol=0.02)
+
+    report_path = tmp_path / "report.json"
+    status, out, _ = run(capsys, "evaluate", model_path, "--env", envs.ENV_ID, "--episodes", 10,
+                         "--json", report_path)
+    assert status == 0 and "return" in out
+    report = json.loads(report_path.read_text())
+    assert set(report) >= {"mean_return", "std_return", "episodes"}
+    assert report["episodes"] == 10
+    # balancing pays 1 per step for 100 steps; a fall ends that early: the fit holds it up
+    assert report["mean_return"] > 90, report  # reached about 99
+    falls = gym.evaluate(envs.ENV_ID, envs.push_right, 10)
+    assert falls.mean() < 40
+
+    # the same policy from the model file and from the fit, bit for bit
+    states = np.random.default_rng(0).uniform(-0.5, 0.5, (64, 2))
+    again = mixioc.load(model_path)
+    np.testing.assert_array_equal(again.policy(states), model.policy(states))
+
+
+def test_bad_input_is_refused_in_one_line(tmp_path, capsys):
+    out = tmp_path / "demos.npz"
+    policy = f"{POLICIES}:numpy_expert"
+    base = ["record", envs.ENV_ID, "--episodes", 1, "--label", "optimal", "--no-progress",
+            "--out", out]
+    assert_refused(*run(capsys, "record", "NoSuchEnv-v9", "--policy", policy, "--episodes", 1,
+                        "--label", "optimal", "--out", out)[::2], "unknown environment")
+    assert_refused(*run(capsys, "record", "CartPole-v1", "--policy", policy, "--episodes", 1,
+                        "--label", "optimal", "--out", out)[::2], "not a Box")
+    assert_refused(*run(capsys, *base, "--policy", tmp_path / "missing.py:f")[::2],
+                   "does not exist")
+    broken = tmp_path / "broken.py"
+    broken.write_text("def policy(x):\n    return x +\n")
+    assert_refused(*run(capsys, *base, "--policy", f"{broken}:policy")[::2], "SyntaxError")
+    assert_refused(*run(capsys, *base, "--policy", f"{POLICIES}:no_such")[::2],
+                   "no function 'no_such'")
+    assert_refused(*run(capsys, *base, "--policy", f"{POLICIES}:wrong_shape")[::2],
+                   "shape (1, 3)")
+    assert_refused(*run(capsys, *base, "--policy", "no-colon")[::2], "FILE.py:NAME")
+    assert not out.exists()
+
+    # files of different state sizes; a file of another environment
+    two = tmp_path / "two.npz"
+    three = tmp_path / "three.npz"
+    rng = np.random.default_rng(0)
+    for path, d_x in ((two, 2), (three, 3)):
+        states = rng.normal(size=(30, d_x))
+        mixioc.Demonstrations(states, rng.normal(size=(30, 1)), np.ones(30, bool),
+                              next_states=states + 0.01).save(path)
+    model = tmp_path / "model.npz"
+    assert_refused(*run(capsys, "fit", two, three, "--env", envs.ENV_ID, "--out", model)[::2],
+                   "d_x = 3")
+    assert_refused(*run(capsys, "fit", three, "--env", envs.ENV_ID, "--out", model)[::2],
+                   "d_x = 3", "d_x = 2")
+    assert_refused(*run(capsys, "fit", two, "--env", envs.ENV_ID, "--control-cost", "-1",
+                        "--out", model)[::2], "--control-cost")
+    assert not model.exists()
+
+    # a model evaluated on an environment it was not fitted for
+    assert run(capsys, "fit", two, "--env", envs.ENV_ID, "--method", "bc", "--out", model,
+               "--set", "max_steps=50")[0] == 0
+    assert_refused(*run(capsys, "evaluate", model, "--env", "pendulum")[::2],
+                   "fitted for mixioc-test/Balance-v0")
+    assert_refused(*run(capsys, "evaluate", model, "--env", "Pendulum-v1")[::2],
+                   "fitted for mixioc-test/Balance-v0")
+    assert run(capsys, "evaluate", model, "--episodes", 2)[0] == 0  # its own, from the file
+
+
+def test_concatenated_files_keep_episodes_apart():
+    rng = np.random.default_rng(0)
+
+    def part(n, ids, executed=False):
+        states = rng.normal(size=(n, 2))
+        controls = rng.normal(size=(n, 1))
+        return mixioc.Demonstrations(states, controls, np.ones(n, bool), episode_ids=ids,
+                                     next_states=states + 1,
+                                     executed_controls=controls + 1 if executed else None)
+
+    a, b = part(4, np.array([0, 0, 1, 1])), part(3, np.array([0, 0, 0]), executed=True)
+    both = mixioc.Demonstrations.concatenate([a, b])
+    assert both.n == 7 and len(np.unique(both.episode_ids)) == 3
+    # a part without executed controls executed its demonstrated ones
+    np.testing.assert_array_equal(both.executed_controls[:4], a.controls)
+    np.testing.assert_array_equal(both.executed_controls[4:], b.executed_controls)
+    with pytest.raises(mixioc.MixiocError, match="d_x"):
+        mixioc.Demonstrations.concatenate([a, mixioc.Demonstrations(
+            np.zeros((2, 3)), np.zeros((2, 1)), np.ones(2, bool))])
