@@ -1,8 +1,8 @@
 """mixioc: inverse optimal control from demonstrations of mixed quality (IOCfDMQ).
 
 Everything a user needs is re-exported here; the implementation lives in `mixioc.core`
-(the library) and `mixioc.tasks` / `mixioc.experiments` (the paper's tasks and reproductions),
-which build on it.
+(the library), `mixioc.tasks` (what experiments run on) and `mixioc.experiments` (the sweep
+and search engine, imported when first used), which build on it in that order.
 """
 
 from mixioc.core.builtin import SYSTEMS, pendulum_system
@@ -24,13 +24,36 @@ from mixioc.core.methods import METHODS, Method, Trainer, get_method
 from mixioc.core.minari_io import from_minari, to_minari
 from mixioc.core.model import FittedModel, load
 from mixioc.core.policy import policy, raw_policy, reward
-from mixioc.core.system import AbstractSystem, ControlAffineSystem, linear_system
+from mixioc.core.system import (
+    AbstractSystem,
+    ControlAffineSystem,
+    NominalSystem,
+    linear_system,
+)
 from mixioc.core.value import AbstractValueModel, KernelValue, MLPPolicy, MLPValue
+from mixioc.tasks import TASKS, GymTask, PendulumTask, Task, get_task, record_episodes
+
+_EXPERIMENTS = ("SearchConfig", "SweepConfig", "default_config", "run_search", "run_sweep")
+"""The engine's entry points, imported on first use (scipy and matplotlib come with it)."""
+
+
+def __getattr__(name: str):
+    if name in _EXPERIMENTS:
+        from mixioc.experiments import engine
+
+        return getattr(engine, name)
+    raise AttributeError(f"module 'mixioc' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(__all__)
+
 
 __all__ = [
     "HYPER_PARAMETERS",
     "METHODS",
     "SYSTEMS",
+    "TASKS",
     "AbstractSystem",
     "AbstractValueModel",
     "ControlAffineSystem",
@@ -39,19 +62,27 @@ __all__ = [
     "DynamicsModel",
     "FitConfig",
     "FittedModel",
+    "GymTask",
     "KernelValue",
     "LearnedSystem",
     "MLPPolicy",
     "MLPValue",
     "Method",
     "MixiocError",
+    "NominalSystem",
+    "PendulumTask",
+    "SearchConfig",
+    "SweepConfig",
+    "Task",
     "Trainer",
+    "default_config",
     "discounted_lqr",
     "fit",
     "fit_dynamics",
     "fit_many",
     "from_minari",
     "get_method",
+    "get_task",
     "iocfdmq_loss",
     "linear_system",
     "load",
@@ -63,7 +94,10 @@ __all__ = [
     "policy_error",
     "positive_loss",
     "raw_policy",
+    "record_episodes",
     "reward",
+    "run_search",
+    "run_sweep",
     "suboptimal_distance",
     "to_minari",
     "value_regulariser",

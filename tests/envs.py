@@ -62,3 +62,7 @@ def push_right(observations):
 
 def wrong_shape(observations):
     return np.zeros((len(observations), 3))
+
+
+def raises(observations):
+    return 1 / 0

@@ -74,12 +74,19 @@ def test_demos_fit_evaluate_round_trip(tmp_path, capsys):
     np.testing.assert_array_equal(demos.states, sweep_set.states)
     np.testing.assert_array_equal(demos.optimal, sweep_set.optimal)
 
-    status, out, _ = run(capsys, "fit", demos_path, "--system", "pendulum", "--method",
-                         "iocfdmq", "--out", model_path, "--set", "max_steps=200")
+    status, out, err = run(capsys, "fit", demos_path, "--system", "pendulum", "--method",
+                           "iocfdmq", "--out", model_path, "--set", "max_steps=200",
+                           "--progress")
     assert status == 0 and "steps" in out and "seed 3" in out  # the seed recorded by `demos`
+    assert "fit iocfdmq" in err and "200/200" in err  # the progress bar, on stderr
     model = mixioc.load(model_path)
     assert model.method == "iocfdmq" and model.config.max_steps == 200
     assert 0 < model.info["steps"] <= 200
+
+    picture = tmp_path / "model.png"
+    status, out, _ = run(capsys, "plot", model_path, "--out", picture)
+    assert status == 0 and str(picture) in out and picture.stat().st_size > 10_000
+    assert model.history is not None and len(model.history["loss"]) == 2  # 200 steps, chunks of 100
 
     status, out, _ = run(capsys, "evaluate", model_path, "--episodes", 10, "--json")
     assert status == 0

@@ -78,7 +78,7 @@ def test_recovers_the_pendulum_control_matrix_and_drift():
 
 
 @pytest.mark.slow
-def test_padded_stacked_fits_equal_single_fits():
+def test_stacked_fits_of_sets_of_other_sizes_equal_single_fits():
     small, large = _pendulum_transitions(30, seed=2), _pendulum_transitions(50, seed=3)
     config = dyn.DynamicsConfig(steps=200)
     stacked = fit_dynamics_many([small, large], [0, 1], config)

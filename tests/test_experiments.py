@@ -173,6 +173,11 @@ def test_search_runs_every_method_and_records_its_choices(tmp_path, monkeypatch)
     result = engine.run_search("pendulum", path, progress=False, protocol=protocol,
                                config=_tiny())
     assert set(result["chosen"]) == set(small)
+    # every grid point is fit and scored on its own: two learning rates, two scores
+    scores = [r["validation_return"] for r in result["table"] if r["method"] == "iocfod"]
+    assert len(scores) == 2 and scores[0] != scores[1]
+    best = max(range(2), key=lambda i: scores[i])
+    assert result["chosen"]["iocfod"]["learning_rate"] == (1e-3, 3e-3)[best]
     # IOCfDMQ searches on top of IOCfOD's choice (same network and optimiser)
     assert result["chosen"]["iocfdmq"]["learning_rate"] == result["chosen"]["iocfod"][
         "learning_rate"]

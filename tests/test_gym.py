@@ -134,6 +134,8 @@ def test_bad_input_is_refused_in_one_line(tmp_path, capsys):
     assert_refused(*run(capsys, *base, "--policy", f"{POLICIES}:wrong_shape")[::2],
                    "shape (1, 3)")
     assert_refused(*run(capsys, *base, "--policy", "no-colon")[::2], "FILE.py:NAME")
+    assert_refused(*run(capsys, *base, "--policy", f"{POLICIES}:raises")[::2],
+                   "the policy raised ZeroDivisionError")
     assert not out.exists()
 
     # files of different state sizes; a file of another environment
@@ -161,6 +163,13 @@ def test_bad_input_is_refused_in_one_line(tmp_path, capsys):
     assert_refused(*run(capsys, "evaluate", model, "--env", "Pendulum-v1")[::2],
                    "fitted for mixioc-test/Balance-v0")
     assert run(capsys, "evaluate", model, "--episodes", 2)[0] == 0  # its own, from the file
+    # the same environment under its other name (module:id) is the same environment
+    status, _, err = run(capsys, "evaluate", model, "--episodes", 2, "--env",
+                         f"envs:{envs.ENV_ID}")
+    assert status == 0, err
+    picture = tmp_path / "bc.png"
+    assert run(capsys, "plot", model, "--out", picture)[0] == 0  # no V: the policy only
+    assert picture.stat().st_size > 10_000
 
 
 def test_concatenated_files_keep_episodes_apart():

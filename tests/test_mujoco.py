@@ -8,7 +8,7 @@ import pytest
 from mixioc.cli import main
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import read_npz
-from mixioc.tasks import get_task, gym, mujoco
+from mixioc.tasks import actors, get_task, gym, mujoco
 
 
 @pytest.mark.parametrize("task", ["hopper", "walker2d"])
@@ -58,9 +58,9 @@ def test_fall_segments_keep_exactly_the_last_five_pairs_of_falls():
 
 @pytest.mark.parametrize("task,threshold", [("hopper", 600.0), ("walker2d", 600.0)])
 def test_shipped_expert_acts_as_sbx_did_and_walks(task, threshold):
-    actor, header = mujoco.load_expert(task)
-    _, arrays = read_npz(mujoco.expert_path(task), mujoco.EXPERT_FORMAT,
-                         mujoco.EXPERT_VERSION, "expert file")
+    actor, header = actors.load_expert(task)
+    _, arrays = read_npz(actors.expert_path(task), actors.EXPERT_FORMAT,
+                         actors.EXPERT_VERSION, "expert file")
     np.testing.assert_allclose(np.asarray(actor(arrays["probe_states"])),
                                arrays["probe_actions"], atol=1e-4)
     # three short episodes of 250 steps, far above the random policy's whole-episode ~20
@@ -74,9 +74,9 @@ def test_expert_loader_refuses_garbage(tmp_path):
     path = tmp_path / "expert.npz"
     path.write_bytes(b"not a zip")
     with pytest.raises(MixiocError, match="corrupt or truncated"):
-        mujoco.load_expert(path)
+        actors.load_expert(path)
     with pytest.raises(MixiocError, match="no expert is shipped"):
-        mujoco.load_expert("cheetah")
+        actors.load_expert("cheetah")
     with pytest.raises(MixiocError, match="unknown environment 'cheetah'.*hopper"):
         get_task("cheetah")
 
@@ -156,7 +156,7 @@ def test_demos_command_writes_a_cell_and_a_minari_dataset(tmp_path, monkeypatch,
 def test_simulator_control_matrix_predicts_small_control_changes():
     """dx_{t+1}/du by central differences: stepping with u + delta moves the next state by
     G delta, to first order, from states on a real episode."""
-    actor, _ = mujoco.load_expert("hopper")
+    actor, _ = actors.load_expert("hopper")
     episode = gym.run_episodes("Hopper-v5", gym.jax_policy(actor), [gym.VALIDATION_SEED],
                                max_steps=40, record=True)
     states, controls = episode.states[0, 10:40:10], episode.controls[0, 10:40:10]

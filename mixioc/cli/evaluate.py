@@ -42,13 +42,21 @@ def _fitted_for(model) -> str | None:
     return model.metadata.get("task") or model.metadata.get("env_id") or model.system.name
 
 
+def _names(*names) -> set[str]:
+    """Every name a task goes by: its task name and its gymnasium id, with and without the
+    'module:' that imports it."""
+    return {n.rpartition(":")[2] for n in names if n} | {n for n in names if n}
+
+
 def run(args) -> int:
     model = load(args.model)
     fitted_for = _fitted_for(model)
     if args.env is not None:
         task = task_of(args.env)
-        names = {task.name, getattr(task, "env_id", None)}
-        if fitted_for is not None and fitted_for not in names:
+        wanted = _names(task.name, getattr(task, "env_id", None), args.env)
+        fitted = _names(model.metadata.get("task"), model.metadata.get("env_id"),
+                        model.system.name)
+        if fitted and not fitted & wanted:
             raise MixiocError(f"{args.model} was fitted for {fitted_for}, not {args.env}")
     elif fitted_for is None:
         raise MixiocError(f"{args.model} does not say which task it was fitted for; give --env")

@@ -20,10 +20,9 @@ from mixioc.core.data import Demonstrations
 from mixioc.core.errors import MixiocError
 from mixioc.core.fit import compiled_train, prepare
 from mixioc.core.methods import get_method
-from mixioc.core.model import FittedModel
 from mixioc.core.policy import batched_policy
 from mixioc.core.system import AbstractSystem
-from mixioc.core.trees import stack, take
+from mixioc.core.trees import stack
 
 _STACKED_RUNS: dict = {}
 
@@ -123,18 +122,6 @@ def fit_stack(system, demos: list[Demonstrations], methods: list, seeds: list[in
     for item in info:
         item["fit_seconds"] = elapsed
     return stacked, info
-
-
-def unstack(stacked: StackedPolicy, index: int, method, config: FitConfig,
-            info: dict) -> FittedModel:
-    """One fit of a stack as an ordinary `FittedModel` (to save, or to use alone)."""
-    system = take(stacked.system, index) if stacked.per_fit else stacked.system
-
-    def pick(tree):
-        return None if tree is None else take(tree, index)
-
-    return FittedModel(get_method(method).name, system, pick(stacked.value_models),
-                       pick(stacked.cloned), config, info)
 
 
 def episode_returns(rewards: jax.Array, count: int) -> np.ndarray:

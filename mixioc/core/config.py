@@ -85,6 +85,7 @@ class FitConfig:
             object.__setattr__(self, "state_box", box)
 
     def replace(self, **changes) -> FitConfig:
+        """A copy with `changes` to its fields; an unknown field name is refused."""
         unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
         if unknown:
             raise MixiocError(f"unknown fit setting(s) {sorted(unknown)}")
@@ -101,6 +102,7 @@ class FitConfig:
         return self.replace(state_box=None, **{name: 0.0 for name in HYPER_PARAMETERS})
 
     def validate(self) -> None:
+        """Refuse settings no fit can use, with one line naming the field."""
         positive = ["learning_rate", "margin", "kernel_width", "max_steps", "check_every",
                     "patience", "output_gain"]
         for name in positive:

@@ -37,6 +37,16 @@ def _float_matrix(name: str, value) -> np.ndarray:
     return array
 
 
+def _optional_like(name: str, value, other_name: str, other: np.ndarray):
+    """An optional array that must have the shape of `other` (None stays None)."""
+    if value is None:
+        return None
+    array = _float_matrix(name, value)
+    if array.shape != other.shape:
+        raise MixiocError(f"{name} has shape {array.shape}, {other_name} has {other.shape}")
+    return array
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Demonstrations:
     """State-control pairs, each labelled optimal or sub-optimal.
@@ -84,18 +94,9 @@ class Demonstrations:
             if episode_ids.shape != (n,):
                 raise MixiocError(f"episode_ids must have shape ({n},), got {episode_ids.shape}")
             episode_ids = episode_ids.astype(np.int64)
-        next_states = self.next_states
-        if next_states is not None:
-            next_states = _float_matrix("next_states", next_states)
-            if next_states.shape != states.shape:
-                raise MixiocError(f"next_states has shape {next_states.shape}, "
-                                  f"states has {states.shape}")
-        executed = self.executed_controls
-        if executed is not None:
-            executed = _float_matrix("executed_controls", executed)
-            if executed.shape != controls.shape:
-                raise MixiocError(f"executed_controls has shape {executed.shape}, "
-                                  f"controls has {controls.shape}")
+        next_states = _optional_like("next_states", self.next_states, "states", states)
+        executed = _optional_like("executed_controls", self.executed_controls, "controls",
+                                  controls)
         try:
             json.dumps(self.metadata)
         except TypeError as error:
@@ -147,6 +148,7 @@ class Demonstrations:
                               pick(self.executed_controls))
 
     def optimal_only(self) -> Demonstrations:
+        """The optimal pairs (D+); refused if there are none."""
         if self.n_optimal == 0:
             raise MixiocError("demonstrations have no optimal pairs")
         return self.subset(self.optimal)
@@ -173,6 +175,7 @@ class Demonstrations:
 
     @classmethod
     def load(cls, path) -> Demonstrations:
+        """Read a file written by `save` (versions 1 and 2); damage is refused in one line."""
         header, arrays = read_npz(path, FORMAT_NAME, FORMAT_VERSION, what="demonstration file")
         for name in ("states", "controls", "optimal"):
             if name not in arrays:

@@ -31,6 +31,7 @@ from mixioc.core.data import Demonstrations
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_npz, read_npz
 from mixioc.core.system import AbstractSystem, system_fields
+from mixioc.core.trees import stack, take
 
 MIN_LOG_VARIANCE = -8.0
 MAX_LOG_VARIANCE = 2.0
@@ -40,9 +41,12 @@ VERSION = 1
 
 @dataclasses.dataclass(frozen=True)
 class DynamicsConfig:
+    """Settings of a dynamic network's fit (the paper's Sec. IV-B)."""
+
     hidden: tuple[int, ...] = (64, 64)
     """Hidden widths (the paper: two layers of 64, tanh)."""
     learning_rate: float = 3e-3
+    """AdamW's peak step size."""
     steps: int = 3000
     """Adam steps (cosine decay to 2% of the rate)."""
     batch_size: int = 256
@@ -51,6 +55,7 @@ class DynamicsConfig:
     """Decoupled weight decay (AdamW) on every parameter of the network."""
 
     def validate(self) -> None:
+        """Refuse settings no fit can use, with one line."""
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
             raise MixiocError(f"hidden must be positive widths, got {self.hidden}")
         for name in ("learning_rate", "weight_decay"):
@@ -71,6 +76,9 @@ class Transitions(NamedTuple):
 
 
 class Normaliser(eqx.Module):
+    """Fixed standardisers of a data set (no gradient reaches them): states and increments
+    x_{t+1} - x_t by mean and spread, controls by their RMS."""
+
     state_shift: jax.Array    # (d_x,)
     state_scale: jax.Array    # (d_x,)
     control_scale: jax.Array  # (d_u,)
@@ -216,7 +224,7 @@ class LearnedSystem(AbstractSystem):
         self.name = name
         self.dynamics = dynamics
         self.dt = dt
-        self._check_shapes()
+        self.check_shapes()
 
     def drift(self, state: jax.Array) -> jax.Array:
         return self.dynamics.drift(state) * (1.0 / self.dt)
@@ -354,25 +362,34 @@ def stack_transitions(sets: list[Demonstrations]) -> tuple[Transitions, Normalis
             lambda a, extra=extra: jnp.concatenate([a, jnp.zeros((extra,) + a.shape[1:],
                                                                  a.dtype)]), data))
 
-    def stack(trees):
-        return jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *trees)
-
     return stack(padded), stack(normalisers)
 
 
 def fit_dynamics_many(sets: list[Demonstrations], seeds: list[int],
                       config: DynamicsConfig | None = None) -> DynamicsModel:
-    """One dynamic network per data set, all in one vmapped program (sets padded to one
-    length); returns them stacked on a leading axis (`mixioc.core.trees.take` picks one)."""
+    """One dynamic network per data set, each set's fit one vmapped program with the other
+    sets of its length (so that no set is padded, and a fit never depends on which sets run
+    beside it); returns them stacked on a leading axis, in the order given
+    (`mixioc.core.trees.take` picks one)."""
     config = config or DynamicsConfig()
-    data, normalisers = stack_transitions(sets)
+    if not sets or len(sets) != len(seeds):
+        raise MixiocError("fit_dynamics_many needs one seed per data set, and a set")
     d_x, d_u = sets[0].state_dim, sets[0].control_dim
     train = compiled_train(d_x, d_u, config)
-    keys = jnp.stack([jax.random.key(s) for s in seeds])
-    models, losses = eqx.filter_vmap(train)(keys, data, normalisers)
-    if not np.all(np.isfinite(np.asarray(losses))):
-        raise MixiocError("a dynamics fit diverged (non-finite loss); lower learning_rate")
-    return models
+    by_length: dict[int, list[int]] = {}
+    for i, demos in enumerate(sets):
+        by_length.setdefault(demos.n, []).append(i)
+    fitted: dict[int, DynamicsModel] = {}
+    for members in by_length.values():
+        data, normalisers = stack_transitions([sets[i] for i in members])
+        keys = jnp.stack([jax.random.key(seeds[i]) for i in members])
+        models, losses = eqx.filter_vmap(train)(keys, data, normalisers)
+        if not np.all(np.isfinite(np.asarray(losses))):
+            raise MixiocError("a dynamics fit diverged (non-finite loss); lower learning_rate")
+        fitted.update({i: take(models, j) for j, i in enumerate(members)})
+    if len(by_length) == 1:
+        return models
+    return stack([fitted[i] for i in range(len(sets))])
 
 
 def prediction_error(model: DynamicsModel, states, controls, next_states) -> np.ndarray:

@@ -270,7 +270,7 @@ def _progress_bar(total: int, description: str, enabled: bool):
     if not enabled:
         yield
         return
-    bar = tqdm(total=total, desc=description, unit="step", leave=False)
+    bar = tqdm(total=total, desc=description, unit="step")
     _BARS.append(bar)
     try:
         yield

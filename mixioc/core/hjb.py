@@ -447,7 +447,8 @@ def solve_hjb(
             bellman_residual=jnp.asarray(jnp.inf, jnp.float32),
             lows=tuple(float(v) for v in lows), highs=tuple(float(v) for v in highs),
             counts=grid, periods=tuple(system.periods), step=step, state_reward=state_reward,
-            control_cost=system._control_cost, control_low=tuple(float(v) for v in box_low),
+            control_cost=tuple(tuple(float(v) for v in row) for row in system.control_cost),
+            control_low=tuple(float(v) for v in box_low),
             control_high=tuple(float(v) for v in box_high), control_levels=int(control_levels),
             refine_iterations=int(refine_iterations), dt=dt, gamma=gamma,
         )

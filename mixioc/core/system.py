@@ -143,7 +143,8 @@ class AbstractSystem(eqx.Module):
     def bounded(self) -> bool:
         return self._control_bounds is not None
 
-    def _check_shapes(self) -> None:
+    def check_shapes(self) -> None:
+        """Trace F and G once on a state of shape (d_x,) and refuse wrong output shapes."""
         x = jax.ShapeDtypeStruct((self.state_dim,), jnp.float32)
         try:
             f_shape = jax.eval_shape(self.drift, x).shape
@@ -223,7 +224,7 @@ class ControlAffineSystem(AbstractSystem):
         self.name = name
         self._drift = drift
         self._control_matrix = control_matrix
-        self._check_shapes()
+        self.check_shapes()
 
     def drift(self, state: jax.Array) -> jax.Array:
         return self._drift(state)

@@ -89,6 +89,7 @@ class SweepConfig:
     """The returns figure's panels, ((title, methods), ...); empty: one panel of all."""
 
     def all_pairs(self) -> tuple[int, ...]:
+        """Every N of the returns: `n_pairs` and `extended_pairs`, sorted."""
         return tuple(sorted(set(self.n_pairs) | set(self.extended_pairs)))
 
     def fractions(self, method: str) -> tuple[float, ...]:
@@ -100,6 +101,7 @@ class SweepConfig:
         return [cell for n in self.all_pairs() for cell in self.block(n)]
 
     def block(self, n_pairs: int, seeds=None) -> list[Cell]:
+        """The cells of one N (with `seeds`, those seeds instead of the sweep's)."""
         return [Cell(m, f, n_pairs, s) for m in self.methods for f in self.fractions(m)
                 for s in (self.seeds if seeds is None else seeds)]
 
@@ -108,11 +110,14 @@ class SweepConfig:
         return self.fit.replace(**dict(dict(self.hyper).get(method, ())))
 
     def digest(self) -> str:
+        """A short hash of every setting (and of the task's expert), which a sweep folder
+        records and checks before it resumes."""
         text = json.dumps(dataclasses.asdict(self), sort_keys=True, default=str)
         text += json.dumps([type(self.task).__name__, self.task.fingerprint()])
         return hashlib.sha256(text.encode()).hexdigest()[:12]
 
     def validate(self) -> None:
+        """Refuse a sweep no run can finish, before anything is fit."""
         for method in self.methods:
             get_method(method)
             self.fit_config(method).validate()
@@ -194,12 +199,15 @@ def default_config(task, quick: bool = False, ablation: str | None = None,
 
 
 def default_search(task) -> SearchConfig:
+    """The task's own search protocol (`Task.search_protocol`)."""
     return SearchConfig(**get_task(task).search_protocol())
 
 
 # --- fitting and evaluating a block ----------------------------------------------------------
 
 class BlockResult(NamedTuple):
+    """What `run_block` measured, in the order of its cells."""
+
     cells: list[Cell]
     returns: np.ndarray
     """Per cell, the returns of each episode, (cells, episodes)."""
@@ -241,24 +249,25 @@ def _systems(task: Task, config: SweepConfig, cells: list[Cell], demos: list[Dem
 
 
 def fit_block(config: SweepConfig, data, cells: list[Cell], configs: list[FitConfig]):
-    """Fit every cell (one N), one program per trainer. Returns (policies, cells in their
-    order, fit seconds per cell)."""
+    """Fit every cell (one N) with its config, one program per trainer. Returns (policies,
+    the position in `cells` of each fit in the policies' order, fit seconds per fit). Cells
+    may repeat (a search fits one cell at many grid points): each position is its own fit."""
     task = config.task
     drawn = _demonstrations(task, data, cells)
     by_trainer: dict = {}
-    for cell, fit_config in zip(cells, configs, strict=True):
-        by_trainer.setdefault(get_method(cell.method).trainer, []).append((cell, fit_config))
+    for position, cell in enumerate(cells):
+        by_trainer.setdefault(get_method(cell.method).trainer, []).append(position)
     policies, order, seconds = [], [], []
-    for trainer, members in by_trainer.items():
-        group = [cell for cell, _ in members]
+    for trainer, positions in by_trainer.items():
+        group = [cells[i] for i in positions]
         demos = [drawn[(c.fraction, c.n_pairs, c.seed)] for c in group]
         started = time.perf_counter()
         systems = _systems(task, config, group, demos, trainer.reads_dynamics)
         learning = time.perf_counter() - started
         stacked, info = fit_stack(systems, demos, [c.method for c in group],
-                                  [c.seed for c in group], [c for _, c in members])
+                                  [c.seed for c in group], [configs[i] for i in positions])
         policies.append(stacked)
-        order += group
+        order += positions
         seconds += [item["fit_seconds"] + learning / len(group) for item in info]
     return policies, order, np.asarray(seconds)
 
@@ -281,11 +290,10 @@ def run_block(config: SweepConfig, data, cells: list[Cell], split: str = "test",
     policies, order, seconds = fit_block(config, data, cells, configs)
     returns = config.task.evaluate(data, policies, episodes or config.episodes, split)
     metrics = {}
-    if "policy_error" in config.task.metrics:
+    if "policy_error" in config.task.metrics and split == "test":  # held-out test pairs
         metrics["policy_error"] = policy_errors(policies, config.task.held_out(data)[0])
     # fit_block groups the cells by trainer; give the results back in the cells' order.
-    where = {cell: i for i, cell in enumerate(order)}
-    rows = [where[cell] for cell in cells]
+    rows = np.argsort(order)
     return BlockResult(list(cells), returns[rows], seconds[rows],
                        {name: values[rows] for name, values in metrics.items()})
 
@@ -316,6 +324,8 @@ def _dynamics_key(row) -> tuple:
 
 
 def result_columns(task: Task) -> tuple[str, ...]:
+    """The results table's columns: the cell, its return and score, the task's metrics and
+    the fit's wall time."""
     return BASE_COLUMNS + tuple(task.metrics) + ("fit_seconds",)
 
 
@@ -630,16 +640,25 @@ def run_search(task, path, quick: bool = False, ablation: str | None = None,
     protocol = protocol or default_search(config.task)
     work = default_cache_dir() / "search" / config.task.slug
 
+    def existing() -> dict:
+        if not path.is_file():
+            return {}
+        try:
+            recorded = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+            recorded = None
+        if not isinstance(recorded, dict):
+            raise MixiocError(f"{path} exists and is not a hyper-parameter record; give "
+                              f"another --out (nothing of it is overwritten)")
+        return recorded
+
+    existing()  # refuse a foreign file before the search, not after it
+
     def record(result):
         result["seconds"] = time.perf_counter() - started
         result["command"] = command or f"mixioc search {name}"
         result["protocol"] = dataclasses.asdict(protocol)
-        recorded = {}
-        if path.is_file():
-            try:
-                recorded = json.loads(path.read_text())
-            except json.JSONDecodeError:
-                recorded = {}
+        recorded = existing()
         recorded[key] = result
         atomic_write_text(path, json.dumps(recorded, indent=1) + "\n")
 

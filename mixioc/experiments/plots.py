@@ -95,7 +95,7 @@ def plot_model(model, path, resolution: int = 81) -> None:
     2-D state, V and the policy's first control over the box its training states span."""
     history = model.history
     two_d = model.system.state_dim == 2 and "state_low" in model.metadata
-    columns = 1 + (2 if two_d else 0)
+    columns = 1 + (1 + (model.value_model is not None) if two_d else 0)
     figure, axes = plt.subplots(1, columns, figsize=(5.2 * columns, 4.2), dpi=110,
                                 squeeze=False)
     axes = axes[0]
@@ -117,10 +117,8 @@ def plot_model(model, path, resolution: int = 81) -> None:
         x0, x1 = (np.linspace(a, b, resolution) for a, b in zip(low, high, strict=True))
         mesh = np.stack(np.meshgrid(x0, x1, indexing="xy"), axis=-1).reshape(-1, 2)
         panels = [("policy u[0]", model.policy(mesh)[:, 0])]
-        if model.value_model is not None:
+        if model.value_model is not None:  # a cloned policy has no V to draw
             panels.insert(0, ("value V", model.value(mesh)))
-        else:
-            panels.insert(0, ("(no value function)", np.full(len(mesh), np.nan)))
         for ax, (title, values) in zip(axes[1:], panels, strict=True):
             shown = ax.pcolormesh(x0, x1, values.reshape(resolution, resolution),
                                   shading="auto", cmap="viridis")

@@ -29,6 +29,8 @@ def claim(out: Path, digest: str, described: dict) -> None:
 
 
 def read_rows(path: Path, columns) -> list[dict]:
+    """The rows of a results CSV (none if it does not exist), refusing a file with other
+    columns or one that cannot be read."""
     if not path.is_file():
         return []
     try:
@@ -42,6 +44,7 @@ def read_rows(path: Path, columns) -> list[dict]:
 
 
 def write_rows(path: Path, rows: list[dict], columns, order) -> None:
+    """Write `rows` sorted by `order` (a key function) as a CSV, atomically."""
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n")
     writer.writeheader()

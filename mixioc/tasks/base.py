@@ -98,8 +98,10 @@ class Task(abc.ABC):
     @abc.abstractmethod
     def demonstrations(self, data, fraction: float, n_pairs: int, seed: int
                        ) -> Demonstrations:
-        """N pairs, round(N * fraction) of them sub-optimal, with next states; the same
-        (fraction, N, seed) always gives the same set."""
+        """N pairs, round(N * fraction) of them sub-optimal (how they are made is the task's:
+        the pendulum flips the expert's control, a gymnasium task takes the last pairs of
+        random episodes that fell), with next states; the same (fraction, N, seed) always gives
+        the same set."""
 
     @abc.abstractmethod
     def references(self, data, episodes: int, split: str = "test", seed: int | None = None
@@ -110,9 +112,10 @@ class Task(abc.ABC):
     @abc.abstractmethod
     def evaluate(self, data, policies: list, episodes: int, split: str = "test",
                  seed: int | None = None) -> np.ndarray:
-        """Returns of every policy of `policies` (each a `StackedPolicy`, or any JAX policy
-        (n, d_x) -> (n, d_u), which counts as one), shape (policies' fits, episodes), each on
-        the same `episodes` episodes of the split (or from `seed`)."""
+        """The task's batched rollout: returns of every policy of `policies` (each a
+        `StackedPolicy`, or any JAX policy (n, d_x) -> (n, d_u), which counts as one), shape
+        (policies' fits, episodes), each on the same `episodes` episodes of the split (or from
+        `seed`), all stepped side by side."""
 
     def held_out(self, data) -> tuple[Demonstrations, Demonstrations] | None:
         """(optimal, sub-optimal) pairs no fit trains on, for the policy error and the
@@ -153,10 +156,14 @@ class Task(abc.ABC):
         """Named variants: name -> (the methods rerun, the FitConfig settings changed)."""
         return {}
 
+    @abc.abstractmethod
     def first_seed(self, split: str = "test") -> int:
         """The seed a split's episodes start from (a reset seed, or a start-state key)."""
-        self.check_split(split)
-        return 0
+
+    @abc.abstractmethod
+    def expert_policy(self, data):
+        """The expert of `data` (from `prepare`) as a JAX policy, states (n, d_x) -> controls
+        (n, d_u)."""
 
     def has_expert(self) -> bool:
         """Whether the task can make the paper's demonstrations and references."""

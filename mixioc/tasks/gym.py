@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
@@ -34,6 +35,7 @@ from mixioc.core.batched import PolicyChain, policy_count
 from mixioc.core.data import Demonstrations
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_text
+from mixioc.tasks import actors
 from mixioc.tasks.base import Task
 
 TEST_SEED = 0
@@ -111,9 +113,9 @@ def check_environment(env_id: str, known=()) -> EnvSpec:
     if module:
         try:
             importlib.import_module(module)
-        except ImportError as error:
+        except Exception as error:  # noqa: BLE001 - a user's module can fail in any way
             raise MixiocError(f"cannot import {module!r} for environment {env_id!r}: "
-                              f"{error}") from None
+                              f"{type(error).__name__}: {error}") from None
     if name not in gymnasium.registry:
         tasks = f" or a task: {', '.join(known)}" if known else ""
         raise MixiocError(f"unknown environment {env_id!r}: give a gymnasium id (registered "
@@ -152,6 +154,23 @@ class Episodes(NamedTuple):
 @eqx.filter_jit
 def _call(policy_fn, states):
     return policy_fn(states)
+
+
+def as_jax_policy(function: Callable, state_dim: int, control_dim: int) -> Callable:
+    """`function` (states (n, d_x) -> controls (n, d_u)) as a JAX function: itself if it
+    traces, else (a numpy function) called back from JAX by `jax.pure_callback`."""
+    try:
+        jax.eval_shape(function, jax.ShapeDtypeStruct((1, state_dim), jnp.float32))
+        return function
+    except Exception:  # noqa: BLE001 - anything that does not trace is called from numpy
+        pass
+
+    def called(states):
+        shape = jax.ShapeDtypeStruct(states.shape[:-1] + (control_dim,), jnp.float32)
+        return jax.pure_callback(lambda x: np.asarray(function(np.asarray(x)), np.float32),
+                                 shape, states, vmap_method="sequential")
+
+    return called
 
 
 def jax_policy(policy_fn: Callable) -> Callable:
@@ -206,7 +225,7 @@ def run_episodes(env_id: str, policy: Callable | None, seeds, max_steps: int | N
             for i in live:
                 actions[i] = rngs[i].uniform(low, high)
         else:
-            actions = _checked_actions(policy(observations), count, d_u, live)
+            actions = _checked_actions(_called(policy, observations), count, d_u, live)
             if noisy:
                 proposed = np.clip(actions, low, high)
                 for i in live:
@@ -217,12 +236,12 @@ def run_episodes(env_id: str, policy: Callable | None, seeds, max_steps: int | N
             if noisy:
                 clean[t, live] = proposed[live]
         for i in live:
-            observation, reward, fell, _, _ = envs[i].step(actions[i])
+            observation, reward, fell, cut, _ = envs[i].step(actions[i])
             returns[i] += reward
             observations[i] = observation
-            if fell:
+            if fell or cut:  # cut: the environment truncated the episode itself
                 alive[i] = False
-                terminated[i] = True
+                terminated[i] = fell
         lengths[live] += 1
         if record:
             next_states[t, live] = observations[live]
@@ -237,6 +256,16 @@ def run_episodes(env_id: str, policy: Callable | None, seeds, max_steps: int | N
         np.swapaxes(a[:used], 0, 1))
     return Episodes(returns, lengths, terminated, swap(states), swap(controls),
                     swap(next_states), swap(clean))
+
+
+def _called(policy: Callable, observations: np.ndarray):
+    """The policy's controls; anything it raises becomes one `MixiocError` line."""
+    try:
+        return policy(observations.copy())
+    except MixiocError:
+        raise
+    except Exception as error:  # noqa: BLE001 - a user's policy can fail in any way
+        raise MixiocError(f"the policy raised {type(error).__name__}: {error}") from None
 
 
 def _checked_actions(actions, count: int, d_u: int, live) -> np.ndarray:
@@ -524,22 +553,18 @@ class GymTask(Task):
 
     # --- the expert and the pools --------------------------------------------------------
 
-    def expert_policy(self) -> Callable:
+    def load_expert(self) -> Callable:
         """The expert as a JAX function of states (n, d_x) -> controls (n, d_u)."""
         if self.expert is None:
             raise MixiocError(f"task {self.name} has no expert, so it cannot make the paper's "
                               "demonstrations; record your own with `mixioc record`")
-        from mixioc.tasks.mujoco import load_expert  # the actor format lives with the experts
-
         if ":" in self.expert and not self.expert.endswith(".npz"):
-            return load_function(self.expert)
-        return load_expert(self.expert)[0]
+            return as_jax_policy(load_function(self.expert), self.state_dim, self.control_dim)
+        return actors.load_expert(self.expert)[0]
 
     def _pool_digest(self) -> str:
-        from mixioc.tasks.mujoco import expert_fingerprint
-
         text = json.dumps([POOL_VERSION, self.env_id, self.expert_episodes, self.fall_episodes,
-                           self.test_pairs, self.segment, expert_fingerprint(self.expert)])
+                           self.test_pairs, self.segment, actors.expert_fingerprint(self.expert)])
         return hashlib.sha256(text.encode()).hexdigest()[:12]
 
     def make_pools(self, expert) -> DataPools:
@@ -565,7 +590,7 @@ class GymTask(Task):
     def prepare(self, work: Path | None, progress: bool = False) -> dict:
         """The expert and the pools, read from `work` when made there for this task and
         expert, else made afresh (and kept there)."""
-        expert = self.expert_policy()
+        expert = self.load_expert()
         names = ("optimal", "suboptimal", "test_optimal", "test_suboptimal")
         digest = self._pool_digest()
         pools = None
@@ -582,6 +607,9 @@ class GymTask(Task):
         if pools is None:
             pools = self.make_pools(expert)
             if work is not None:
+                # The stamp goes first and comes back last: a crash in between leaves pools
+                # that are remade, never a stamp over a mixture of old and new pool files.
+                stamp.unlink(missing_ok=True)
                 for name, path in paths.items():
                     getattr(pools, name).save(path)
                 atomic_write_text(stamp, digest + "\n")
@@ -597,7 +625,7 @@ class GymTask(Task):
     def references(self, data, episodes, split="test", seed=None) -> dict:
         self.check_split(split)
         seed = SPLIT_SEEDS[split] if seed is None else int(seed)
-        expert = evaluate(self.env_id, jax_policy(data["expert"]), episodes, seed)
+        expert = evaluate(self.env_id, jax_policy(self.expert_policy(data)), episodes, seed)
         random = evaluate(self.env_id, None, episodes, seed)
         return {name: {"mean": float(r.mean()), "std": float(r.std())}
                 for name, r in (("expert", expert), ("random", random))}
@@ -615,8 +643,11 @@ class GymTask(Task):
         pools = data["pools"]
         return pools.test_optimal, pools.test_suboptimal
 
+    def expert_policy(self, data):
+        return data["expert"]
+
     def reference_data(self) -> dict:
-        return {"expert": self.expert_policy()}
+        return {"expert": self.load_expert()}
 
     def has_expert(self) -> bool:
         return self.expert is not None
@@ -632,9 +663,7 @@ class GymTask(Task):
                                   f"expert_episodes / fall_episodes)")
 
     def fingerprint(self) -> str:
-        from mixioc.tasks.mujoco import expert_fingerprint
-
-        return expert_fingerprint(self.expert) or ""
+        return actors.expert_fingerprint(self.expert) or ""
 
     @property
     def outputs(self) -> dict[str, str]:

@@ -372,6 +372,9 @@ class PendulumTask(Task):
     def system(self):
         return _SYSTEMS[bool(self.bounded)]
 
+    def expert_policy(self, data: HJBSolution):
+        return data.policy
+
     def prepare(self, work=None, progress: bool = False) -> HJBSolution:
         """The HJB expert (cached on disk after its first solve)."""
         return solve_expert(bounded=self.bounded, grid=self.expert_grid)

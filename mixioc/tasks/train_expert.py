@@ -23,15 +23,15 @@ import numpy as np
 
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_path, atomic_write_text
-from mixioc.tasks.base import get_task
-from mixioc.tasks.gym import VALIDATION_SEED, GymTask, jax_policy, run_episodes
-from mixioc.tasks.mujoco import (
+from mixioc.tasks.actors import (
     actor_arrays,
     actor_from_arrays,
     expert_path,
     load_expert,
     save_expert,
 )
+from mixioc.tasks.base import get_task
+from mixioc.tasks.gym import VALIDATION_SEED, GymTask, jax_policy, run_episodes
 
 SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 

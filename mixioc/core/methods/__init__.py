@@ -16,7 +16,8 @@ from mixioc.core.methods.kernel import IOCFOD_KERNEL, KERNEL_TRAINER, fit_kernel
 METHODS: dict[str, Method] = {
     method.name: method for method in (IOCFDMQ, IOCFOD, IOCFOD_KERNEL, LABEL_BLIND, BC)
 }
-"""Name -> `Method`, in the order tables list them."""
+"""Name -> `Method`. Searches follow this order (a method after the one it builds on); tables
+and figures list methods by name."""
 
 
 def get_method(name) -> Method:
