@@ -46,7 +46,7 @@ started = time.perf_counter()
 compiled = jax.jit(train).lower(*args).compile()
 compile_seconds = time.perf_counter() - started
 started = time.perf_counter()
-model, steps, loss = jax.block_until_ready(compiled(*args))
+model, steps, loss, _ = jax.block_until_ready(compiled(*args))
 train_seconds = time.perf_counter() - started
 
 # FLOPs of one optimiser step, from XLA's cost model of the same loss and gradient.

@@ -20,14 +20,14 @@ import numpy as np
 from bench_pendulum import MIXIOC, timed  # the sibling script: run from this folder's parent
 
 from mixioc.core.dynamics import fit_dynamics
-from mixioc.tasks import mujoco
+from mixioc.tasks import actors, get_task, gym
 
 
 def main() -> None:
     rows = []
-    actor, _ = mujoco.load_expert("hopper")
-    seeds = range(mujoco.DEMONSTRATION_SEED, mujoco.DEMONSTRATION_SEED + 12)
-    pairs = mujoco.expert_pairs("hopper", actor, seeds)
+    actor, _ = actors.load_expert("hopper")
+    seeds = range(gym.DEMONSTRATION_SEED, gym.DEMONSTRATION_SEED + 12)
+    pairs = gym.expert_pairs("Hopper-v5", gym.jax_policy(actor), seeds)
     pairs = pairs.subset(np.arange(min(10_000, pairs.n)))
     for which in ("cold: compile included", "warm"):
         started = time.perf_counter()
@@ -35,9 +35,10 @@ def main() -> None:
         rows.append((f"dynamic network fit, {pairs.n} Hopper transitions ({which})",
                      time.perf_counter() - started, ""))
     for task in ("hopper", "walker2d"):
-        actor, _ = mujoco.load_expert(task)
+        actor, _ = actors.load_expert(task)
         started = time.perf_counter()
-        episodes = mujoco.run_episodes(task, actor, range(mujoco.TEST_SEED, 100))
+        episodes = gym.run_episodes(get_task(task).env_id, gym.jax_policy(actor),
+                                    range(gym.TEST_SEED, 100))
         seconds = time.perf_counter() - started
         rows.append((f"{task}: 100 expert episodes side by side", seconds,
                      f"{episodes.lengths.sum() / seconds:.0f} env steps/s"))

@@ -4,11 +4,17 @@ Prints wall time of: the 201 x 201 HJB expert solve (cold, no cache), the quick 
 (`mixioc reproduce pendulum --quick`), the full one (`mixioc reproduce pendulum`), each with a
 cold and a warm JAX compilation cache, and the recorded cost of the hyper-parameter search.
 
-    .venv/bin/python benchmarks/bench_pendulum.py [--skip-full]
+With `--baseline DIR` (a checkout of another revision, e.g. `git worktree add DIR REV`), every
+reproduction is also run from DIR's code, alternating with this one's in the same run, so the
+two compare on one machine at one time (its speed varies by up to 2x between days); the table
+gives each pair's ratio, and whether their results.csv agree in every column but fit_seconds.
+
+    .venv/bin/python benchmarks/bench_pendulum.py [--skip-full] [--baseline DIR]
 """
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import subprocess
@@ -27,37 +33,55 @@ def timed(command: list[str], env: dict) -> float:
     return time.perf_counter() - started
 
 
+def _results(folder: str) -> list[list[str]]:
+    """results.csv without its last column (fit_seconds, wall time)."""
+    with open(Path(folder) / "results.csv", newline="") as stream:
+        return [row[:-1] for row in csv.reader(stream)]
+
+
 def main() -> None:
     skip_full = "--skip-full" in sys.argv
+    baseline = sys.argv[sys.argv.index("--baseline") + 1] if "--baseline" in sys.argv else None
     rows = []
-    with tempfile.TemporaryDirectory() as cache:
+    with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as old_cache:
         env = dict(os.environ, MIXIOC_CACHE=cache)
-        solve = ("import time, mixioc.tasks as t; s = time.perf_counter(); "
-                 "t.solve_expert(); print(time.perf_counter() - s)")
-        out = subprocess.run([sys.executable, "-c", solve], check=True, env=env,
-                             capture_output=True, text=True)
-        rows.append(("HJB expert solve, 201 x 201 (cold: compile included, then cached)",
-                     float(out.stdout.strip().splitlines()[-1])))
+        # The baseline's code first on the path, with its own compile cache.
+        old_env = dict(os.environ, MIXIOC_CACHE=old_cache, PYTHONPATH=str(baseline))
+        solve = ("import time; from mixioc.tasks.pendulum import solve_expert; "
+                 "s = time.perf_counter(); solve_expert(); print(time.perf_counter() - s)")
+        for variant, variant_env in [("", env)] + ([(" [baseline]", old_env)] if baseline
+                                                   else []):
+            out = subprocess.run([sys.executable, "-c", solve], check=True, env=variant_env,
+                                 capture_output=True, text=True)
+            rows.append((f"HJB expert solve, 201 x 201 (cold, then cached){variant}",
+                         float(out.stdout.strip().splitlines()[-1]), ""))
         runs = [("quick", ["--quick"])] + ([] if skip_full else [("full", [])])
         for name, flags in runs:
             for cache_state in ("cold", "warm"):
-                with tempfile.TemporaryDirectory() as out_dir:
-                    seconds = timed([MIXIOC, "reproduce", "pendulum", *flags, "--out", out_dir,
-                                     "--no-progress"], env)
-                rows.append((f"reproduce pendulum {name}, {cache_state} compile cache "
-                             "(expert cached)", seconds))
-    from mixioc.experiments.pendulum import CHOSEN_HYPERPARAMETERS
+                with tempfile.TemporaryDirectory() as new, tempfile.TemporaryDirectory() as old:
+                    command = [MIXIOC, "reproduce", "pendulum", *flags, "--no-progress", "--out"]
+                    seconds = timed(command + [new], env)
+                    rows.append((f"reproduce pendulum {name}, {cache_state} compile cache",
+                                 seconds, ""))
+                    if baseline:
+                        old_seconds = timed([sys.executable, "-m", "mixioc.cli",
+                                             *command[1:], old], old_env)
+                        same = _results(new) == _results(old)
+                        rows.append((f"reproduce pendulum {name}, {cache_state} compile cache "
+                                     "[baseline]", old_seconds,
+                                     f"this / baseline {seconds / old_seconds:.2f}; results "
+                                     + ("identical" if same else "DIFFER")))
+    from mixioc.experiments.engine import RECORDED
 
-    if CHOSEN_HYPERPARAMETERS.is_file():
-        recorded = json.loads(CHOSEN_HYPERPARAMETERS.read_text()).get("bounded", {})
-        if "seconds" in recorded:
-            rows.append(("hyper-parameter search (recorded by `mixioc search pendulum`)",
-                         recorded["seconds"]))
+    recorded = json.loads(RECORDED.read_text()).get("pendulum", {})
+    if "seconds" in recorded:
+        rows.append(("hyper-parameter search (recorded by `mixioc search pendulum`)",
+                     recorded["seconds"], ""))
     width = max(len(r[0]) for r in rows)
-    print(f"{'what':<{width}}  {'seconds':>8}")
-    print("-" * (width + 10))
-    for what, seconds in rows:
-        print(f"{what:<{width}}  {seconds:>8.1f}")
+    print(f"{'what':<{width}}  {'seconds':>8}  note")
+    print("-" * (width + 30))
+    for what, seconds, note in rows:
+        print(f"{what:<{width}}  {seconds:>8.1f}  {note}")
     print(f"\nmachine: {os.cpu_count()} CPUs")
 
 

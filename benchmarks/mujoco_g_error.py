@@ -17,8 +17,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mixioc.experiments import mujoco as experiment
-from mixioc.tasks import mujoco
+from mixioc.core.dynamics import fit_dynamics_many
+from mixioc.core.trees import take
+from mixioc.experiments import engine
+from mixioc.tasks import get_task, gym, mujoco
 
 N_PAIRS = (120, 1000, 10000)
 FRACTIONS = (0.0, 0.3)
@@ -29,22 +31,21 @@ def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory() as folder:
         for task in ("hopper", "walker2d"):
-            config = experiment.default_config(task)
-            actor, _ = mujoco.load_expert(task)
-            pools = experiment.load_or_make_pools(config, Path(folder) / task, actor)
+            config = engine.default_config(task)
+            pools = config.task.prepare(Path(folder) / task)["pools"]
             tests = {"optimal": pools.test_optimal, "sub-optimal": pools.test_suboptimal}
-            truth = {name: mujoco.simulator_control_matrix(task, t.states, t.controls)
+            truth = {name: mujoco.simulator_control_matrix(config.task, t.states, t.controls)
                      for name, t in tests.items()}
             for n in N_PAIRS:
                 for fraction in FRACTIONS:
-                    sets = [experiment.draw(pools, n, fraction, s, config.sampling)
+                    sets = [gym.draw(pools, n, fraction, s, config.task.sampling)
                             for s in SEEDS]
-                    models = experiment.fit_dynamics_many(sets, list(SEEDS), config.dynamics)
+                    models = fit_dynamics_many(sets, list(SEEDS), config.dynamics)
                     errors = {}
                     for name, t in tests.items():
                         states = jnp.asarray(t.states, jnp.float32)
                         learned = np.stack([
-                            np.asarray(jax.vmap(experiment._pick(models, i).control_matrix)(
+                            np.asarray(jax.vmap(take(models, i).control_matrix)(
                                 states)) for i in range(len(SEEDS))])
                         gap = np.linalg.norm(learned - truth[name][None], axis=(2, 3))
                         size = np.linalg.norm(truth[name], axis=(1, 2))[None]
@@ -85,10 +86,10 @@ def noisy_control() -> None:
         for task in ("hopper", "walker2d"):
             config, spec, actor, pools, optimal = _expert_pairs(task, Path(folder))
             test = pools.test_optimal
-            truth = mujoco.simulator_control_matrix(task, test.states, test.controls)
+            truth = mujoco.simulator_control_matrix(spec, test.states, test.controls)
             seeds = range(3_000_000, 3_000_000 + NOISY_EPISODES)
-            noisy = mujoco.run_episodes(task, actor, seeds, record=True, random_key=3,
-                                        action_noise=NOISE)
+            noisy = gym.run_episodes(spec.env_id, gym.jax_policy(actor), seeds, record=True,
+                                     random_key=3, action_noise=NOISE)
             keep = [(noisy.states[i, :n], noisy.controls[i, :n], noisy.next_states[i, :n])
                     for i, n in enumerate(noisy.lengths)]
             mixed = Demonstrations(
@@ -96,8 +97,7 @@ def noisy_control() -> None:
                 np.concatenate([optimal.controls] + [k[1] for k in keep]),
                 np.concatenate([optimal.optimal, np.zeros(sum(noisy.lengths), bool)]),
                 next_states=np.concatenate([optimal.next_states] + [k[2] for k in keep]))
-            fit = dict(config.fit_overrides) | dict(dict(config.method_overrides).get(
-                "iocfod", ()))
+            fit = config.fit_config("iocfod")
             for name, data in ((f"{optimal.n} expert pairs", optimal),
                                (f"+ {mixed.n - optimal.n} noisy-expert pairs (std {NOISE})",
                                 mixed)):
@@ -106,10 +106,10 @@ def noisy_control() -> None:
                     jnp.asarray(test.states, jnp.float32)))
                 error = np.mean(np.linalg.norm(learned - truth, axis=(1, 2))
                                 / np.linalg.norm(truth, axis=(1, 2)))
-                system = model.as_system(spec.control_cost, experiment.TAU, (-1.0, 1.0),
+                system = model.as_system(spec.control_cost, mujoco.TAU, (-1.0, 1.0),
                                          dt=spec.dt)
-                policy = mixioc.fit(system, optimal, "iocfod", seed=0, **fit)
-                returns = mujoco.evaluate(task, policy.policy_fn(), episodes=20)
+                policy = mixioc.fit(system, optimal, "iocfod", seed=0, config=fit)
+                returns = gym.evaluate(spec.env_id, gym.jax_policy(policy.policy_fn()), 20)
                 print(f"{task:<9} {name:<44} {error:>8.2f} {returns.mean():>14.0f}")
     print(f"\nIOCfOD sees only the {10_000} optimal pairs; only the dynamics' data differ.")
     print()
@@ -123,7 +123,7 @@ def oracle_control(episodes: int = 10) -> None:
     import equinox as eqx
 
     from mixioc.core.dynamics import fit_dynamics
-    from mixioc.core.fit import FitConfig, _compiled_train, _run, prepare
+    from mixioc.core.fit import compiled_train, jit_train, prepare
 
     print(f"{'task':<9} {'G at training and test':<28} {'IOCfOD return':>14} {'episode steps':>14}")
     print("-" * 68)
@@ -133,12 +133,11 @@ def oracle_control(episodes: int = 10) -> None:
             probe = spec.make_env(disable_env_checker=True).unwrapped
             probe.reset(seed=0)
             zeros = np.zeros_like(optimal.controls)
-            truth = mujoco.simulator_control_matrix(task, optimal.states, zeros, env=probe)
+            truth = mujoco.simulator_control_matrix(spec, optimal.states, zeros, env=probe)
             dynamics = fit_dynamics(optimal, config=config.dynamics)
-            system = dynamics.as_system(spec.control_cost, experiment.TAU, (-1.0, 1.0),
+            system = dynamics.as_system(spec.control_cost, mujoco.TAU, (-1.0, 1.0),
                                         dt=spec.dt)
-            fit = FitConfig().replace(**(dict(config.fit_overrides) | dict(dict(
-                config.method_overrides).get("iocfod", ()))))
+            fit = config.fit_config("iocfod")
             ready = prepare(system, optimal, "iocfod", fit)
             gain = np.linalg.inv(spec.control_cost) / spec.dt
             for name in ("learned", "simulator"):
@@ -146,10 +145,10 @@ def oracle_control(episodes: int = 10) -> None:
                 if name == "simulator":
                     columns = jnp.asarray(np.swapaxes(truth, 1, 2) / spec.dt, jnp.float32)
                     batch = eqx.tree_at(lambda b: b.columns, batch, columns)
-                train = _compiled_train(system, fit, "iocfod")
-                value, _, _ = _run(train, jax.random.key(0), batch, ready.input_map,
-                                   jnp.float32(ready.output_scale), fit.hyper())
-                policy = _value_policy(task, spec, value, gain, probe if name == "simulator"
+                train = compiled_train(system, fit, "iocfod")
+                value = jit_train(train, jax.random.key(0), batch, ready.input_map,
+                                  jnp.float32(ready.output_scale), fit.hyper()).model
+                policy = _value_policy(spec, value, gain, probe if name == "simulator"
                                        else dynamics)
                 returns, steps = _rollouts(spec, policy, episodes)
                 print(f"{task:<9} {name:<28} {returns.mean():>14.0f} {steps.mean():>14.0f}")
@@ -157,15 +156,15 @@ def oracle_control(episodes: int = 10) -> None:
 
 
 def _expert_pairs(task: str, folder: Path):
-    """(config, task spec, expert, pools, the sweep's 10^4 optimal pairs of seed 0)."""
-    config = experiment.default_config(task)
-    actor, _ = mujoco.load_expert(task)
-    pools = experiment.load_or_make_pools(config, folder / task, actor)
-    optimal = experiment.draw(pools, 10_000, 0.0, 0, config.sampling)
-    return config, mujoco.get_task(task), actor, pools, optimal
+    """(config, task, expert, pools, the sweep's 10^4 optimal pairs of seed 0)."""
+    config = engine.default_config(task)
+    data = config.task.prepare(folder / task)
+    pools = data["pools"]
+    optimal = gym.draw(pools, 10_000, 0.0, 0, config.task.sampling)
+    return config, get_task(task), data["expert"], pools, optimal
 
 
-def _value_policy(task, spec, value, gain, source):
+def _value_policy(spec, value, gain, source):
     """clip(R^-1 (G / dt)^T grad V) with G from `source`: a learned DynamicsModel, or an
     environment to take the simulator's central differences in."""
     import equinox as eqx
@@ -180,7 +179,7 @@ def _value_policy(task, spec, value, gain, source):
             g = np.asarray(jax.vmap(source.control_matrix)(x))
         else:
             g = mujoco.simulator_control_matrix(
-                task, states, np.zeros((len(states), spec.control_dim)), env=source)
+                spec, states, np.zeros((len(states), spec.control_dim)), env=source)
         columns = jnp.asarray(np.swapaxes(g, 1, 2), jnp.float32)
         return np.clip(np.asarray(derivatives(value, x, columns)) @ gain.T, -1.0, 1.0)
 

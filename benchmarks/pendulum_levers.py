@@ -17,9 +17,9 @@ import time
 
 import numpy as np
 
-from mixioc.core.fit import family
-from mixioc.experiments import pendulum as experiment
-from mixioc.tasks import pendulum
+from mixioc.core.methods import get_method
+from mixioc.experiments import engine
+from mixioc.tasks import PENDULUM
 
 VARIANTS = {
     "as run (2000 steps, full batch)": {},
@@ -34,38 +34,38 @@ def score(expert, config, changes: dict) -> tuple[dict, float]:
     """{(method, fraction): {N: mean validation return}} and the seconds spent fitting."""
     by_cell: dict = {}
     seconds = 0.0
-    for n_pairs, kind, cells in experiment.groups(config):
-        if kind == "kernel":
-            continue
-        fits = [(m, f, s, config.fit_config(m).replace(**changes))
-                for m, f in cells for s in experiment.SEARCH_SEEDS]
-        returns, info = experiment.evaluate_group(expert, config, fits, n_pairs,
-                                                  experiment.VALIDATION_KEY, EPISODES)
-        seconds += sum(item["fit_seconds"] for item in info)
-        for (method, fraction, _, _), value in zip(fits, returns, strict=True):
-            by_cell.setdefault((method, fraction), {}).setdefault(n_pairs, []).append(value)
+    seeds = engine.default_search(config.task).seeds
+    for n_pairs in config.n_pairs:
+        cells = [c for c in config.block(n_pairs, seeds)
+                 if get_method(c.method).trainer.iterative]  # not the closed-form kernel fit
+        fits = [config.fit_config(c.method).replace(**changes) for c in cells]
+        result = engine.run_block(config, expert, cells, "validation", EPISODES, fits)
+        seconds += float(result.fit_seconds.sum())
+        for cell, value in zip(cells, result.returns.mean(axis=1), strict=True):
+            by_cell.setdefault((cell.method, cell.fraction), {}).setdefault(
+                n_pairs, []).append(value)
     means = {cell: {n: float(np.mean(v)) for n, v in by_n.items()}
              for cell, by_n in by_cell.items()}
     return means, seconds
 
 
 def main() -> None:
-    config = experiment.default_config(n_pairs=N_PAIRS)
-    expert = pendulum.solve_expert(bounded=config.bounded, grid=config.expert_grid)
+    config = engine.default_config(PENDULUM, n_pairs=N_PAIRS)
+    expert = config.task.prepare(None)
     results = {}
     for name, changes in VARIANTS.items():
         started = time.perf_counter()
         results[name] = score(expert, config, changes)
         print(f"{name}: {time.perf_counter() - started:.0f} s", flush=True)
     cells = sorted(next(iter(results.values()))[0],
-                   key=lambda c: (family(c[0]) != "value", c[0], c[1]))
+                   key=lambda c: (get_method(c[0]).trainer.name != "value", c[0], c[1]))
     head = " | ".join(f"N={n}" for n in N_PAIRS)
     print(f"\n| variant | method | {head} | mean |")
     print("|---|---|" + "---|" * (len(N_PAIRS) + 1))
     for name, (means, _) in results.items():
         for cell in cells:
             values = [means[cell][n] for n in N_PAIRS]
-            print(f"| {name} | {experiment.label(*cell)} | "
+            print(f"| {name} | {get_method(cell[0]).display(cell[1])} | "
                   + " | ".join(f"{v:.1f}" for v in values) + f" | {np.mean(values):.1f} |")
     print("\n| variant | fit seconds (sum over fits) |")
     print("|---|---|")

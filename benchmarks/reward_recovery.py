@@ -15,8 +15,8 @@ import jax
 import numpy as np
 
 import mixioc
-from mixioc.experiments import pendulum as sweep
-from mixioc.tasks import pendulum
+from mixioc.experiments import engine
+from mixioc.tasks import PENDULUM, pendulum
 
 
 def affine_r2(recovered: np.ndarray, truth: np.ndarray) -> float:
@@ -48,11 +48,11 @@ def main() -> None:
         lq_case(np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), "LQ, d_x = 3, d_u = 2", rng),
         lq_case(np.array([[0.0], [0.0], [1.0]]), "LQ, d_x = 3, d_u = 1 (chain)", rng),
     ]
-    expert = pendulum.solve_expert()
-    config = sweep.default_config()
+    expert = PENDULUM.prepare(None)
+    config = engine.default_config(PENDULUM)
     for method in ("iocfod", "iocfdmq"):
         fraction = 0.0 if method == "iocfod" else 0.05
-        demos = sweep.demonstrations(expert, config, fraction, 800, 0)
+        demos = PENDULUM.demonstrations(expert, fraction, 800, 0)
         model = mixioc.fit(mixioc.pendulum_system(), demos, method=method, seed=0,
                            config=config.fit_config(method))
         test = np.array(pendulum.sample_start_states(jax.random.key(3), 500))

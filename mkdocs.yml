@@ -1,0 +1,43 @@
+site_name: mixioc
+site_description: Inverse optimal control from demonstrations of mixed quality (IOCfDMQ), in JAX.
+docs_dir: docs
+site_dir: site
+strict: true
+not_in_nav: |
+  figures/*.md
+nav:
+  - Home: index.md
+  - Getting started:
+      - Your own system: own-system.md
+      - Your own gymnasium environment: own-environment.md
+  - API reference:
+      - Fitting: api/fitting.md
+      - Methods: api/methods.md
+      - Systems and dynamics: api/systems.md
+      - Demonstrations and files: api/data.md
+      - Fitted models: api/models.md
+      - Tasks: api/tasks.md
+      - Experiments: api/experiments.md
+  - Results: RESULTS.md
+  - File formats: DATA_FORMAT.md
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          options:
+            docstring_style: google
+            docstring_options:
+              warn_missing_types: false
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: false
+            members_order: source
+            merge_init_into_class: true
+            separate_signature: true
+            show_signature_annotations: false
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
