@@ -26,9 +26,9 @@ from pathlib import Path
 MIXIOC = str(Path(sys.executable).with_name("mixioc"))
 
 
-def timed(command: list[str], env: dict) -> float:
+def timed(command: list[str], env: dict, cwd=None) -> float:
     started = time.perf_counter()
-    subprocess.run(command, check=True, env=env, stdout=subprocess.DEVNULL,
+    subprocess.run(command, check=True, env=env, cwd=cwd, stdout=subprocess.DEVNULL,
                    stderr=subprocess.DEVNULL)
     return time.perf_counter() - started
 
@@ -45,14 +45,22 @@ def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as old_cache:
         env = dict(os.environ, MIXIOC_CACHE=cache)
-        # The baseline's code first on the path, with its own compile cache.
+        # The baseline's code first on the path, with its own compile cache; it runs in its
+        # own folder, since `python -c` and `-m` put the working folder before PYTHONPATH.
         old_env = dict(os.environ, MIXIOC_CACHE=old_cache, PYTHONPATH=str(baseline))
+        if baseline:  # make sure the baseline's runs import the baseline's code
+            where = subprocess.run([sys.executable, "-c", "import mixioc; print(mixioc.__file__)"],
+                                   check=True, env=old_env, cwd=baseline, capture_output=True,
+                                   text=True).stdout.strip()
+            if not Path(where).resolve().is_relative_to(Path(baseline).resolve()):
+                raise SystemExit(f"--baseline {baseline} imports mixioc from {where}")
         solve = ("import time; from mixioc.tasks.pendulum import solve_expert; "
                  "s = time.perf_counter(); solve_expert(); print(time.perf_counter() - s)")
         for variant, variant_env in [("", env)] + ([(" [baseline]", old_env)] if baseline
                                                    else []):
             out = subprocess.run([sys.executable, "-c", solve], check=True, env=variant_env,
-                                 capture_output=True, text=True)
+                                 capture_output=True, text=True,
+                                 cwd=baseline if variant else None)
             rows.append((f"HJB expert solve, 201 x 201 (cold, then cached){variant}",
                          float(out.stdout.strip().splitlines()[-1]), ""))
         runs = [("quick", ["--quick"])] + ([] if skip_full else [("full", [])])
@@ -65,7 +73,7 @@ def main() -> None:
                                  seconds, ""))
                     if baseline:
                         old_seconds = timed([sys.executable, "-m", "mixioc.cli",
-                                             *command[1:], old], old_env)
+                                             *command[1:], old], old_env, cwd=baseline)
                         same = _results(new) == _results(old)
                         rows.append((f"reproduce pendulum {name}, {cache_state} compile cache "
                                      "[baseline]", old_seconds,
