@@ -163,3 +163,29 @@ def test_a_state_box_normaliser_ignores_the_data_and_still_recovers_the_gain(lq_
                      (((0.0, 1.0), (2.0,), (0.0, 1.0)), "one finite")]:
         with pytest.raises(MixiocError, match=why):
             mixioc.fit(lq_problem["system"], lq_demos, "iocfod", state_box=bad)
+
+
+def test_the_hinge_uses_what_the_suboptimal_pairs_say():
+    """x' = u, R = 1, the optimal law u* = -x demonstrated only at x in [0.3, 1]; the flipped
+    control u = x demonstrated (as sub-optimal) at x in [-1, -0.3], where no optimal pair is.
+    Only the hinge L- can read those pairs: it pushes the policy away from the flipped
+    control, towards the truth. With lambda^- = 0 (B and the normaliser still see the pairs)
+    the policy there is an extrapolation. Mean policy error on [-1, -0.3] over five seeds
+    reached 0.126 with the hinge against 0.251 without; a fit that silences L- gives a ratio
+    of 1."""
+    rng = np.random.default_rng(0)
+    system = mixioc.linear_system([[0.0]], [[1.0]], [[1.0]], 5.0)
+    x_opt, x_sub = rng.uniform(0.3, 1.0, (200, 1)), rng.uniform(-1.0, -0.3, (100, 1))
+    demos = mixioc.Demonstrations(np.vstack([x_opt, x_sub]), np.vstack([-x_opt, x_sub]),
+                                  np.r_[np.ones(200, bool), np.zeros(100, bool)])
+    models = mixioc.fit_many(system, demos, "iocfdmq", seeds=range(5),
+                             grid={"lambda_minus": [0.0, 1.0]},
+                             config=mixioc.FitConfig(margin=1.0, max_steps=1000))
+    test = np.linspace(-1.0, -0.3, 50)[:, None]
+
+    def error(model):
+        return np.sqrt(np.mean((model.policy(test) + test) ** 2))
+
+    without = np.mean([error(row[0]) for row in models])
+    with_hinge = np.mean([error(row[1]) for row in models])
+    assert with_hinge < 0.7 * without, (with_hinge, without)
