@@ -189,3 +189,16 @@ def test_the_hinge_uses_what_the_suboptimal_pairs_say():
     without = np.mean([error(row[0]) for row in models])
     with_hinge = np.mean([error(row[1]) for row in models])
     assert with_hinge < 0.7 * without, (with_hinge, without)
+
+
+def test_a_fit_never_runs_past_max_steps(lq_problem, lq_demos):
+    """150 steps in chunks of 100: one chunk of 100, then one of 50 (the loop used to run a
+    whole second chunk, 200 steps); the same 150 steps in chunks of 50 give the same model."""
+    settings = dict(max_steps=150, patience=100, tolerance=0.0, loss_floor=0.0)
+    long = mixioc.fit(lq_problem["system"], lq_demos, "iocfod", check_every=100, **settings)
+    short = mixioc.fit(lq_problem["system"], lq_demos, "iocfod", check_every=50, **settings)
+    assert long.info["steps"] == short.info["steps"] == 150
+    np.testing.assert_array_equal(long.history["step"], [100, 150])
+    np.testing.assert_array_equal(short.history["step"], [50, 100, 150])
+    states = np.random.default_rng(0).normal(size=(20, 3))
+    np.testing.assert_allclose(long.policy(states), short.policy(states), rtol=1e-5, atol=1e-6)

@@ -157,11 +157,11 @@ def _optimise(loss_fn, params, rebuild, hyper, config: FitConfig, progress, batc
         updates, opt_state = optimiser.update(grads, opt_state, params)
         return (optax.apply_updates(params, updates), opt_state, count + 1), (loss, parts)
 
-    def chunk(carry):
+    def chunk(carry, length: int):
         params, opt_state, count, best, stale, last, history = carry
         (new_params, new_state, new_count), (losses, parts) = jax.lax.scan(
-            step, (params, opt_state, count), None, length=config.check_every)
-        tail = max(1, config.check_every // 4)
+            step, (params, opt_state, count), None, length=length)
+        tail = max(1, length // 4)
         current = jnp.mean(losses[-tail:])
         finite = jnp.isfinite(current)
 
@@ -180,13 +180,20 @@ def _optimise(loss_fn, params, rebuild, hyper, config: FitConfig, progress, batc
                 jnp.where(improved & finite, current, best), stale,
                 jnp.where(finite, current, last), history)
 
-    def more(carry):
+    def more(carry, length: int):
         _, _, count, best, stale, _, _ = carry
-        return (count < total) & (stale < config.patience) & (best > config.loss_floor)
+        return (count + length <= total) & (stale < config.patience) & (
+            best > config.loss_floor)
 
     start = (params, opt_state, jnp.int32(0), jnp.float32(jnp.inf), jnp.int32(0),
              jnp.float32(jnp.inf), history)
-    params, _, count, _, _, last, history = jax.lax.while_loop(more, chunk, start)
+    carry = jax.lax.while_loop(lambda c: more(c, config.check_every),
+                               lambda c: chunk(c, config.check_every), start)
+    remainder = total % config.check_every
+    if remainder:  # a last, shorter chunk: the fit never takes more than max_steps steps
+        carry = jax.lax.cond(more(carry, remainder), lambda c: chunk(c, remainder),
+                             lambda c: c, carry)
+    params, _, count, _, _, last, history = carry
     return params, count, last, history
 
 
@@ -366,7 +373,8 @@ def _history(history: dict, config: FitConfig) -> dict[str, np.ndarray]:
     arrays = {name: np.asarray(values) for name, values in history.items()}
     done = int(np.sum(np.isfinite(arrays["loss"])))
     out = {name: values[:done] for name, values in arrays.items()}
-    out["step"] = (np.arange(1, done + 1) * config.check_every).astype(np.int64)
+    out["step"] = np.minimum(np.arange(1, done + 1) * config.check_every,
+                             config.max_steps).astype(np.int64)
     return out
 
 
