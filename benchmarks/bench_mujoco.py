@@ -26,7 +26,7 @@ from mixioc.tasks import actors, get_task, gym
 def main() -> None:
     rows = []
     actor, _ = actors.load_expert("hopper")
-    seeds = range(gym.DEMONSTRATION_SEED, gym.DEMONSTRATION_SEED + 12)
+    seeds = gym.pool_seeds("optimal", 0, 12)
     pairs = gym.expert_pairs("Hopper-v5", gym.jax_policy(actor), seeds)
     pairs = pairs.subset(np.arange(min(10_000, pairs.n)))
     for which in ("cold: compile included", "warm"):

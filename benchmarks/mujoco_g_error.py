@@ -32,13 +32,13 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as folder:
         for task in ("hopper", "walker2d"):
             config = engine.default_config(task)
-            pools = config.task.prepare(Path(folder) / task)["pools"]
+            pools = config.task.prepare(Path(folder) / task, seeds=SEEDS)["pools"]
             tests = {"optimal": pools.test_optimal, "sub-optimal": pools.test_suboptimal}
             truth = {name: mujoco.simulator_control_matrix(config.task, t.states, t.controls)
                      for name, t in tests.items()}
             for n in N_PAIRS:
                 for fraction in FRACTIONS:
-                    sets = [gym.draw(pools, n, fraction, s, config.task.sampling)
+                    sets = [gym.draw(pools.of(s), n, fraction, s, config.task.sampling)
                             for s in SEEDS]
                     models = fit_dynamics_many(sets, list(SEEDS), config.dynamics)
                     errors = {}
@@ -158,9 +158,9 @@ def oracle_control(episodes: int = 10) -> None:
 def _expert_pairs(task: str, folder: Path):
     """(config, task, expert, pools, the sweep's 10^4 optimal pairs of seed 0)."""
     config = engine.default_config(task)
-    data = config.task.prepare(folder / task)
+    data = config.task.prepare(folder / task, seeds=(0,))
     pools = data["pools"]
-    optimal = gym.draw(pools, 10_000, 0.0, 0, config.task.sampling)
+    optimal = gym.draw(pools.of(0), 10_000, 0.0, 0, config.task.sampling)
     return config, get_task(task), data["expert"], pools, optimal
 
 

@@ -134,6 +134,18 @@ def test_parse_settings_uses_field_types():
             cli.parse_settings([bad])
 
 
+def test_seed_lists_take_ranges_and_refuse_nonsense():
+    import argparse
+
+    from mixioc.cli.common import seed_list
+
+    assert seed_list("0-4") == (0, 1, 2, 3, 4)
+    assert seed_list("0,2, 5-6") == (0, 2, 5, 6)
+    for bad in ["", "a", "-1", "5-3", "0,0", "1-2,2", "1--3"]:
+        with pytest.raises(argparse.ArgumentTypeError):
+            seed_list(bad)
+
+
 def test_reproduce_writes_results_and_resumes(tmp_path, capsys, monkeypatch):
     out = tmp_path / "sweep"
     argv = ["reproduce", "pendulum", "--out", out, "--n-pairs", 30, "--seeds", 0,

@@ -17,7 +17,7 @@ import pytest
 
 import mixioc
 from mixioc.core.methods import METHODS
-from mixioc.experiments import engine
+from mixioc.experiments import engine, paired
 from mixioc.tasks import PendulumTask
 
 TESTS = Path(__file__).parent
@@ -56,15 +56,25 @@ def test_tiny_sweep_writes_its_files_and_resumes(tmp_path, monkeypatch):
     rows = _rows(tmp_path / "results.csv")
     assert list(rows[0]) == list(engine.BASE_COLUMNS) + ["fit_seconds"]
     assert len(rows) == len(config.cells())
-    for name in ("fig1_pendulum.png", "table.md", "summary.json", "sweep.json"):
+    for name in ("fig1_pendulum.png", "paired_pendulum.png", "table.md", "summary.json",
+                 "sweep.json"):
         assert (tmp_path / name).stat().st_size > 0
     table = (tmp_path / "table.md").read_text()
     assert "IOCfDMQ 90/10" in table and "95% bootstrap interval" in table
     assert summary["references"]["expert"]["mean"] > summary["references"]["random"]["mean"]
     for line in summary["lines"]:
-        for point in line["points"]:
-            low, high = point["normalized_ci"]
-            assert low <= point["normalized"] <= high
+        for point in line["points"]:  # two seeds: too few for an interval
+            assert np.isnan(point["normalized_ci"]).all()
+    # Each mix of IOCfDMQ against IOCfOD and BC, paired by seed, from the table's own rows.
+    assert {line["label"] for line in summary["paired"]} == {"IOCfDMQ 90/10 − IOCfOD (net)",
+                                                             "IOCfDMQ 90/10 − BC"}
+    score = {(r["method"], int(r["n_pairs"]), int(r["seed"])): float(r["normalized_score"])
+             for r in rows}
+    point = summary["paired"][0]["points"][0]
+    assert point["mean"] == pytest.approx(np.mean(
+        [score[("iocfdmq", point["n_pairs"], s)] - score[("iocfod", point["n_pairs"], s)]
+         for s in (0, 1)]), abs=1e-9)
+    assert "Paired differences" in table and "Failing seeds" in table
 
     def refuse(*args, **kwargs):
         raise AssertionError("a finished cell was fitted again")
@@ -104,7 +114,7 @@ sys.path.insert(0, sys.argv[2])
 jax.config.update("jax_compilation_cache_dir", os.environ["MIXIOC_CACHE"] + "/jax")
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 import envs, mixioc
-from mixioc.experiments import engine
+from mixioc.experiments import engine, paired
 from mixioc.tasks import GymTask, PendulumTask
 fit = mixioc.FitConfig(max_steps=100, check_every=50)
 if sys.argv[3] == "pendulum":
@@ -240,9 +250,79 @@ def test_ablations_run_only_their_methods_with_only_their_settings_changed():
 
 
 def test_bootstrap_interval_brackets_the_mean_and_handles_few_seeds():
-    low, high = engine.bootstrap_ci([0.1, 0.5, 0.9, 0.3, 0.7])
+    low, high = paired.bootstrap_ci([0.1, 0.5, 0.9, 0.3, 0.7])
     assert low < 0.5 < high and 0.1 <= low and high <= 0.9
-    assert engine.bootstrap_ci([0.4, 0.4]) == (0.4, 0.4)
-    assert all(np.isnan(engine.bootstrap_ci([0.4])))
+    assert paired.bootstrap_ci([0.4] * 5) == (0.4, 0.4)
+    assert all(np.isnan(paired.bootstrap_ci([0.1, 0.4, 0.9, 0.3])))  # too few for one
     # seeded: the same values give the same interval
-    assert engine.bootstrap_ci([1.0, 2.0, 4.0]) == engine.bootstrap_ci([1.0, 2.0, 4.0])
+    values = [1.0, 2.0, 4.0, 3.0, 7.0]
+    assert paired.bootstrap_ci(values) == paired.bootstrap_ci(values)
+
+
+def test_bootstrap_interval_covers_the_mean_about_as_often_as_it_says():
+    """Ten seeds from a normal distribution: the 95% interval holds the true mean in about
+    95% of repetitions (BCa undercovers a little at n = 10; measured 0.91 over 300)."""
+    rng = np.random.default_rng(1)
+    hits = [low <= 0.3 <= high for low, high in
+            (paired.bootstrap_ci(rng.normal(0.3, 0.2, 10), resamples=2000) for _ in range(300))]
+    assert 0.85 <= np.mean(hits) <= 0.99
+
+
+def _score_rows(method, fraction, scores, n_pairs=100):
+    return [{"method": method, "suboptimal_fraction": f"{fraction:.2f}", "n_pairs": n_pairs,
+             "seed": seed, "normalized_score": f"{score:.4f}"}
+            for seed, score in enumerate(scores)]
+
+
+def test_paired_differences_pair_seeds_and_count_failures():
+    base = np.linspace(0.2, 0.9, 10)
+    rows = (_score_rows("iocfod", 0.0, base) + _score_rows("iocfdmq", 0.1, base + 0.1)
+            + _score_rows("iocfdmq", 0.3, base[::-1]))
+    by_share = {line["suboptimal_fraction"]: line
+                for line in paired.paired_differences(rows, "iocfdmq", "iocfod")}
+    shifted = by_share[0.1]["points"][0]
+    assert shifted["mean"] == pytest.approx(0.1) and shifted["ci"] == pytest.approx([0.1, 0.1])
+    assert (shifted["ahead"], shifted["behind"], shifted["seeds"]) == (10, 0, 10)
+    assert shifted["baseline_failing"] == int(np.sum(base < 0.5)) == 4
+    assert shifted["failing"] == int(np.sum(base + 0.1 < 0.5))
+    assert by_share[0.1]["label"] == "IOCfDMQ 90/10 − IOCfOD (net)"
+    reversed_ = by_share[0.3]["points"][0]  # same scores, other seeds: mean 0, unpaired noise
+    assert reversed_["mean"] == pytest.approx(0.0, abs=1e-9)
+    assert reversed_["ci"][0] < 0 < reversed_["ci"][1]
+    # Across sweeps a mix pairs with the same mix (an ablation against the full method),
+    # on the seeds both ran.
+    ablation = _score_rows("iocfdmq", 0.1, base[:6])
+    (line,) = paired.paired_differences(rows, "iocfdmq", "iocfdmq", ablation)[:1]
+    assert line["points"][0]["seeds"] == 6 and line["points"][0]["mean"] == pytest.approx(0.1)
+    table = paired.paired_table(list(by_share.values()))
+    assert "+0.10 [+0.10, +0.10] 10/0" in table and "of 10" in table
+
+
+def test_compare_pairs_an_ablation_with_the_full_method(tmp_path, capsys):
+    from mixioc.cli import main
+
+    full = _tiny(n_pairs=(30,), methods=("iocfdmq",))
+    no_hinge = dataclasses.replace(full, hyper=(("iocfdmq", (("lambda_minus", 0.0),)),))
+    engine.run_sweep(full, tmp_path / "full", progress=False)
+    engine.run_sweep(no_hinge, tmp_path / "no-hinge", progress=False)
+    capsys.readouterr()
+    assert main(["compare", str(tmp_path / "full"), str(tmp_path / "no-hinge"), "--method",
+                 "iocfdmq", "--json", str(tmp_path / "paired.json")]) == 0
+    printed = capsys.readouterr().out
+    assert "10%: iocfdmq (full) − iocfdmq (no-hinge)" in printed
+    (line,) = json.loads((tmp_path / "paired.json").read_text())
+    scores = {(r["seed"], folder): float(r["normalized_score"]) for folder in ("full", "no-hinge")
+              for r in _rows(tmp_path / folder / "results.csv")}
+    assert line["points"][0]["mean"] == pytest.approx(np.mean(
+        [scores[(s, "full")] - scores[(s, "no-hinge")] for s in ("0", "1")]), abs=1e-9)
+    # A sweep of another task shares no pairs with these: refused in one line.
+    other = tmp_path / "other"
+    other.mkdir()
+    manifest = json.loads((tmp_path / "full" / "sweep.json").read_text())
+    manifest["config"]["task"] = "another task"
+    (other / "sweep.json").write_text(json.dumps(manifest))
+    (other / "results.csv").write_text((tmp_path / "full" / "results.csv").read_text())
+    assert main(["compare", str(tmp_path / "full"), str(other), "--method", "iocfdmq"]) == 2
+    assert "differ in task" in capsys.readouterr().err
+    assert main(["compare", str(tmp_path / "full"), str(tmp_path), "--method", "iocfdmq"]) == 2
+    assert "holds no sweep" in capsys.readouterr().err

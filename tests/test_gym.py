@@ -191,3 +191,33 @@ def test_concatenated_files_keep_episodes_apart():
     with pytest.raises(mixioc.MixiocError, match="d_x"):
         mixioc.Demonstrations.concatenate([a, mixioc.Demonstrations(
             np.zeros((2, 3)), np.zeros((2, 1)), np.ones(2, bool))])
+
+
+def test_seeds_search_and_test_pairs_never_share_an_episode_or_a_pair(tmp_path):
+    """Every demonstration seed draws from episodes of its own; the search's seeds (1000 and
+    1001), the held-out test pairs and the test and validation episodes use none of them."""
+    task = gym.GymTask(env_id=envs.ENV_ID, expert="tests/envs.py:expert", expert_episodes=2,
+                       fall_episodes=30, test_pairs=20)
+    sweep, search = (0, 1, 2), (1000, 1001)
+    data = task.prepare(tmp_path, seeds=sweep + search)
+    pools = data["pools"]
+    episodes = {s: set(np.unique(np.concatenate([pools.of(s).optimal.episode_ids,
+                                                 pools.of(s).suboptimal.episode_ids])))
+                for s in sweep + search}
+    episodes["test"] = set(np.unique(np.concatenate([pools.test_optimal.episode_ids,
+                                                     pools.test_suboptimal.episode_ids])))
+    names = list(episodes)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            assert not episodes[a] & episodes[b], (a, b)
+    evaluation = set(range(gym.TEST_SEED, gym.TEST_SEED + 1000)) | set(
+        range(gym.VALIDATION_SEED, gym.VALIDATION_SEED + 1000))
+    assert not evaluation & set().union(*episodes.values())
+    states = {s: {tuple(x) for x in task.demonstrations(data, 0.2, 60, s).states}
+              for s in sweep + search}
+    for i, a in enumerate(states):
+        for b in list(states)[i + 1:]:
+            assert not states[a] & states[b], (a, b)
+    again = task.prepare(tmp_path, seeds=(1,))  # read back from the folder, the same pairs
+    np.testing.assert_array_equal(again["pools"].of(1).optimal.states,
+                                  pools.of(1).optimal.states)

@@ -108,13 +108,17 @@ def _fake_pools():
 
     optimal = make(500, True, np.repeat(np.arange(5), 100))
     suboptimal = make(200, False, np.repeat(np.arange(40), 5))
-    return gym.DataPools(optimal, suboptimal, optimal.subset(np.arange(10)),
+    return gym.DataPools({0: gym.SeedPool(optimal, suboptimal)}, optimal.subset(np.arange(10)),
                          suboptimal.subset(np.arange(10)))
+
+
+def _rows(demos, optimal):
+    return set(demos.states[demos.optimal == optimal, 0].astype(int).tolist())
 
 
 def test_draw_takes_consecutive_expert_pairs_and_whole_fall_segments():
     draw = gym.draw
-    pools = _fake_pools()
+    pools = _fake_pools().of(0)
     demos = draw(pools, 60, 0.3, seed=2)
     assert demos.n == 60 and demos.n_suboptimal == 18
     rows = demos.states[demos.optimal, 0].astype(int)
@@ -130,6 +134,25 @@ def test_draw_takes_consecutive_expert_pairs_and_whole_fall_segments():
     np.testing.assert_array_equal(again.states, demos.states)  # seeded
     with pytest.raises(MixiocError, match="pools hold"):
         draw(pools, 1000, 0.1, seed=0)
+
+
+@pytest.mark.parametrize("sampling", ["consecutive", "uniform"])
+def test_draws_of_one_seed_and_n_are_paired_across_shares(sampling):
+    """Common random numbers: every share's optimal pairs are among the N that IOCfOD's share
+    0 gets, its first N - N f of them, and a larger share's sub-optimal pairs hold a smaller
+    one's."""
+    pools = _fake_pools().of(0)
+    sets = {f: gym.draw(pools, 100, f, seed=3, sampling=sampling) for f in (0.0, 0.1, 0.3, 0.5)}
+    for f, demos in sets.items():
+        assert demos.n == 100 and demos.n_suboptimal == round(100 * f)
+        assert _rows(demos, True) <= _rows(sets[0.0], True)
+    assert _rows(sets[0.1], False) <= _rows(sets[0.3], False) <= _rows(sets[0.5], False)
+    if sampling == "consecutive":  # the first N (1 - f) of the N-pair stretch
+        start = sets[0.0].states[0, 0]
+        np.testing.assert_array_equal(sets[0.3].states[sets[0.3].optimal, 0],
+                                      start + np.arange(70))
+    other = gym.draw(pools, 100, 0.0, seed=4, sampling=sampling)
+    assert _rows(other, True) != _rows(sets[0.0], True)  # another seed, another draw
 
 
 @pytest.mark.slow
@@ -176,7 +199,13 @@ def test_simulator_control_matrix_predicts_small_control_changes():
 def test_draw_and_sweep_refuse_impossible_requests():
     pools = {"pools": _fake_pools()}
     with pytest.raises(MixiocError, match="no optimal pair"):
-        gym.draw(pools["pools"], 3, 0.9, seed=0)
-    with pytest.raises(MixiocError, match="pools hold"):
+        gym.draw(pools["pools"].of(0), 3, 0.9, seed=0)
+    with pytest.raises(MixiocError, match="pools of seed 0 hold"):
         mujoco.HOPPER.check_pairs(pools, [(40, 0.1), (600, 0.0)])
+    with pytest.raises(MixiocError, match="needs 600 optimal"):  # IOCfOD's 600 at the share
+        mujoco.HOPPER.check_pairs(pools, [(600, 0.5)])
     mujoco.HOPPER.check_pairs(pools, [(40, 0.5), (300, 0.1)])  # fits
+    with pytest.raises(MixiocError, match="no pool was made for demonstration seed 7"):
+        pools["pools"].of(7)
+    with pytest.raises(MixiocError, match="demonstration seeds lie in"):
+        gym.pool_seeds("optimal", gym.MAX_DEMONSTRATION_SEED + 1, 3)

@@ -203,3 +203,40 @@ def test_every_demonstration_set_reuses_the_compiled_rollouts(tmp_path):
     for seed in (1, 2, 3):
         pendulum.make_demonstrations(expert, jax.random.key(seed), 100, 0.3)
     assert pendulum._rollout._cached._cache_size() == compiled
+
+
+def _pairs(demos, optimal):
+    rows = np.concatenate([demos.states, demos.controls], axis=1)[demos.optimal == optimal]
+    return {tuple(row) for row in rows.tolist()}
+
+
+@pytest.mark.parametrize("mode", ["rollout", "label-flip"])
+def test_shares_of_one_seed_and_n_are_paired(tmp_path, mode):
+    """Common random numbers: at one (N, seed) every share's optimal pairs are among the N of
+    IOCfOD's share 0, and a larger share's sub-optimal pairs hold a smaller one's."""
+    expert = pendulum.solve_expert(grid=21, cache_dir=tmp_path)
+    task = pendulum.PendulumTask(mode=mode, expert_grid=21)
+    sets = {f: task.demonstrations(expert, f, 120, 7) for f in (0.0, 0.05, 0.1, 0.3)}
+    for f, demos in sets.items():
+        assert demos.n_suboptimal == round(120 * f)
+        assert _pairs(demos, True) <= _pairs(sets[0.0], True)
+    assert _pairs(sets[0.05], False) <= _pairs(sets[0.1], False) <= _pairs(sets[0.3], False)
+
+
+def test_seeds_and_the_search_never_share_a_pair(tmp_path):
+    """Each sweep seed (0-9 and the search's 1000 and 1001) draws its own pairs; none is a
+    test or validation start state."""
+    expert = pendulum.solve_expert(grid=21, cache_dir=tmp_path)
+    task = pendulum.PendulumTask(expert_grid=21)
+    seeds = list(range(10)) + [1000, 1001]
+    pairs = {s: _pairs(task.demonstrations(expert, 0.3, 200, s), True)
+             | _pairs(task.demonstrations(expert, 0.3, 200, s), False) for s in seeds}
+    for i, a in enumerate(seeds):
+        for b in seeds[i + 1:]:
+            assert not pairs[a] & pairs[b], (a, b)
+    starts = set()
+    for key in pendulum.SPLIT_KEYS.values():
+        starts |= {tuple(x) for x in np.asarray(
+            pendulum.sample_start_states(jax.random.key(key), 100)).tolist()}
+    states = {pair[:2] for s in seeds for pair in pairs[s]}
+    assert not starts & states

@@ -24,13 +24,24 @@ import sys
 
 import jax
 
-from mixioc.cli import demos, evaluate, fit, plot, record, reproduce, search, train_expert
+from mixioc.cli import (
+    compare,
+    demos,
+    evaluate,
+    fit,
+    plot,
+    record,
+    reproduce,
+    search,
+    train_expert,
+)
 from mixioc.cli.common import HelpFormatter, parse_settings
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import default_cache_dir
 
 COMMANDS = {"demos": demos, "record": record, "fit": fit, "evaluate": evaluate, "plot": plot,
-            "reproduce": reproduce, "search": search, "train-expert": train_expert}
+            "reproduce": reproduce, "compare": compare, "search": search,
+            "train-expert": train_expert}
 """Sub-command -> its module, each with `add_parser(commands)` and `run(args)`."""
 
 NO_JAX_CACHE = "MIXIOC_NO_JAX_CACHE"

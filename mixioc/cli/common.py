@@ -64,6 +64,24 @@ def list_of(item_type, what: str):
     return parse
 
 
+def seed_list(text: str) -> tuple[int, ...]:
+    """An argparse type for seeds: `0,1,2`, a range `0-9` (both ends included), or both."""
+    seeds: list[int] = []
+    for part in (p.strip() for p in text.split(",")):
+        first, dash, last = part.partition("-")
+        try:
+            low, high = int(first), int(last if dash else first)
+        except ValueError:
+            low, high = -1, -2
+        if not part or low < 0 or high < low:
+            raise argparse.ArgumentTypeError(f"expected seeds such as 0,1,2 or 0-9, got "
+                                             f"{text!r}")
+        seeds.extend(range(low, high + 1))
+    if len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"seeds repeat in {text!r}")
+    return tuple(seeds)
+
+
 def joined(values) -> str:
     return ",".join(str(v) for v in values)
 

@@ -37,7 +37,7 @@ def add_parser(commands) -> None:
 def run(args) -> int:
     task = task_of(args.task, args.unbounded, args.mode)
     # A gymnasium task's pools are made once and kept in the cache folder.
-    data = task.prepare(default_cache_dir() / "pools" / task.slug)
+    data = task.prepare(default_cache_dir() / "pools" / task.slug, seeds=(args.seed,))
     task.check_pairs(data, [(args.pairs, args.suboptimal_fraction)])
     demos = task.demonstrations(data, args.suboptimal_fraction, args.pairs, args.seed)
     # The seed and N are not in the arrays; recording them lets `fit` default to the sweep's.

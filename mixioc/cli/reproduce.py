@@ -11,7 +11,7 @@ from mixioc.cli.common import (
     joined,
     list_of,
     positive_int,
-    seed,
+    seed_list,
     task_of,
 )
 from mixioc.core.errors import MixiocError
@@ -49,8 +49,8 @@ def add_parser(commands) -> None:
                         help=f"numbers of pairs (pendulum default: {joined(full.n_pairs)})")
     parser.add_argument("--extended-pairs", type=list_of(positive_int, "positive integers"),
                         metavar="N,...", help="further N for the returns only (hopper, walker2d)")
-    parser.add_argument("--seeds", type=list_of(seed, "non-negative integers"), metavar="S,...",
-                        help=f"seeds (default: {joined(full.seeds)})")
+    parser.add_argument("--seeds", type=seed_list, metavar="S,...",
+                        help=f"seeds, e.g. 0-9 or 0,1,2 (default: {joined(full.seeds)})")
     parser.add_argument("--methods", type=list_of(str, "methods"), metavar="M,...",
                         help=f"methods (pendulum default: all, {joined(full.methods)})")
     parser.add_argument("--suboptimal-fractions", metavar="F,...",
@@ -96,6 +96,8 @@ def run(args) -> int:
     print(markdown_table(summary))
     outputs = config.task.outputs
     names = [outputs["returns"], outputs["returns_figure"], "table.md"]
+    if summary["paired"]:
+        names.insert(2, outputs["paired_figure"])
     if summary["dynamics"]:
         names[1:1] = [outputs["dynamics"], outputs["dynamics_figure"]]
     for name in names:

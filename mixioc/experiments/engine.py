@@ -17,14 +17,12 @@ import dataclasses
 import hashlib
 import json
 import time
-import warnings
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
-import scipy.stats
 from tqdm.auto import tqdm
 
 from mixioc.core.batched import PolicyChain, fit_stack
@@ -35,6 +33,14 @@ from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_text, default_cache_dir
 from mixioc.core.methods import METHODS, get_method
 from mixioc.core.trees import take
+from mixioc.experiments.paired import (
+    FAILING_SCORE,
+    bootstrap_ci,
+    failing,
+    interval_text,
+    paired_differences,
+    paired_table,
+)
 from mixioc.experiments.records import ResultTable, claim, read_rows
 from mixioc.tasks.base import Task, get_task
 
@@ -87,6 +93,10 @@ class SweepConfig:
     """The dynamic network's settings, for tasks that learn their dynamics."""
     panels: tuple[tuple[str, tuple[str, ...]], ...] = ()
     """The returns figure's panels, ((title, methods), ...); empty: one panel of all."""
+    comparisons: tuple[tuple[str, str], ...] = (("iocfdmq", "iocfod"), ("iocfdmq", "bc"))
+    """(method, baseline) pairs whose paired differences over seeds the summary reports (each
+    mix of the method against the baseline on the same draw); pairs with a method the sweep
+    does not run are skipped."""
 
     def all_pairs(self) -> tuple[int, ...]:
         """Every N of the returns: `n_pairs` and `extended_pairs`, sorted."""
@@ -381,7 +391,7 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
     task = config.task
     out = Path(out_dir)
     claim(out, config.digest(), {"config": dataclasses.asdict(config)})
-    data = task.prepare(out, progress)
+    data = task.prepare(out, progress, seeds=config.seeds)
     task.check_pairs(data, [(n, f) for n in config.n_pairs for f in config.dynamics_fractions]
                      + [(c.n_pairs, c.fraction) for c in config.cells()])
     refs = _references(task, data, config, out)
@@ -408,9 +418,15 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
         summary["control_rms"] = float(np.sqrt(np.mean(held_out[0].controls ** 2)))
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     atomic_write_text(out / "table.md", markdown_table(summary))
-    from mixioc.experiments.plots import plot_dynamics_error, plot_returns  # matplotlib
+    from mixioc.experiments.plots import (  # matplotlib only when plotting
+        plot_dynamics_error,
+        plot_paired,
+        plot_returns,
+    )
 
     plot_returns(summary, out / task.outputs["returns_figure"], config.panels)
+    if summary["paired"]:
+        plot_paired(summary, out / task.outputs["paired_figure"])
     if summary["dynamics"]:
         plot_dynamics_error(summary, out / task.outputs["dynamics_figure"])
     return summary
@@ -433,27 +449,12 @@ def _rows(result: BlockResult, refs: dict, spread: float) -> list[dict]:
 
 # --- summaries -------------------------------------------------------------------------------
 
-def bootstrap_ci(values, confidence: float = 0.95, resamples: int = 9999) -> tuple[float, float]:
-    """A percentile bootstrap interval of the mean (scipy.stats.bootstrap, seeded); NaN for
-    fewer than two values, the value itself when they all agree."""
-    values = np.asarray(values, np.float64)
-    if len(values) < 2:
-        return float("nan"), float("nan")
-    if np.all(values == values[0]):
-        return float(values[0]), float(values[0])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", scipy.stats.DegenerateDataWarning)
-        result = scipy.stats.bootstrap((values,), np.mean, confidence_level=confidence,
-                                       n_resamples=resamples, method="percentile",
-                                       rng=np.random.default_rng(0))
-    return float(result.confidence_interval.low), float(result.confidence_interval.high)
-
-
 def summarise(rows: list[dict], refs: dict, config: SweepConfig,
               dynamics_rows: list[dict] | None = None) -> dict:
     """Per (method, mix, N): mean and std over seeds of the average return, the mean
-    normalised score with its 95% bootstrap interval over seeds, the mean fit time and the
-    task's metrics; per (training mix, N), the dynamics' errors."""
+    normalised score with its 95% bootstrap interval over seeds, the failing seeds, the mean
+    fit time and the task's metrics; the paired differences of `config.comparisons`; per
+    (training mix, N), the dynamics' errors."""
     metrics = tuple(config.task.metrics)
     groups: dict = {}
     for r in rows:
@@ -470,6 +471,7 @@ def summarise(rows: list[dict], refs: dict, config: SweepConfig,
             point = {"n_pairs": n, "mean": float(values[:, 0].mean()),
                      "std": float(values[:, 0].std()), "seeds": len(values),
                      "normalized": float(values[:, 1].mean()), "normalized_ci": [low, high],
+                     "failing": failing(values[:, 1]),
                      "fit_seconds": float(values[:, 2].mean())}
             point.update({name: float(values[:, 3 + i].mean())
                           for i, name in enumerate(metrics)})
@@ -491,9 +493,13 @@ def summarise(rows: list[dict], refs: dict, config: SweepConfig,
                            "suboptimal_mean": float(v[:, 1].mean()),
                            "suboptimal_std": float(v[:, 1].std()), "seeds": len(v)})
         dynamics_lines.append({"suboptimal_fraction": fraction, "points": points})
+    paired = [line for method, baseline in config.comparisons
+              if method in config.methods and baseline in config.methods
+              for line in paired_differences(rows, method, baseline)]
     return {"task": config.task.name, "title": config.task.title, "references": refs,
             "lines": lines, "dynamics": dynamics_lines, "metrics": list(metrics),
-            "episodes": config.episodes, "seeds": list(config.seeds)}
+            "episodes": config.episodes, "seeds": list(config.seeds), "paired": paired,
+            "failing_score": FAILING_SCORE}
 
 
 _REFERENCE_NAMES = {"zero": "zero torque"}
@@ -547,8 +553,13 @@ def markdown_table(summary: dict) -> str:
                 lines.append(f"| {line['suboptimal_fraction']:.0%} | {which} | "
                              + " | ".join(cells) + " |")
     lines += ["", "Normalised score, mean over seeds [95% bootstrap interval over seeds]:", ""]
-    lines += grid(lambda p: f"{p['normalized']:.2f} [{p['normalized_ci'][0]:.2f}, "
-                            f"{p['normalized_ci'][1]:.2f}]")
+    lines += grid(lambda p: f"{p['normalized']:.2f} {interval_text(p['normalized_ci'])}")
+    lines += ["", f"Failing seeds (normalised score below "
+              f"{summary.get('failing_score', FAILING_SCORE)}), of the seeds run:", ""]
+    lines += grid(lambda p: f"{p.get('failing', 0)} of {p['seeds']}")
+    paired = paired_table(summary.get("paired", []))
+    if paired:
+        lines += ["", paired.rstrip("\n")]
     return "\n".join(lines) + "\n"
 
 
@@ -583,7 +594,7 @@ def search(config: SweepConfig, protocol: SearchConfig | None = None, work=None,
     """
     protocol = protocol or default_search(config.task)
     task = config.task
-    data = task.prepare(work, progress)
+    data = task.prepare(work, progress, seeds=protocol.seeds)
     order = search_order(config.methods)
     chosen: dict[str, dict] = {}
     table = []

@@ -66,6 +66,35 @@ def plot_returns(summary: dict, path, panels=()) -> None:
     _save(figure, path)
 
 
+def plot_paired(summary: dict, path) -> None:
+    """The paired differences of `summary["paired"]` against N: one panel per baseline, a
+    line per mix with its 95% bootstrap interval shaded; above zero the mix is ahead."""
+    lines = summary["paired"]
+    baselines = list(dict.fromkeys(line["baseline"] for line in lines))
+    figure, axes_list = plt.subplots(1, len(baselines), figsize=(5.5 * len(baselines), 4.2),
+                                     dpi=110, sharey=True, squeeze=False)
+    for axes, baseline in zip(axes_list[0], baselines, strict=True):
+        mine = [line for line in lines if line["baseline"] == baseline]
+        for i, line in enumerate(mine):
+            n = np.array([p["n_pairs"] for p in line["points"]])
+            mean = np.array([p["mean"] for p in line["points"]])
+            low, high = (np.array([p["ci"][k] for p in line["points"]]) for k in (0, 1))
+            colour = plt.cm.viridis(i / max(1, len(mine) - 1))
+            axes.plot(n, mean, marker="o", markersize=3, color=colour, label=line["label"])
+            axes.fill_between(n, low, high, color=colour, alpha=0.15, linewidth=0)
+        axes.axhline(0.0, color="black", linewidth=1.0)
+        axes.set_xscale("log")
+        axes.set_xlabel("demonstrated state-control pairs N")
+        axes.set_title(f"against {get_method(baseline).label}", fontsize=10)
+        axes.grid(alpha=0.3)
+        axes.legend(fontsize=7)
+    axes_list[0][0].set_ylabel("paired difference of normalised score")
+    figure.suptitle(f"{summary['title']}: mean paired difference over "
+                    f"{len(summary['seeds'])} seeds, 95% bootstrap interval", fontsize=11)
+    figure.tight_layout()
+    _save(figure, path)
+
+
 def plot_dynamics_error(summary: dict, path) -> None:
     """The dynamic network's next-state L2 error against N, a line per sub-optimal share of
     the training pairs, on held-out optimal (left) and sub-optimal (right) pairs."""

@@ -86,9 +86,10 @@ class Task(abc.ABC):
                              name=self.name)
 
     @abc.abstractmethod
-    def prepare(self, work: Path | None, progress: bool = False) -> Any:
-        """Make what the task's other methods need (an expert, pools of demonstrations),
-        keeping files in the folder `work` where it has any; returns it."""
+    def prepare(self, work: Path | None, progress: bool = False, seeds=()) -> Any:
+        """Make what the task's other methods need (an expert, pools of demonstrations for
+        the demonstration seeds `seeds`), keeping files in the folder `work` where it has
+        any; returns it."""
 
     def reference_data(self):
         """What `references` and `evaluate` need, without what only a sweep needs (pools of
@@ -101,7 +102,10 @@ class Task(abc.ABC):
         """N pairs, round(N * fraction) of them sub-optimal (how they are made is the task's:
         the pendulum flips the expert's control, a gymnasium task takes the last pairs of
         random episodes that fell), with next states; the same (fraction, N, seed) always gives
-        the same set."""
+        the same set. Draws are paired (common random numbers): at one (N, seed) the share f
+        keeps the first N - round(N f) of the N optimal pairs that f = 0 gives and adds
+        sub-optimal pairs that hold those of every smaller share; different seeds draw from
+        episodes of their own."""
 
     @abc.abstractmethod
     def references(self, data, episodes: int, split: str = "test", seed: int | None = None
@@ -139,9 +143,11 @@ class Task(abc.ABC):
 
     @property
     def outputs(self) -> dict[str, str]:
-        """File names of a sweep's outputs: the returns table and figure, and (tasks that learn
-        their dynamics) the dynamics table and figure."""
+        """File names of a sweep's outputs: the returns table and figure, the paired
+        comparisons' figure, and (tasks that learn their dynamics) the dynamics table and
+        figure."""
         return {"returns": "results.csv", "returns_figure": f"returns_{self.slug}.png",
+                "paired_figure": f"paired_{self.slug}.png",
                 "dynamics": "dynamics.csv", "dynamics_figure": f"dynamics_{self.slug}.png"}
 
     def protocol(self, quick: bool = False) -> dict:

@@ -42,8 +42,15 @@ TEST_SEED = 0
 """Test episodes reset with seeds TEST_SEED, TEST_SEED + 1, ...; nothing else uses them."""
 VALIDATION_SEED = 100_000
 """Validation episodes (expert checkpoints, hyper-parameter choice)."""
-DEMONSTRATION_SEED = 1_000_000
-"""Episodes that make demonstrations start here (optimal) and at 2 * this (sub-optimal)."""
+POOL_SEEDS = {"optimal": 1_000_000_000, "suboptimal": 2_000_000_000,
+              "test_optimal": 3_000_000_000, "test_suboptimal": 4_000_000_000}
+"""Episodes that make demonstrations reset with seeds from these bases, one range per pool:
+a demonstration seed s owns POOL_SEEDS[pool] + s * POOL_STRIDE + (0, 1, ...), so no two
+demonstration seeds, and no demonstration and a test or validation episode, share an episode."""
+POOL_STRIDE = 100_000
+"""Episodes a pool of one demonstration seed may hold."""
+MAX_DEMONSTRATION_SEED = (POOL_SEEDS["suboptimal"] - POOL_SEEDS["optimal"]) // POOL_STRIDE - 1
+"""The largest demonstration seed whose episodes stay in their own range."""
 SPLIT_SEEDS = {"test": TEST_SEED, "validation": VALIDATION_SEED}
 SEGMENT = 5
 """Sub-optimal demonstrations keep the last SEGMENT pairs of each random episode that fell."""
@@ -392,13 +399,40 @@ def fall_segments(env_id: str, seeds, keep: int = SEGMENT,
 
 
 @dataclasses.dataclass(frozen=True)
-class DataPools:
-    """The pools a gymnasium sweep draws its pairs from, each from its own episode seeds."""
+class SeedPool:
+    """The pools one demonstration seed draws its training pairs from, from episodes no other
+    seed uses."""
 
     optimal: Demonstrations
     suboptimal: Demonstrations
+
+
+@dataclasses.dataclass(frozen=True)
+class DataPools:
+    """A gymnasium sweep's pools: one `SeedPool` per demonstration seed, and the held-out
+    test pairs that no seed trains on."""
+
+    seeds: dict[int, SeedPool]
     test_optimal: Demonstrations
     test_suboptimal: Demonstrations
+
+    def of(self, seed: int) -> SeedPool:
+        """The pool of demonstration seed `seed`."""
+        if int(seed) not in self.seeds:
+            raise MixiocError(f"no pool was made for demonstration seed {seed} (made for "
+                              f"{sorted(self.seeds)}); pass it to prepare(seeds=...)")
+        return self.seeds[int(seed)]
+
+
+def pool_seeds(pool: str, seed: int, count: int) -> range:
+    """The reset seeds of `count` episodes of a pool ('optimal', 'suboptimal',
+    'test_optimal', 'test_suboptimal') for demonstration seed `seed` (0 for the test pools)."""
+    if not 0 <= int(seed) <= MAX_DEMONSTRATION_SEED:
+        raise MixiocError(f"demonstration seeds lie in [0, {MAX_DEMONSTRATION_SEED}], got {seed}")
+    if not 1 <= int(count) <= POOL_STRIDE:
+        raise MixiocError(f"a pool holds 1 to {POOL_STRIDE} episodes, got {count}")
+    first = POOL_SEEDS[pool] + int(seed) * POOL_STRIDE
+    return range(first, first + int(count))
 
 
 def _split(n_pairs: int, fraction: float) -> tuple[int, int]:
@@ -407,42 +441,47 @@ def _split(n_pairs: int, fraction: float) -> tuple[int, int]:
     return n_sub, n_pairs - n_sub
 
 
-def draw(pools: DataPools, n_pairs: int, fraction: float, seed: int,
+def draw(pool: SeedPool, n_pairs: int, fraction: float, seed: int,
          sampling: str = "consecutive") -> Demonstrations:
-    """N pairs, round(N * fraction) of them sub-optimal.
+    """N pairs, round(N * fraction) of them sub-optimal, with common random numbers: at one
+    (N, seed) every share starts from the same N optimal pairs, and a share f keeps the first
+    N (1 - f) of them and adds N f sub-optimal ones, so IOCfOD's N optimal pairs (f = 0) hold
+    every mix's optimal pairs, and a larger share's sub-optimal pairs hold a smaller one's.
 
-    Sub-optimal pairs come as whole fall segments (the last one trimmed to fit, keeping its
-    fall), in random order. Optimal pairs, with `sampling="consecutive"` (the paper's
-    setting, whose time-correlated expert pairs are what mixing is said to help), are
-    N(1 - fraction) consecutive pairs of the expert's episodes (laid end to end) from a random
-    start; with "uniform" they are drawn without replacement from the whole pool.
+    The N optimal pairs, with `sampling="consecutive"` (the paper's setting, whose
+    time-correlated expert pairs are what mixing is said to help), are N consecutive pairs of
+    the expert's episodes (laid end to end) from a random start; with "uniform" they are drawn
+    without replacement from the whole pool (in random order; a share keeps the first ones).
+    Sub-optimal pairs come as whole fall segments in a random order, the last one trimmed to
+    fit (keeping its fall).
     """
     n_sub, n_opt = _split(n_pairs, fraction)
     if n_opt == 0:
         raise MixiocError(f"N={n_pairs} at {fraction:.0%} sub-optimal leaves no optimal pair")
-    if n_opt > pools.optimal.n or n_sub > pools.suboptimal.n:
-        raise MixiocError(f"N={n_pairs} at {fraction:.0%} sub-optimal needs {n_opt} optimal and "
-                          f"{n_sub} sub-optimal pairs; the pools hold {pools.optimal.n} and "
-                          f"{pools.suboptimal.n} (raise expert_episodes / fall_episodes)")
-    rng = np.random.default_rng([int(n_pairs), int(round(fraction * 1000)), int(seed)])
+    if n_pairs > pool.optimal.n or n_sub > pool.suboptimal.n:
+        raise MixiocError(f"N={n_pairs} at {fraction:.0%} sub-optimal needs {n_pairs} optimal "
+                          f"(the draw every share starts from) and {n_sub} sub-optimal pairs; "
+                          f"the pools hold {pool.optimal.n} and {pool.suboptimal.n} (raise "
+                          f"expert_episodes / fall_episodes)")
+    rng = np.random.default_rng([int(n_pairs), int(seed)])
     if sampling == "consecutive":
-        start = int(rng.integers(0, pools.optimal.n - n_opt + 1))
-        optimal = pools.optimal.subset(np.arange(start, start + n_opt))
+        start = int(rng.integers(0, pool.optimal.n - n_pairs + 1))
+        optimal = pool.optimal.subset(np.arange(start, start + n_opt))
     elif sampling == "uniform":
-        optimal = pools.optimal.subset(np.sort(rng.choice(pools.optimal.n, n_opt,
-                                                          replace=False)))
+        chosen = rng.permutation(pool.optimal.n)[:n_pairs]
+        optimal = pool.optimal.subset(np.sort(chosen[:n_opt]))
     else:
         raise MixiocError(f"sampling must be 'consecutive' or 'uniform', not {sampling!r}")
+    order = rng.permutation(np.unique(pool.suboptimal.episode_ids))
     if n_sub == 0:
         return optimal
-    episodes = np.unique(pools.suboptimal.episode_ids)
     rows: list[int] = []
-    for episode in rng.permutation(episodes):
-        segment = np.flatnonzero(pools.suboptimal.episode_ids == episode)
+    for episode in order:
+        segment = np.flatnonzero(pool.suboptimal.episode_ids == episode)
         rows.extend(segment[-(n_sub - len(rows)):])  # a segment cut to fit keeps its end
         if len(rows) >= n_sub:
             break
-    suboptimal = pools.suboptimal.subset(np.asarray(rows))
+    suboptimal = pool.suboptimal.subset(np.asarray(rows))
     falls = sorted(int(e) for e in np.unique(suboptimal.episode_ids))
     return Demonstrations(
         np.concatenate([optimal.states, suboptimal.states]),
@@ -453,7 +492,35 @@ def draw(pools: DataPools, n_pairs: int, fraction: float, seed: int,
         metadata={"terminated_episodes": falls})
 
 
-POOL_VERSION = 2
+def _load_pools(work: Path | None, name: str, kinds, digest: str):
+    """The pool files `work/pools-NAME/KIND.npz` if their stamp says `digest`, else None."""
+    if work is None:
+        return None
+    folder = work / f"pools-{name}"
+    stamp = folder / "made.json"
+    if not (stamp.is_file() and stamp.read_text().strip() == digest):
+        return None
+    try:
+        return tuple(Demonstrations.load(folder / f"{kind}.npz") for kind in kinds)
+    except MixiocError:
+        return None  # a damaged pool is remade
+
+
+def _save_pools(work: Path | None, name: str, pools: dict, digest: str) -> None:
+    if work is None:
+        return
+    folder = work / f"pools-{name}"
+    folder.mkdir(parents=True, exist_ok=True)
+    stamp = folder / "made.json"
+    # The stamp goes first and comes back last: a crash in between leaves pools that are
+    # remade, never a stamp over a mixture of old and new pool files.
+    stamp.unlink(missing_ok=True)
+    for kind, pool in pools.items():
+        pool.save(folder / f"{kind}.npz")
+    atomic_write_text(stamp, digest + "\n")
+
+
+POOL_VERSION = 3
 """Bumped whenever the way pools are made changes, so old pool files are remade."""
 
 
@@ -462,8 +529,9 @@ class GymTask(Task):
     """A gymnasium environment as a sweep task (the paper's Sec. V-B protocol).
 
     The expert's episodes give the optimal pairs, the last `segment` pairs of random episodes
-    that fell give the sub-optimal ones, and test pairs of both come from episode seeds
-    nothing else uses. The dynamics are learned per data set.
+    that fell give the sub-optimal ones; every demonstration seed has pools of its own
+    episodes, and test pairs of both kinds come from episodes no seed uses. The dynamics are
+    learned per data set.
     """
 
     env_id: str
@@ -479,9 +547,10 @@ class GymTask(Task):
     discount_time: float | None = None
     """tau; default the time constant of a per-step discount of 0.99, -dt / log 0.99."""
     expert_episodes: int = 12
-    """Expert episodes in the optimal pool."""
+    """Expert episodes in each demonstration seed's optimal pool."""
     fall_episodes: int = 1200
-    """Random episodes for the sub-optimal pool (those that fall give `segment` pairs)."""
+    """Random episodes for each seed's sub-optimal pool (those that fall give `segment`
+    pairs)."""
     test_pairs: int = 100
     """Held-out optimal and held-out sub-optimal pairs (policy error, dynamics error)."""
     sampling: str = "consecutive"
@@ -562,61 +631,65 @@ class GymTask(Task):
             return as_jax_policy(load_function(self.expert), self.state_dim, self.control_dim)
         return actors.load_expert(self.expert)[0]
 
-    def _pool_digest(self) -> str:
-        text = json.dumps([POOL_VERSION, self.env_id, self.expert_episodes, self.fall_episodes,
-                           self.test_pairs, self.segment, actors.expert_fingerprint(self.expert)])
+    def _pool_digest(self, seed: int | None) -> str:
+        """What a pool file was made from; `seed` None for the test pools."""
+        sizes = ((self.test_pairs,) if seed is None
+                 else (self.expert_episodes, self.fall_episodes))
+        text = json.dumps([POOL_VERSION, self.env_id, seed, sizes, self.segment,
+                           actors.expert_fingerprint(self.expert)])
         return hashlib.sha256(text.encode()).hexdigest()[:12]
 
-    def make_pools(self, expert) -> DataPools:
-        """Optimal and sub-optimal pools and test sets, each from its own episode seeds."""
-        base, env = DEMONSTRATION_SEED, self.env_id
-        policy = jax_policy(expert)
-        optimal = expert_pairs(env, policy, range(base, base + self.expert_episodes))
-        suboptimal = fall_segments(env, range(2 * base, 2 * base + self.fall_episodes),
-                                   self.segment)
+    def make_pool(self, expert, seed: int) -> SeedPool:
+        """Demonstration seed `seed`'s optimal and sub-optimal pools, from its own episodes
+        (`pool_seeds`)."""
+        optimal = expert_pairs(self.env_id, jax_policy(expert),
+                               pool_seeds("optimal", seed, self.expert_episodes))
+        suboptimal = fall_segments(self.env_id, pool_seeds("suboptimal", seed,
+                                                           self.fall_episodes), self.segment)
+        return SeedPool(optimal, suboptimal)
+
+    def make_test_pools(self, expert) -> tuple[Demonstrations, Demonstrations]:
+        """Held-out optimal and sub-optimal pairs, from episodes no seed trains on."""
+        env = self.env_id
         test_episodes = max(2, -(-self.test_pairs // 200) + 1)
-        test_optimal = expert_pairs(env, policy, range(base + 50_000,
-                                                       base + 50_000 + test_episodes))
+        test_optimal = expert_pairs(env, jax_policy(expert),
+                                    pool_seeds("test_optimal", 0, test_episodes))
         test_suboptimal = fall_segments(
-            env, range(2 * base + 500_000, 2 * base + 500_000 + 4 * self.test_pairs // 5),
+            env, pool_seeds("test_suboptimal", 0, max(1, 4 * self.test_pairs // 5)),
             self.segment)
         rng = np.random.default_rng(0)
 
         def pick(d):
             return d.subset(np.sort(rng.choice(d.n, min(d.n, self.test_pairs), replace=False)))
 
-        return DataPools(optimal, suboptimal, pick(test_optimal), pick(test_suboptimal))
+        return pick(test_optimal), pick(test_suboptimal)
 
-    def prepare(self, work: Path | None, progress: bool = False) -> dict:
-        """The expert and the pools, read from `work` when made there for this task and
-        expert, else made afresh (and kept there)."""
+    def prepare(self, work: Path | None, progress: bool = False, seeds=()) -> dict:
+        """The expert, the test pools and a pool per demonstration seed of `seeds`, read from
+        `work` when made there for this task and expert, else made afresh (and kept there)."""
         expert = self.load_expert()
-        names = ("optimal", "suboptimal", "test_optimal", "test_suboptimal")
-        digest = self._pool_digest()
-        pools = None
-        if work is not None:
-            work = Path(work)
-            paths = {name: work / f"pool_{name}.npz" for name in names}
-            stamp = work / "pools.json"
-            fresh = stamp.is_file() and stamp.read_text().strip() == digest
-            if fresh and all(p.is_file() for p in paths.values()):
-                try:
-                    pools = DataPools(**{n: Demonstrations.load(p) for n, p in paths.items()})
-                except MixiocError:
-                    pools = None  # a damaged pool is remade
-        if pools is None:
-            pools = self.make_pools(expert)
-            if work is not None:
-                # The stamp goes first and comes back last: a crash in between leaves pools
-                # that are remade, never a stamp over a mixture of old and new pool files.
-                stamp.unlink(missing_ok=True)
-                for name, path in paths.items():
-                    getattr(pools, name).save(path)
-                atomic_write_text(stamp, digest + "\n")
-        return {"expert": expert, "pools": pools}
+        seeds = sorted({int(s) for s in seeds})
+        for s in seeds:
+            pool_seeds("optimal", s, 1)  # refuses a seed outside the episode ranges
+        work = None if work is None else Path(work)
+        test = _load_pools(work, "test", ("optimal", "suboptimal"), self._pool_digest(None))
+        if test is None:
+            test = self.make_test_pools(expert)
+            _save_pools(work, "test", dict(zip(("optimal", "suboptimal"), test, strict=True)),
+                        self._pool_digest(None))
+        pools = {s: _load_pools(work, f"seed{s}", ("optimal", "suboptimal"),
+                                self._pool_digest(s)) for s in seeds}
+        missing = [s for s, p in pools.items() if p is None]
+        for s in tqdm(missing, desc=f"{self.name} pools", unit="seed", disable=not progress):
+            pools[s] = self.make_pool(expert, s)
+            _save_pools(work, f"seed{s}", {"optimal": pools[s].optimal,
+                                           "suboptimal": pools[s].suboptimal},
+                        self._pool_digest(s))
+        pools = {s: p if isinstance(p, SeedPool) else SeedPool(*p) for s, p in pools.items()}
+        return {"expert": expert, "pools": DataPools(pools, *test)}
 
     def demonstrations(self, data, fraction, n_pairs, seed) -> Demonstrations:
-        return draw(data["pools"], n_pairs, fraction, seed, self.sampling)
+        return draw(data["pools"].of(seed), n_pairs, fraction, seed, self.sampling)
 
     def first_seed(self, split: str = "test") -> int:
         self.check_split(split)
@@ -653,21 +726,23 @@ class GymTask(Task):
         return self.expert is not None
 
     def check_pairs(self, data, needs) -> None:
-        pools = data["pools"]
-        for n, f in needs:
-            n_sub, n_opt = _split(n, f)
-            if n_opt > pools.optimal.n or n_sub > pools.suboptimal.n:
-                raise MixiocError(f"N={n} at {f:.0%} sub-optimal needs {n_opt} optimal and "
-                                  f"{n_sub} sub-optimal pairs; the pools hold "
-                                  f"{pools.optimal.n} and {pools.suboptimal.n} (raise "
-                                  f"expert_episodes / fall_episodes)")
+        for seed, pool in data["pools"].seeds.items():
+            for n, f in needs:
+                n_sub, n_opt = _split(n, f)
+                if n > pool.optimal.n or n_sub > pool.suboptimal.n:
+                    raise MixiocError(
+                        f"N={n} at {f:.0%} sub-optimal needs {n} optimal (the draw every "
+                        f"share starts from) and {n_sub} sub-optimal pairs; the pools of seed "
+                        f"{seed} hold {pool.optimal.n} and {pool.suboptimal.n} (raise "
+                        f"expert_episodes / fall_episodes)")
 
     def fingerprint(self) -> str:
         return actors.expert_fingerprint(self.expert) or ""
 
     @property
     def outputs(self) -> dict[str, str]:
-        return {"returns": "returns.csv", "returns_figure": f"fig2b_{self.slug}.png",
+        return {**super().outputs, "returns": "returns.csv",
+                "returns_figure": f"fig2b_{self.slug}.png",
                 "dynamics": "dynamics.csv", "dynamics_figure": f"fig2a_{self.slug}.png"}
 
     def protocol(self, quick: bool = False) -> dict:

@@ -239,18 +239,18 @@ class FlippedPolicy(eqx.Module):
         return -self.expert.policy(states)
 
 
-def _draw_pairs(key, policy_fn, n: int, episode_steps: int, pool_episodes: int | None,
-                bounded: bool, first_episode: int):
-    """n (state, control) pairs drawn uniformly without replacement from a pool of episodes."""
-    episodes = pool_episodes or max(10, math.ceil(2 * n / episode_steps))
+def _draw_pairs(key, policy_fn, n: int, episode_steps: int, episodes: int, bounded: bool,
+                first_episode: int):
+    """The first n (state, control) pairs of a random order of all (episode, step) cells of a
+    pool of episodes (so a smaller n from the same key takes a subset of a larger one's)."""
     if episodes * episode_steps < n:
         raise MixiocError(f"a pool of {episodes} episodes of {episode_steps} steps holds fewer "
                           f"than the {n} pairs asked for")
     start_key, pick_key = jax.random.split(key)
     trajectories = rollout(policy_fn, sample_start_states(start_key, episodes), episode_steps,
                            bounded)
-    cells = np.sort(np.asarray(jax.random.choice(pick_key, episodes * episode_steps, (n,),
-                                                 replace=False)))
+    order = jax.random.permutation(pick_key, episodes * episode_steps)
+    cells = np.sort(np.asarray(order[:n]))
     episode, time = np.divmod(cells, episode_steps)
     states = np.asarray(trajectories.states)[episode, time]
     controls = np.asarray(trajectories.controls)[episode, time]
@@ -271,10 +271,14 @@ def make_demonstrations(expert: HJBSolution, key: jax.Array, n_pairs: int,
 
     Each kind draws its pairs uniformly without replacement from all (episode, step) cells of
     its own pool of `pool_episodes` episodes of `episode_steps` steps (default
-    max(10, ceil(2 n / episode_steps)) episodes for n pairs, so a pool is at most half used and
-    pairs spread over many starts). Rows: optimal pairs first, then sub-optimal, each sorted by
-    (episode, step); episode ids are unique across both pools. `next_states` is the simulator
-    step from each pair. The result depends on `key` only.
+    max(10, ceil(2 n_pairs / episode_steps)) episodes, so a pool is at most half used and pairs
+    spread over many starts). The draws are paired across shares (common random numbers): the
+    pools depend on (key, n_pairs) only, and each kind takes the first pairs of one random
+    order of its pool's cells, so at one key and N every share's optimal pairs are among the N
+    that share 0 draws, and a larger share's sub-optimal pairs hold a smaller one's. Rows:
+    optimal pairs first, then sub-optimal, each sorted by (episode, step); episode ids are
+    unique across both pools. `next_states` is the simulator step from each pair. The result
+    depends on (key, n_pairs, suboptimal_fraction) only.
     """
     if mode not in ("rollout", "label-flip"):
         raise MixiocError(f"mode must be 'rollout' or 'label-flip', got {mode!r}")
@@ -285,15 +289,15 @@ def make_demonstrations(expert: HJBSolution, key: jax.Array, n_pairs: int,
     if int(episode_steps) != episode_steps or episode_steps < 1:
         raise MixiocError(f"episode_steps must be a positive integer, got {episode_steps}")
     n_pairs, episode_steps = int(n_pairs), int(episode_steps)
+    pool_episodes = pool_episodes or max(10, math.ceil(2 * n_pairs / episode_steps))
     n_suboptimal = round(n_pairs * suboptimal_fraction)
     n_optimal = n_pairs - n_suboptimal
     optimal_key, suboptimal_key = jax.random.split(key)
-    parts, first_episode = [], 0
+    parts, first_episode = [], pool_episodes  # the sub-optimal pool's ids follow the optimal's
     if n_optimal:
-        states, controls, ids, used = _draw_pairs(optimal_key, expert.policy, n_optimal,
-                                                  episode_steps, pool_episodes, bounded, 0)
+        states, controls, ids, _ = _draw_pairs(optimal_key, expert.policy, n_optimal,
+                                               episode_steps, pool_episodes, bounded, 0)
         parts.append((states, controls, ids, True))
-        first_episode = used
     if n_suboptimal:
         flipped = FlippedPolicy(expert)
         if mode == "rollout":
@@ -375,15 +379,15 @@ class PendulumTask(Task):
     def expert_policy(self, data: HJBSolution):
         return data.policy
 
-    def prepare(self, work=None, progress: bool = False) -> HJBSolution:
+    def prepare(self, work=None, progress: bool = False, seeds=()) -> HJBSolution:
         """The HJB expert (cached on disk after its first solve)."""
         return solve_expert(bounded=self.bounded, grid=self.expert_grid)
 
     def demonstrations(self, expert, fraction, n_pairs, seed) -> Demonstrations:
         if not 0.0 <= fraction <= 1.0:
             raise MixiocError(f"suboptimal fraction must be in [0, 1], got {fraction}")
-        key = jax.random.fold_in(jax.random.fold_in(jax.random.key(seed), n_pairs),
-                                 round(fraction * 1000))
+        # The key leaves the share out, so that every share of one (N, seed) is paired.
+        key = jax.random.fold_in(jax.random.key(seed), n_pairs)
         return make_demonstrations(expert, key, n_pairs, fraction, mode=self.mode,
                                    bounded=self.bounded)
 

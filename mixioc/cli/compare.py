@@ -1,0 +1,74 @@
+"""`mixioc compare RUN BASELINE_RUN`: one method of one sweep against a method of another
+sweep of the same task (an ablation against the full method), paired by mix, N and seed."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from mixioc.cli.common import HelpFormatter
+from mixioc.core.errors import MixiocError
+from mixioc.core.io import atomic_write_text
+from mixioc.experiments.paired import paired_differences, paired_table
+from mixioc.experiments.records import read_rows
+
+
+def add_parser(commands) -> None:
+    parser = commands.add_parser(
+        "compare", formatter_class=HelpFormatter, help="pair a method of two sweeps by seed",
+        description="Pair METHOD of the sweep in RUN with BASELINE (default METHOD) of the\n"
+                    "sweep in BASELINE_RUN, mix by mix, N by N, seed by seed: both sweeps\n"
+                    "must be of one task (so a seed's pairs and test episodes are the same).\n"
+                    "Prints the mean difference of normalised scores with its 95% bootstrap\n"
+                    "interval, the seeds ahead and behind, and the failing seeds.\n"
+                    "Example: mixioc compare runs/pendulum runs/pendulum-ablation-no-hinge\n"
+                    "         --method iocfdmq")
+    parser.add_argument("run_dir", metavar="RUN", help="a sweep folder (`mixioc reproduce --out`)")
+    parser.add_argument("baseline_run", metavar="BASELINE_RUN", help="another sweep folder")
+    parser.add_argument("--method", required=True, help="the method of RUN, e.g. iocfdmq")
+    parser.add_argument("--baseline", metavar="METHOD",
+                        help="the method of BASELINE_RUN (default: --method)")
+    parser.add_argument("--json", metavar="OUT", help="also write the comparison as JSON")
+    parser.set_defaults(run=run)
+
+
+def _sweep(folder: Path) -> tuple[dict, list[dict]]:
+    manifest = folder / "sweep.json"
+    try:
+        described = json.loads(manifest.read_text())["config"]
+    except (OSError, json.JSONDecodeError, KeyError, TypeError):
+        raise MixiocError(f"{folder} holds no sweep (no readable sweep.json)") from None
+    tables = [folder / name for name in ("results.csv", "returns.csv") if (folder / name).is_file()]
+    if not tables:
+        raise MixiocError(f"{folder} holds no results table yet")
+    try:
+        with tables[0].open() as stream:
+            columns = stream.readline().strip().split(",")
+    except (OSError, UnicodeDecodeError):
+        columns = []
+    needed = {"method", "suboptimal_fraction", "n_pairs", "seed", "normalized_score"}
+    if not needed <= set(columns):
+        raise MixiocError(f"{tables[0]} is not a sweep's results table")
+    return described, read_rows(tables[0], columns)
+
+
+def run(args) -> int:
+    run_dir, base_dir = Path(args.run_dir), Path(args.baseline_run)
+    (ours, rows), (theirs, base_rows) = _sweep(run_dir), _sweep(base_dir)
+    for field in ("task", "episodes"):
+        if ours.get(field) != theirs.get(field):
+            raise MixiocError(f"{run_dir} and {base_dir} differ in {field}, so their seeds do "
+                              "not share pairs or test episodes; only sweeps of one task pair")
+    baseline = args.baseline or args.method
+    labels = (f"{args.method} ({run_dir.name})", f"{baseline} ({base_dir.name})")
+    lines = paired_differences(rows, args.method, baseline, base_rows, labels)
+    if not lines:
+        raise MixiocError(f"no (mix, N, seed) has both {args.method} in {run_dir} and "
+                          f"{baseline} in {base_dir}")
+    for line in lines:  # the labels name the runs; the mix goes in front
+        line["label"] = f"{line['suboptimal_fraction']:.0%}: {line['label']}"
+    print(paired_table(lines))
+    if args.json:
+        atomic_write_text(Path(args.json), json.dumps(lines, indent=1) + "\n")
+        print(f"wrote {args.json}")
+    return 0

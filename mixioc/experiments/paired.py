@@ -1,0 +1,149 @@
+"""Paired comparisons over seeds: what a verdict rests on.
+
+At one seed every method and mix of a sweep fits the same drawn pairs (the tasks' draws use
+common random numbers, see `Task.demonstrations`), and every fit is evaluated on the same
+test episodes; so the difference of two methods' scores at one seed is a paired sample, and
+the mean of those differences over seeds, with a bootstrap interval, says which method is
+ahead and how surely. A seed "fails" when its fit's normalised score is below
+`FAILING_SCORE`: its average return is nearer the random policy's than the expert's.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import scipy.stats
+
+from mixioc.core.errors import MixiocError
+from mixioc.core.methods import get_method
+
+FAILING_SCORE = 0.5
+"""A fit whose normalised score (return - random) / (expert - random) is below this fails."""
+MIN_SEEDS = 5
+"""Fewer values than this get no bootstrap interval: with two to four the resamples take a
+handful of distinct means, and the interval says more about the resampler than the data."""
+
+
+def bootstrap_ci(values, confidence: float = 0.95, resamples: int = 9999
+                 ) -> tuple[float, float]:
+    """A bias-corrected and accelerated (BCa) bootstrap interval of the mean by
+    `scipy.stats.bootstrap`, seeded, falling back to the percentile interval where BCa is
+    undefined; NaN for fewer than `MIN_SEEDS` values, the value itself when they all agree."""
+    values = np.asarray(values, np.float64)
+    if len(values) < MIN_SEEDS:
+        return float("nan"), float("nan")
+    if np.all(values == values[0]):
+        return float(values[0]), float(values[0])
+    for method in ("BCa", "percentile"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", scipy.stats.DegenerateDataWarning)
+            warnings.simplefilter("ignore", RuntimeWarning)
+            interval = scipy.stats.bootstrap(
+                (values,), np.mean, confidence_level=confidence, n_resamples=resamples,
+                method=method, rng=np.random.default_rng(0)).confidence_interval
+        if np.isfinite(interval.low) and np.isfinite(interval.high):
+            break
+    return float(interval.low), float(interval.high)
+
+
+def interval_text(interval, signed: bool = False) -> str:
+    """'[low, high]' to two decimals, or '[fewer than MIN_SEEDS seeds]' where there is none."""
+    low, high = interval
+    if not (np.isfinite(low) and np.isfinite(high)):
+        return f"[< {MIN_SEEDS} seeds]"
+    form = "+.2f" if signed else ".2f"
+    return f"[{low:{form}}, {high:{form}}]"
+
+
+def failing(scores, threshold: float = FAILING_SCORE) -> int:
+    """How many of the normalised `scores` fail (lie below `threshold`)."""
+    return int(np.sum(np.asarray(scores, np.float64) < threshold))
+
+
+def _scores(rows, method: str) -> dict:
+    """{(share, N): {seed: normalised score}} of one method's rows."""
+    out: dict = {}
+    for row in rows:
+        if row["method"] == method:
+            key = (round(float(row["suboptimal_fraction"]), 2), int(row["n_pairs"]))
+            out.setdefault(key, {})[int(row["seed"])] = float(row["normalized_score"])
+    return out
+
+
+def paired_differences(rows, method: str, baseline: str, baseline_rows=None,
+                       labels: tuple[str, str] | None = None) -> list[dict]:
+    """Per mix of `method` and N, the paired difference of normalised scores, `method` minus
+    `baseline`, over the seeds both were run at.
+
+    Within one sweep (`baseline_rows` None) each mix of `method` is paired with the baseline's
+    own single mix (IOCfOD and BC fit the N optimal pairs of the draw, share 0). Across two
+    sweeps of one task (`baseline_rows` another sweep's rows, e.g. an ablation's) a mix is
+    paired with the same mix. Each point: the seeds, the mean difference and its 95%
+    bootstrap interval, the seeds where `method` is ahead and behind, and how many seeds of
+    each fail (`FAILING_SCORE`).
+    """
+    ours = _scores(rows, method)
+    across = baseline_rows is not None
+    theirs = _scores(baseline_rows if across else rows, baseline)
+    if not ours or not theirs:
+        return []
+    if not across:
+        shares = {share for share, _ in theirs}
+        if len(shares) != 1:
+            raise MixiocError(f"{baseline} was run at several mixes {sorted(shares)}; pair it "
+                              "across sweeps instead")
+        (base_share,) = shares
+    names = labels or (None, None)
+    lines: dict = {}
+    for (share, n), by_seed in sorted(ours.items()):
+        other = theirs.get((share if across else base_share, n))
+        if other is None:
+            continue
+        seeds = sorted(set(by_seed) & set(other))
+        if not seeds:
+            continue
+        a = np.array([by_seed[s] for s in seeds])
+        b = np.array([other[s] for s in seeds])
+        difference = a - b
+        low, high = bootstrap_ci(difference)
+        point = {"n_pairs": n, "seeds": len(seeds), "mean": float(difference.mean()),
+                 "ci": [low, high], "ahead": int(np.sum(difference > 0)),
+                 "behind": int(np.sum(difference < 0)), "failing": failing(a),
+                 "baseline_failing": failing(b)}
+        if share not in lines:
+            label = names[0] or get_method(method).display(share)
+            base_label = names[1] or get_method(baseline).display(
+                share if across else base_share)
+            lines[share] = {"method": method, "suboptimal_fraction": share,
+                            "baseline": baseline, "label": f"{label} − {base_label}",
+                            "points": []}
+        lines[share]["points"].append(point)
+    return list(lines.values())
+
+
+def paired_table(lines: list[dict]) -> str:
+    """Markdown: rows the comparisons, columns N, cells 'mean difference [95% interval]
+    ahead/behind of seeds', then the failing seeds of both sides."""
+    if not lines:
+        return ""
+    ns = sorted({p["n_pairs"] for line in lines for p in line["points"]})
+    header = ["| comparison | " + " | ".join(f"N={n}" for n in ns) + " |",
+              "|" + "---|" * (len(ns) + 1)]
+
+    def rows(cell) -> list[str]:
+        out = []
+        for line in lines:
+            by_n = {p["n_pairs"]: p for p in line["points"]}
+            out.append(f"| {line['label']} | "
+                       + " | ".join(cell(by_n[n]) if n in by_n else "" for n in ns) + " |")
+        return out
+
+    text = ["Paired differences of the normalised score over seeds (same pairs, same test "
+            "episodes): mean [95% bootstrap interval] and seeds ahead/behind:", "", *header]
+    text += rows(lambda p: f"{p['mean']:+.2f} {interval_text(p['ci'], signed=True)} "
+                           f"{p['ahead']}/{p['behind']}")
+    text += ["", f"Failing seeds (normalised score below {FAILING_SCORE}), first side / "
+             "second side, of the seeds paired:", "", *header]
+    text += rows(lambda p: f"{p['failing']} / {p['baseline_failing']} of {p['seeds']}")
+    return "\n".join(text) + "\n"
