@@ -294,6 +294,13 @@ def test_paired_differences_pair_seeds_and_count_failures():
     ablation = _score_rows("iocfdmq", 0.1, base[:6])
     (line,) = paired.paired_differences(rows, "iocfdmq", "iocfdmq", ablation)[:1]
     assert line["points"][0]["seeds"] == 6 and line["points"][0]["mean"] == pytest.approx(0.1)
+    # One mix against another of the same sweep: 10% minus 30% at each seed.
+    (mixes,) = paired.paired_differences(rows, "iocfdmq", "iocfdmq", share=0.1,
+                                         baseline_share=0.3)
+    assert mixes["points"][0]["mean"] == pytest.approx(np.mean(base + 0.1 - base[::-1]))
+    assert mixes["label"] == "IOCfDMQ 90/10 − IOCfDMQ 70/30"
+    with pytest.raises(mixioc.MixiocError, match="several mixes"):
+        paired.paired_differences(rows, "iocfod", "iocfdmq")
     table = paired.paired_table(list(by_share.values()))
     assert "+0.10 [+0.10, +0.10] 10/0" in table and "of 10" in table
 

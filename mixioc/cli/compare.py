@@ -1,12 +1,13 @@
-"""`mixioc compare RUN BASELINE_RUN`: one method of one sweep against a method of another
-sweep of the same task (an ablation against the full method), paired by mix, N and seed."""
+"""`mixioc compare RUN [BASELINE_RUN]`: one method of a sweep against a method of another
+sweep of the same task (an ablation against the full method), or of the same sweep (one mix
+against another), paired by N and seed."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from mixioc.cli.common import HelpFormatter
+from mixioc.cli.common import HelpFormatter, fraction
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_text
 from mixioc.experiments.paired import paired_differences, paired_table
@@ -17,17 +18,25 @@ def add_parser(commands) -> None:
     parser = commands.add_parser(
         "compare", formatter_class=HelpFormatter, help="pair a method of two sweeps by seed",
         description="Pair METHOD of the sweep in RUN with BASELINE (default METHOD) of the\n"
-                    "sweep in BASELINE_RUN, mix by mix, N by N, seed by seed: both sweeps\n"
-                    "must be of one task (so a seed's pairs and test episodes are the same).\n"
-                    "Prints the mean difference of normalised scores with its 95% bootstrap\n"
-                    "interval, the seeds ahead and behind, and the failing seeds.\n"
-                    "Example: mixioc compare runs/pendulum runs/pendulum-ablation-no-hinge\n"
-                    "         --method iocfdmq")
+                    "sweep in BASELINE_RUN (default RUN), N by N, seed by seed, and mix by mix\n"
+                    "unless --baseline-share names the baseline's mix. Both sweeps must be of\n"
+                    "one task (so a seed's pairs and test episodes are the same). Prints the\n"
+                    "mean difference of normalised scores with its 95% bootstrap interval,\n"
+                    "the seeds ahead and behind, and the failing seeds. Examples:\n"
+                    "  mixioc compare runs/pendulum runs/pendulum-ablation-no-hinge --method "
+                    "iocfdmq\n"
+                    "  mixioc compare runs/pendulum --method iocfdmq --share 0.05 "
+                    "--baseline-share 0.1")
     parser.add_argument("run_dir", metavar="RUN", help="a sweep folder (`mixioc reproduce --out`)")
-    parser.add_argument("baseline_run", metavar="BASELINE_RUN", help="another sweep folder")
+    parser.add_argument("baseline_run", metavar="BASELINE_RUN", nargs="?",
+                        help="another sweep folder (default: RUN)")
     parser.add_argument("--method", required=True, help="the method of RUN, e.g. iocfdmq")
     parser.add_argument("--baseline", metavar="METHOD",
                         help="the method of BASELINE_RUN (default: --method)")
+    parser.add_argument("--share", type=fraction, metavar="F",
+                        help="only this sub-optimal share of METHOD (default: each)")
+    parser.add_argument("--baseline-share", type=fraction, metavar="F",
+                        help="pair with this share of BASELINE (default: the same share)")
     parser.add_argument("--json", metavar="OUT", help="also write the comparison as JSON")
     parser.set_defaults(run=run)
 
@@ -53,15 +62,22 @@ def _sweep(folder: Path) -> tuple[dict, list[dict]]:
 
 
 def run(args) -> int:
-    run_dir, base_dir = Path(args.run_dir), Path(args.baseline_run)
+    run_dir = Path(args.run_dir)
+    base_dir = Path(args.baseline_run) if args.baseline_run else run_dir
     (ours, rows), (theirs, base_rows) = _sweep(run_dir), _sweep(base_dir)
     for field in ("task", "episodes"):
         if ours.get(field) != theirs.get(field):
             raise MixiocError(f"{run_dir} and {base_dir} differ in {field}, so their seeds do "
                               "not share pairs or test episodes; only sweeps of one task pair")
     baseline = args.baseline or args.method
-    labels = (f"{args.method} ({run_dir.name})", f"{baseline} ({base_dir.name})")
-    lines = paired_differences(rows, args.method, baseline, base_rows, labels)
+    other = args.baseline_share
+
+    def named(method, folder, share):
+        return f"{method}{'' if share is None else f' {share:.0%}'} ({folder.name})"
+
+    labels = (named(args.method, run_dir, None), named(baseline, base_dir, other))
+    lines = paired_differences(rows, args.method, baseline, base_rows, labels, args.share,
+                               other)
     if not lines:
         raise MixiocError(f"no (mix, N, seed) has both {args.method} in {run_dir} and "
                           f"{baseline} in {base_dir}")

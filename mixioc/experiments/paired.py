@@ -72,32 +72,38 @@ def _scores(rows, method: str) -> dict:
 
 
 def paired_differences(rows, method: str, baseline: str, baseline_rows=None,
-                       labels: tuple[str, str] | None = None) -> list[dict]:
+                       labels: tuple[str, str] | None = None, share: float | None = None,
+                       baseline_share: float | None = None) -> list[dict]:
     """Per mix of `method` and N, the paired difference of normalised scores, `method` minus
     `baseline`, over the seeds both were run at.
 
     Within one sweep (`baseline_rows` None) each mix of `method` is paired with the baseline's
     own single mix (IOCfOD and BC fit the N optimal pairs of the draw, share 0). Across two
     sweeps of one task (`baseline_rows` another sweep's rows, e.g. an ablation's) a mix is
-    paired with the same mix. Each point: the seeds, the mean difference and its 95%
-    bootstrap interval, the seeds where `method` is ahead and behind, and how many seeds of
-    each fail (`FAILING_SCORE`).
+    paired with the same mix. `share` keeps one mix of `method` only; `baseline_share` pairs
+    every mix with that mix of the baseline (so one mix can be set against another). Each
+    point: the seeds, the mean difference and its 95% bootstrap interval, the seeds where
+    `method` is ahead and behind, and how many seeds of each fail (`FAILING_SCORE`).
     """
     ours = _scores(rows, method)
+    if share is not None:
+        ours = {key: v for key, v in ours.items() if key[0] == round(float(share), 2)}
     across = baseline_rows is not None
     theirs = _scores(baseline_rows if across else rows, baseline)
     if not ours or not theirs:
         return []
-    if not across:
-        shares = {share for share, _ in theirs}
+    fixed = None if baseline_share is None else round(float(baseline_share), 2)
+    if fixed is None and not across:
+        shares = {s for s, _ in theirs}
         if len(shares) != 1:
-            raise MixiocError(f"{baseline} was run at several mixes {sorted(shares)}; pair it "
-                              "across sweeps instead")
-        (base_share,) = shares
+            raise MixiocError(f"{baseline} was run at several mixes {sorted(shares)}; name the "
+                              "one to pair with")
+        (fixed,) = shares
     names = labels or (None, None)
     lines: dict = {}
     for (share, n), by_seed in sorted(ours.items()):
-        other = theirs.get((share if across else base_share, n))
+        base_share = share if fixed is None else fixed
+        other = theirs.get((base_share, n))
         if other is None:
             continue
         seeds = sorted(set(by_seed) & set(other))
@@ -113,8 +119,7 @@ def paired_differences(rows, method: str, baseline: str, baseline_rows=None,
                  "baseline_failing": failing(b)}
         if share not in lines:
             label = names[0] or get_method(method).display(share)
-            base_label = names[1] or get_method(baseline).display(
-                share if across else base_share)
+            base_label = names[1] or get_method(baseline).display(base_share)
             lines[share] = {"method": method, "suboptimal_fraction": share,
                             "baseline": baseline, "label": f"{label} − {base_label}",
                             "points": []}

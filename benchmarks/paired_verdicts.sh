@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# The sweeps RESULTS' verdicts rest on, at ten seeds (0-9) on the paired design of issue 11:
+# each `mixioc reproduce` resumes where it stopped, so running this again finishes what an
+# interrupted run left. Wall times go to OUT/times.tsv. Usage: benchmarks/paired_verdicts.sh [OUT]
+set -euo pipefail
+out=${1:-runs/verdicts}
+mixioc=${MIXIOC:-.venv/bin/mixioc}
+mkdir -p "$out"
+run() {  # name, then reproduce's arguments
+  local name=$1; shift
+  local started=$(date +%s)
+  "$mixioc" reproduce "$@" --seeds 0-9 --out "$out/$name" --no-progress > "$out/$name.log" 2>&1
+  printf '%s\t%s\t%s\n' "$name" "$(( $(date +%s) - started ))" "$*" >> "$out/times.tsv"
+}
+run pendulum pendulum
+run hopper hopper
+run pendulum-unbounded pendulum --unbounded
+run pendulum-label-flip pendulum --mode label-flip
+run pendulum-ablation-no-hinge pendulum --ablation no-hinge
+run walker2d walker2d
+run pendulum-ablation-box-normaliser pendulum --ablation box-normaliser
+run pendulum-ablation-no-hinge-optimal-normaliser pendulum --ablation no-hinge-optimal-normaliser
+run pendulum-ablation-raw-loss pendulum --ablation raw-loss
+run pendulum-ablation-no-hinge-optimal-regulariser pendulum --ablation no-hinge-optimal-regulariser
+run pendulum-unbounded-ablation-box-normaliser pendulum --unbounded --ablation box-normaliser
