@@ -8,6 +8,7 @@ mixioc=${MIXIOC:-.venv/bin/mixioc}
 mkdir -p "$out"
 run() {  # name, then reproduce's arguments
   local name=$1; shift
+  [ -s "$out/$name/summary.json" ] && return 0  # finished before
   local started=$(date +%s)
   "$mixioc" reproduce "$@" --seeds 0-9 --out "$out/$name" --no-progress > "$out/$name.log" 2>&1
   printf '%s\t%s\t%s\n' "$name" "$(( $(date +%s) - started ))" "$*" >> "$out/times.tsv"
@@ -17,8 +18,20 @@ run hopper hopper
 run pendulum-unbounded pendulum --unbounded
 run pendulum-label-flip pendulum --mode label-flip
 run pendulum-ablation-no-hinge pendulum --ablation no-hinge
-run walker2d walker2d
 run pendulum-ablation-box-normaliser pendulum --ablation box-normaliser
+# Walker2d at the N its verdict rests on only (the full grid at ten seeds costs about 40 min).
+run walker2d walker2d --n-pairs 120 --extended-pairs 1000,10000
+# Is the verdict a matter of the recorded hyper-parameters? Search again on this design and
+# machine (seeds 1000 and 1001, validation starts), then rerun the three methods on them.
+if [ ! -s "$out/search-pendulum.json" ]; then
+  started=$(date +%s)
+  "$mixioc" search pendulum --out "$out/search-pendulum.json" --no-progress \
+    > "$out/search-pendulum.log" 2>&1
+  printf '%s\t%s\t%s\n' search-pendulum "$(( $(date +%s) - started ))" "search pendulum" \
+    >> "$out/times.tsv"
+fi
+run pendulum-retuned pendulum --hyperparameters "$out/search-pendulum.json" \
+  --methods iocfdmq,iocfod,bc
 run pendulum-ablation-no-hinge-optimal-normaliser pendulum --ablation no-hinge-optimal-normaliser
 run pendulum-ablation-raw-loss pendulum --ablation raw-loss
 run pendulum-ablation-no-hinge-optimal-regulariser pendulum --ablation no-hinge-optimal-regulariser

@@ -305,6 +305,20 @@ def test_paired_differences_pair_seeds_and_count_failures():
     assert "+0.10 [+0.10, +0.10] 10/0" in table and "of 10" in table
 
 
+def test_paired_dynamics_set_each_mix_against_the_optimal_pairs_of_its_draw():
+    rows = [{"suboptimal_fraction": f"{f:.2f}", "n_pairs": 80, "seed": s,
+             "error_optimal": 0.3 - f * 0.1 + 0.01 * s, "error_suboptimal": 1.0 - f}
+            for f in (0.0, 0.1, 0.5) for s in range(6)]
+    lines = paired.paired_dynamics(rows)
+    assert [line["suboptimal_fraction"] for line in lines] == [0.1, 0.5]
+    point = lines[1]["points"][0]
+    assert point["mean"] == pytest.approx(-0.05) and point["behind"] == 6
+    assert "failing" not in point
+    assert paired.paired_dynamics(rows, "suboptimal")[0]["points"][0]["mean"] == pytest.approx(
+        -0.1)
+    assert "-0.050 [-0.050, -0.050] 0/6" in paired.paired_table(lines, digits=3)
+
+
 def test_compare_pairs_an_ablation_with_the_full_method(tmp_path, capsys):
     from mixioc.cli import main
 

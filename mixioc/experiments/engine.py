@@ -39,6 +39,7 @@ from mixioc.experiments.paired import (
     failing,
     interval_text,
     paired_differences,
+    paired_dynamics,
     paired_table,
 )
 from mixioc.experiments.records import ResultTable, claim, read_rows
@@ -496,10 +497,12 @@ def summarise(rows: list[dict], refs: dict, config: SweepConfig,
     paired = [line for method, baseline in config.comparisons
               if method in config.methods and baseline in config.methods
               for line in paired_differences(rows, method, baseline)]
+    dynamics_paired = [line for test in ("optimal", "suboptimal")
+                       for line in paired_dynamics(dynamics_rows or [], test)]
     return {"task": config.task.name, "title": config.task.title, "references": refs,
             "lines": lines, "dynamics": dynamics_lines, "metrics": list(metrics),
             "episodes": config.episodes, "seeds": list(config.seeds), "paired": paired,
-            "failing_score": FAILING_SCORE}
+            "paired_dynamics": dynamics_paired, "failing_score": FAILING_SCORE}
 
 
 _REFERENCE_NAMES = {"zero": "zero torque"}
@@ -560,6 +563,12 @@ def markdown_table(summary: dict) -> str:
     paired = paired_table(summary.get("paired", []))
     if paired:
         lines += ["", paired.rstrip("\n")]
+    dynamics = paired_table(summary.get("paired_dynamics", []), what=(
+        "the dynamics' next-state error, each mix minus the optimal pairs alone of the same "
+        "draw, over seeds: mean [95% bootstrap interval] and seeds above/below (below zero, "
+        "the mix predicts better)"), digits=3)
+    if dynamics:
+        lines += ["", dynamics.rstrip("\n")]
     return "\n".join(lines) + "\n"
 
 

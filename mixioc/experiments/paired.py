@@ -47,12 +47,12 @@ def bootstrap_ci(values, confidence: float = 0.95, resamples: int = 9999
     return float(interval.low), float(interval.high)
 
 
-def interval_text(interval, signed: bool = False) -> str:
-    """'[low, high]' to two decimals, or '[fewer than MIN_SEEDS seeds]' where there is none."""
+def interval_text(interval, signed: bool = False, digits: int = 2) -> str:
+    """'[low, high]' to `digits` decimals, or '[< MIN_SEEDS seeds]' where there is none."""
     low, high = interval
     if not (np.isfinite(low) and np.isfinite(high)):
         return f"[< {MIN_SEEDS} seeds]"
-    form = "+.2f" if signed else ".2f"
+    form = f"{'+' if signed else ''}.{digits}f"
     return f"[{low:{form}}, {high:{form}}]"
 
 
@@ -100,6 +100,37 @@ def paired_differences(rows, method: str, baseline: str, baseline_rows=None,
                               "one to pair with")
         (fixed,) = shares
     names = labels or (None, None)
+
+    def label(ours_share, base_share):
+        return (f"{names[0] or get_method(method).display(ours_share)} − "
+                f"{names[1] or get_method(baseline).display(base_share)}")
+
+    lines = _pair(ours, theirs, fixed, label, scores=True)
+    for line in lines:
+        line.update(method=method, baseline=baseline)
+    return lines
+
+
+def paired_dynamics(dynamics_rows, test: str = "optimal") -> list[dict]:
+    """The dynamics' next-state error on held-out `test` pairs ('optimal' or 'suboptimal'),
+    each sub-optimal share of the training pairs minus share 0 (the N optimal pairs of the
+    same draw), per N, paired by seed: below zero the mix predicts better."""
+    errors: dict = {}
+    for row in dynamics_rows:
+        key = (round(float(row["suboptimal_fraction"]), 2), int(row["n_pairs"]))
+        errors.setdefault(key, {})[int(row["seed"])] = float(row[f"error_{test}"])
+    mixed = {key: v for key, v in errors.items() if key[0] > 0}
+    lines = _pair(mixed, errors, 0.0,
+                  lambda share, _: f"{share:.0%} − 0% sub-optimal, {test} test pairs",
+                  scores=False)
+    for line in lines:
+        line.update(method="dynamics", baseline="dynamics", test=test)
+    return lines
+
+
+def _pair(ours: dict, theirs: dict, fixed: float | None, label, scores: bool) -> list[dict]:
+    """Pair {(share, N): {seed: value}} tables seed by seed: each share of `ours` against
+    `theirs` at the share `fixed` (None: the same share)."""
     lines: dict = {}
     for (share, n), by_seed in sorted(ours.items()):
         base_share = share if fixed is None else fixed
@@ -115,21 +146,20 @@ def paired_differences(rows, method: str, baseline: str, baseline_rows=None,
         low, high = bootstrap_ci(difference)
         point = {"n_pairs": n, "seeds": len(seeds), "mean": float(difference.mean()),
                  "ci": [low, high], "ahead": int(np.sum(difference > 0)),
-                 "behind": int(np.sum(difference < 0)), "failing": failing(a),
-                 "baseline_failing": failing(b)}
+                 "behind": int(np.sum(difference < 0))}
+        if scores:
+            point.update(failing=failing(a), baseline_failing=failing(b))
         if share not in lines:
-            label = names[0] or get_method(method).display(share)
-            base_label = names[1] or get_method(baseline).display(base_share)
-            lines[share] = {"method": method, "suboptimal_fraction": share,
-                            "baseline": baseline, "label": f"{label} − {base_label}",
+            lines[share] = {"suboptimal_fraction": share, "label": label(share, base_share),
                             "points": []}
         lines[share]["points"].append(point)
     return list(lines.values())
 
 
-def paired_table(lines: list[dict]) -> str:
+def paired_table(lines: list[dict], what: str | None = None, digits: int = 2) -> str:
     """Markdown: rows the comparisons, columns N, cells 'mean difference [95% interval]
-    ahead/behind of seeds', then the failing seeds of both sides."""
+    above/below zero of seeds', then (for scores) the failing seeds of both sides; `what`
+    replaces the heading's 'normalised score'; `digits` decimals."""
     if not lines:
         return ""
     ns = sorted({p["n_pairs"] for line in lines for p in line["points"]})
@@ -144,10 +174,14 @@ def paired_table(lines: list[dict]) -> str:
                        + " | ".join(cell(by_n[n]) if n in by_n else "" for n in ns) + " |")
         return out
 
-    text = ["Paired differences of the normalised score over seeds (same pairs, same test "
-            "episodes): mean [95% bootstrap interval] and seeds ahead/behind:", "", *header]
-    text += rows(lambda p: f"{p['mean']:+.2f} {interval_text(p['ci'], signed=True)} "
+    subject = what or ("the normalised score over seeds (same pairs, same test episodes): "
+                       "mean [95% bootstrap interval] and seeds ahead/behind")
+    text = [f"Paired differences of {subject}:", "", *header]
+    text += rows(lambda p: f"{p['mean']:+.{digits}f} "
+                           f"{interval_text(p['ci'], signed=True, digits=digits)} "
                            f"{p['ahead']}/{p['behind']}")
+    if "failing" not in lines[0]["points"][0]:
+        return "\n".join(text) + "\n"
     text += ["", f"Failing seeds (normalised score below {FAILING_SCORE}), first side / "
              "second side, of the seeds paired:", "", *header]
     text += rows(lambda p: f"{p['failing']} / {p['baseline_failing']} of {p['seeds']}")
