@@ -32,6 +32,15 @@ if [ ! -s "$out/search-pendulum.json" ]; then
 fi
 run pendulum-retuned pendulum --hyperparameters "$out/search-pendulum.json" \
   --methods iocfdmq,iocfod,bc
+# The default protocol (five seeds) as `make demo`'s full counterpart runs it, for its wall
+# time (warm compilation cache) and to check that a cell does not depend on the seeds beside it.
+if [ ! -s "$out/pendulum-default/summary.json" ]; then
+  started=$(date +%s)
+  "$mixioc" reproduce pendulum --out "$out/pendulum-default" --no-progress \
+    > "$out/pendulum-default.log" 2>&1
+  printf '%s\t%s\t%s\n' pendulum-default "$(( $(date +%s) - started ))" "reproduce pendulum" \
+    >> "$out/times.tsv"
+fi
 run pendulum-ablation-no-hinge-optimal-normaliser pendulum --ablation no-hinge-optimal-normaliser
 run pendulum-ablation-raw-loss pendulum --ablation raw-loss
 run pendulum-ablation-no-hinge-optimal-regulariser pendulum --ablation no-hinge-optimal-regulariser
