@@ -4,6 +4,7 @@ save, load and evaluate; and everything such a user can get wrong, refused in on
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -221,3 +222,22 @@ def test_seeds_search_and_test_pairs_never_share_an_episode_or_a_pair(tmp_path):
     again = task.prepare(tmp_path, seeds=(1,))  # read back from the folder, the same pairs
     np.testing.assert_array_equal(again["pools"].of(1).optimal.states,
                                   pools.of(1).optimal.states)
+
+
+def test_a_damaged_or_stale_pool_is_remade_and_a_good_one_read_back(tmp_path, monkeypatch):
+    task = gym.GymTask(env_id=envs.ENV_ID, expert="tests/envs.py:expert", expert_episodes=2,
+                       fall_episodes=20, test_pairs=10)
+    first = task.prepare(tmp_path, seeds=(0,))["pools"].of(0)
+    made = []
+    original = gym.GymTask.make_pool
+    monkeypatch.setattr(gym.GymTask, "make_pool",
+                        lambda self, expert, seed: made.append(seed) or original(self, expert,
+                                                                                 seed))
+    task.prepare(tmp_path, seeds=(0,))
+    assert made == []  # read back
+    (tmp_path / "pools-seed0" / "optimal.npz").write_bytes(b"not a pool")
+    again = task.prepare(tmp_path, seeds=(0,))["pools"].of(0)
+    assert made == [0]
+    np.testing.assert_array_equal(again.optimal.states, first.optimal.states)
+    bigger = dataclasses.replace(task, expert_episodes=3)  # another pool size: remade
+    assert bigger.prepare(tmp_path, seeds=(0,))["pools"].of(0).optimal.n > first.optimal.n

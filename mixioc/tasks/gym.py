@@ -492,8 +492,13 @@ def draw(pool: SeedPool, n_pairs: int, fraction: float, seed: int,
         metadata={"terminated_episodes": falls})
 
 
-def _load_pools(work: Path | None, name: str, kinds, digest: str):
-    """The pool files `work/pools-NAME/KIND.npz` if their stamp says `digest`, else None."""
+POOL_KINDS = ("optimal", "suboptimal")
+"""The pools kept per demonstration seed, and the two kinds of held-out test pairs."""
+
+
+def _load_pools(work: Path | None, name: str, digest: str) -> dict | None:
+    """The pool files `work/pools-NAME/KIND.npz` of both kinds if their stamp says `digest`,
+    else None."""
     if work is None:
         return None
     folder = work / f"pools-{name}"
@@ -501,7 +506,7 @@ def _load_pools(work: Path | None, name: str, kinds, digest: str):
     if not (stamp.is_file() and stamp.read_text().strip() == digest):
         return None
     try:
-        return tuple(Demonstrations.load(folder / f"{kind}.npz") for kind in kinds)
+        return {kind: Demonstrations.load(folder / f"{kind}.npz") for kind in POOL_KINDS}
     except MixiocError:
         return None  # a damaged pool is remade
 
@@ -672,21 +677,19 @@ class GymTask(Task):
         for s in seeds:
             pool_seeds("optimal", s, 1)  # refuses a seed outside the episode ranges
         work = None if work is None else Path(work)
-        test = _load_pools(work, "test", ("optimal", "suboptimal"), self._pool_digest(None))
+        test = _load_pools(work, "test", self._pool_digest(None))
         if test is None:
-            test = self.make_test_pools(expert)
-            _save_pools(work, "test", dict(zip(("optimal", "suboptimal"), test, strict=True)),
-                        self._pool_digest(None))
-        pools = {s: _load_pools(work, f"seed{s}", ("optimal", "suboptimal"),
-                                self._pool_digest(s)) for s in seeds}
-        missing = [s for s, p in pools.items() if p is None]
-        for s in tqdm(missing, desc=f"{self.name} pools", unit="seed", disable=not progress):
-            pools[s] = self.make_pool(expert, s)
-            _save_pools(work, f"seed{s}", {"optimal": pools[s].optimal,
-                                           "suboptimal": pools[s].suboptimal},
-                        self._pool_digest(s))
-        pools = {s: p if isinstance(p, SeedPool) else SeedPool(*p) for s, p in pools.items()}
-        return {"expert": expert, "pools": DataPools(pools, *test)}
+            test = dict(zip(POOL_KINDS, self.make_test_pools(expert), strict=True))
+            _save_pools(work, "test", test, self._pool_digest(None))
+        pools = {}
+        for s in tqdm(seeds, desc=f"{self.name} pools", unit="seed", disable=not progress):
+            pool = _load_pools(work, f"seed{s}", self._pool_digest(s))
+            if pool is None:
+                made = self.make_pool(expert, s)
+                pool = {"optimal": made.optimal, "suboptimal": made.suboptimal}
+                _save_pools(work, f"seed{s}", pool, self._pool_digest(s))
+            pools[s] = SeedPool(**pool)
+        return {"expert": expert, "pools": DataPools(pools, test["optimal"], test["suboptimal"])}
 
     def demonstrations(self, data, fraction, n_pairs, seed) -> Demonstrations:
         return draw(data["pools"].of(seed), n_pairs, fraction, seed, self.sampling)
