@@ -261,7 +261,7 @@ def test_bootstrap_interval_brackets_the_mean_and_handles_few_seeds():
 
 def test_bootstrap_interval_covers_the_mean_about_as_often_as_it_says():
     """Ten seeds from a normal distribution: the 95% interval holds the true mean in about
-    95% of repetitions (BCa undercovers a little at n = 10; measured 0.91 over 300)."""
+    95% of repetitions (BCa undercovers a little at n = 10; measured 0.89 over 300)."""
     rng = np.random.default_rng(1)
     hits = [low <= 0.3 <= high for low, high in
             (paired.bootstrap_ci(rng.normal(0.3, 0.2, 10), resamples=2000) for _ in range(300))]
