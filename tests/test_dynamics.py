@@ -119,6 +119,43 @@ def test_learned_system_fits_a_policy_and_shares_the_compiled_fit():
         assert error < 0.25 * np.sqrt(np.mean(target**2))
 
 
+def test_a_periodic_dimension_steps_the_short_way_round():
+    periods = (2 * np.pi, 0.0)
+    state = jnp.array([3.1, 1.0])
+    after = jnp.array([-3.1, 1.5])  # a step of +0.083 across the wrap at pi
+    np.testing.assert_allclose(dyn.increment(state, after, periods),
+                               [2 * np.pi - 6.2, 0.5], atol=1e-5)
+    np.testing.assert_allclose(dyn.increment(state, after), [-6.2, 0.5], atol=1e-5)
+    model = dyn._initial(jax.random.key(0), 2, 1, (8, 8), dyn._identity_normaliser(2, 1),
+                         periods)
+    # the network sees (speed, cos theta, sin theta): one state, two angles a period apart
+    np.testing.assert_allclose(model.drift(jnp.array([0.5, 2.0])),
+                               model.drift(jnp.array([0.5 - 2 * np.pi, 2.0])), atol=1e-5)
+    with pytest.raises(mixioc.MixiocError, match="periods"):
+        dyn.fit_dynamics(_pendulum_transitions(5), periods=(1.0,))
+
+
+@pytest.mark.slow
+def test_the_learned_dynamics_pendulum_recovers_g_from_its_own_demonstrations():
+    """The ladder's first rung on a small budget: 400 of the task's own pairs (10% flipped,
+    crossings of the angle's wrap included), 1000 steps. With the angle periodic, G_nu is
+    within 25% (relative RMS) of the simulator's one-step G at held-out expert states
+    (measured 0.18; 0.08 at the default 3000 steps); read as a plain number, the angle's
+    wrap costs several times that (measured 0.97)."""
+    from mixioc.experiments.engine import control_matrix_error
+
+    task = pendulum.PendulumTask(learned_dynamics=True)
+    expert = task.prepare(None)
+    test, _ = task.held_out(expert)
+    truth = task.true_control_matrix(expert, test.states, test.controls)
+    demos = task.demonstrations(expert, 0.1, 400, 0)
+    assert np.any(np.abs(demos.next_states[:, 0] - demos.states[:, 0]) > np.pi)
+    errors = [control_matrix_error(dyn.fit_dynamics(demos, steps=1000, periods=periods),
+                                   truth, test.states) for periods in (task.periods, ())]
+    assert errors[0] < 0.25
+    assert errors[1] > 2 * errors[0]
+
+
 def test_save_load_round_trip_and_refusals(tmp_path):
     demos = _pendulum_transitions(20)
     model = dyn.fit_dynamics(demos, steps=5)
@@ -128,6 +165,12 @@ def test_save_load_round_trip_and_refusals(tmp_path):
     x = jnp.asarray(demos.states)
     np.testing.assert_array_equal(jax.vmap(loaded.control_matrix)(x),
                                   jax.vmap(model.control_matrix)(x))
+    periodic = dyn.fit_dynamics(demos, steps=5, periods=(2 * np.pi, 0.0))
+    periodic.save(path)
+    back = dyn.DynamicsModel.load(path)
+    assert back.periods == (2 * np.pi, 0.0)
+    np.testing.assert_array_equal(jax.vmap(back.drift)(x), jax.vmap(periodic.drift)(x))
+    assert periodic.as_system([[1.0]], 1.0).periods == (2 * np.pi, 0.0)
     path.write_bytes(path.read_bytes()[:200])
     with pytest.raises(mixioc.MixiocError, match="corrupt or truncated"):
         dyn.DynamicsModel.load(path)

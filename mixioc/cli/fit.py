@@ -110,8 +110,8 @@ def _system_for(task, demos: Demonstrations, method, cost_text: str | None, seed
     cost = control_cost(cost_text, task.control_dim, task.control_cost)
     if not method.trainer.reads_dynamics:
         return NominalSystem(task.state_dim, cost, task.tau, task.control_bounds,
-                             name=task.name)
-    dynamics = fit_dynamics(demos, seed=seed, config=DynamicsConfig())
+                             name=task.name, periods=task.periods)
+    dynamics = fit_dynamics(demos, seed=seed, config=DynamicsConfig(), periods=task.periods)
     return dynamics.as_system(cost, task.tau, task.control_bounds, dt=task.dt, name=task.name)
 
 

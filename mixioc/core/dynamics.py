@@ -6,7 +6,9 @@ trained by the Gaussian negative log-likelihood on every transition, optimal and
 
 Normalisation: states are standardised on the way in; targets (the increments x_{t+1} - x_t)
 are standardised, and controls divided by their RMS, inside the likelihood, so the network
-sees O(1) numbers on any system. The returned F, G and Sigma are in physical units.
+sees O(1) numbers on any system. A periodic state dimension (an angle, `periods`) enters as
+(cos, sin), and its increment is taken the short way round the circle, so a step across the
+wrap is a small one and not a jump of one period. The returned F, G and Sigma are in physical units.
 The log-variance is squashed softly into [MIN_LOG_VARIANCE, MAX_LOG_VARIANCE] (normalised units,
 as in PETS), so it can neither collapse onto a few training points nor explode.
 
@@ -99,10 +101,12 @@ class DynamicsModel(eqx.Module):
     normaliser: Normaliser
     state_dim: int = eqx.field(static=True)
     control_dim: int = eqx.field(static=True)
+    periods: tuple[float, ...] = eqx.field(static=True, default=())
+    """Per state dimension its period (0 for none); empty: none is periodic."""
 
     def _normalised(self, state):
         n = self.normaliser
-        out = self.net((state - n.state_shift) / n.state_scale)
+        out = self.net(_features(state, n, self.periods))
         d_x, d_u = self.state_dim, self.control_dim
         f = out[:d_x]
         g = out[d_x:d_x + d_x * d_u].reshape(d_x, d_u)
@@ -133,7 +137,7 @@ class DynamicsModel(eqx.Module):
 
         def one(state, control, next_state):
             f, g, log_variance = self._normalised(state)
-            target = (next_state - state - n.delta_shift) / n.delta_scale
+            target = (increment(state, next_state, self.periods) - n.delta_shift) / n.delta_scale
             mean = f + g @ (control / n.control_scale)
             return 0.5 * jnp.sum((target - mean) ** 2 * jnp.exp(-log_variance) + log_variance)
 
@@ -154,7 +158,8 @@ class DynamicsModel(eqx.Module):
     def describe(self) -> dict:
         """What a file needs, besides the arrays, to rebuild this model (see `from_arrays`)."""
         return dict(state_dim=self.state_dim, control_dim=self.control_dim,
-                    hidden=[int(layer.out_features) for layer in self.net.layers[:-1]])
+                    hidden=[int(layer.out_features) for layer in self.net.layers[:-1]],
+                    periods=list(self.periods))
 
     def arrays(self) -> list[np.ndarray]:
         """The model's arrays in Equinox's leaf order."""
@@ -168,8 +173,10 @@ class DynamicsModel(eqx.Module):
         with a `MixiocError` naming `where`."""
         try:
             template = _template(int(description["state_dim"]), int(description["control_dim"]),
-                                 tuple(int(h) for h in description["hidden"]))
-        except (KeyError, TypeError, ValueError):
+                                 tuple(int(h) for h in description["hidden"]),
+                                 check_periods(description.get("periods", ()),
+                                               int(description["state_dim"])))
+        except (KeyError, TypeError, ValueError, MixiocError):
             raise MixiocError(f"{where} has a malformed dynamics description") from None
         arrays_part, static = eqx.partition(template, eqx.is_array)
         leaves, structure = jax.tree_util.tree_flatten(arrays_part)
@@ -216,7 +223,7 @@ class LearnedSystem(AbstractSystem):
         if not np.isfinite(dt) or dt <= 0:
             raise MixiocError(f"dt must be a positive finite number, got {dt}")
         for field, value in system_fields(control_cost, tau, control_bounds, dynamics.state_dim,
-                                       None).items():
+                                          dynamics.periods or None).items():
             setattr(self, field, value)
         if self.control_dim != dynamics.control_dim:
             raise MixiocError(f"R is {self.control_dim} x {self.control_dim} but the dynamic "
@@ -233,21 +240,53 @@ class LearnedSystem(AbstractSystem):
         return self.dynamics.control_matrix(state) * (1.0 / self.dt)
 
 
+def check_periods(periods, state_dim: int) -> tuple[float, ...]:
+    """Periods as a model keeps them: () when none is periodic, else one per dimension."""
+    periods = tuple(float(p) for p in (periods or ()))
+    if not periods or not any(periods):
+        return ()
+    if len(periods) != state_dim or any(not np.isfinite(p) or p < 0 for p in periods):
+        raise MixiocError(f"periods must be {state_dim} non-negative numbers, got {periods}")
+    return periods
+
+
+def increment(state, next_state, periods=()):
+    """x_{t+1} - x_t, a periodic dimension's taken into [-p/2, p/2) (the short way round)."""
+    delta = next_state - state
+    if not periods:
+        return delta
+    p = jnp.asarray(periods, delta.dtype)
+    wrapped = jnp.mod(delta + p / 2, jnp.where(p > 0, p, 1.0)) - p / 2
+    return jnp.where(p > 0, wrapped, delta)
+
+
+def _features(state, normaliser, periods):
+    """The network's input: standardised states, a periodic dimension as (cos, sin)."""
+    scaled = (state - normaliser.state_shift) / normaliser.state_scale
+    if not periods:
+        return scaled
+    angles = [2 * np.pi * state[i] / p for i, p in enumerate(periods) if p > 0]
+    plain = [scaled[i] for i, p in enumerate(periods) if p == 0]
+    return jnp.stack(plain + [jnp.cos(a) for a in angles] + [jnp.sin(a) for a in angles])
+
+
 def _identity_normaliser(d_x, d_u):
     one = jnp.ones(d_x)
     return Normaliser(jnp.zeros(d_x), one, jnp.ones(d_u), jnp.zeros(d_x), one)
 
 
-def _initial(key, d_x: int, d_u: int, hidden, normaliser) -> DynamicsModel:
+def _initial(key, d_x: int, d_u: int, hidden, normaliser, periods=()) -> DynamicsModel:
     if len(set(hidden)) != 1:
         raise MixiocError(f"hidden layers must share one width, got {hidden}")
-    net = eqx.nn.MLP(d_x, d_x + d_x * d_u + d_x, int(hidden[0]), len(hidden),
+    inputs = d_x + sum(1 for p in periods if p > 0)
+    net = eqx.nn.MLP(inputs, d_x + d_x * d_u + d_x, int(hidden[0]), len(hidden),
                      activation=jnp.tanh, key=key)
-    return DynamicsModel(net, normaliser, d_x, d_u)
+    return DynamicsModel(net, normaliser, d_x, d_u, periods)
 
 
-def _template(d_x, d_u, hidden):
-    return _initial(jax.random.key(0), d_x, d_u, hidden, _identity_normaliser(d_x, d_u))
+def _template(d_x, d_u, hidden, periods=()):
+    return _initial(jax.random.key(0), d_x, d_u, hidden, _identity_normaliser(d_x, d_u),
+                    periods)
 
 
 def transitions_of(demos: Demonstrations) -> Transitions:
@@ -265,8 +304,9 @@ def transitions_of(demos: Demonstrations) -> Transitions:
                        jnp.ones(demos.n, jnp.float32))
 
 
-def make_normaliser(data: Transitions) -> Normaliser:
-    """Standardisers from the weighted rows (a scale never below 1e-6)."""
+def make_normaliser(data: Transitions, periods=()) -> Normaliser:
+    """Standardisers from the weighted rows (a scale never below 1e-6); increments of periodic
+    dimensions the short way round."""
     w = np.asarray(data.weights, np.float64)[:, None]
     total = w.sum()
 
@@ -277,23 +317,25 @@ def make_normaliser(data: Transitions) -> Normaliser:
         return mean, np.maximum(std, 1e-6)
 
     state_mean, state_std = moments(data.states)
-    delta_mean, delta_std = moments(np.asarray(data.next_states) - np.asarray(data.states))
+    delta_mean, delta_std = moments(increment(np.asarray(data.states), np.asarray(data.next_states),
+                                              periods))
     control_rms = np.sqrt((w * np.asarray(data.controls, np.float64) ** 2).sum(0) / total)
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
     return Normaliser(f32(state_mean), f32(state_std), f32(np.maximum(control_rms, 1e-6)),
                       f32(delta_mean), f32(delta_std))
 
 
-def make_train(state_dim: int, control_dim: int, config: DynamicsConfig):
+def make_train(state_dim: int, control_dim: int, config: DynamicsConfig, periods=()):
     """train(key, data, normaliser) -> (model, final loss); pure, jit-able and vmap-able over
     keys and over stacked (padded) data sets with their normalisers."""
     config.validate()
+    periods = check_periods(periods, state_dim)
     schedule = optax.cosine_decay_schedule(config.learning_rate, config.steps, alpha=0.02)
     optimiser = optax.adamw(schedule, weight_decay=config.weight_decay)
 
     def train(key, data: Transitions, normaliser: Normaliser):
         init_key, sample_key = jax.random.split(key)
-        model = _initial(init_key, state_dim, control_dim, config.hidden, normaliser)
+        model = _initial(init_key, state_dim, control_dim, config.hidden, normaliser, periods)
         params, static = eqx.partition(model.net, eqx.is_inexact_array)
         opt_state = optimiser.init(params)
         rows = data.states.shape[0]
@@ -326,28 +368,34 @@ def make_train(state_dim: int, control_dim: int, config: DynamicsConfig):
 _TRAIN_CACHE: dict = {}
 
 
-def compiled_train(state_dim: int, control_dim: int, config: DynamicsConfig):
-    """The jitted `make_train` for these sizes and settings, built once per process."""
-    cache_key = (state_dim, control_dim, config)
+def compiled_train(state_dim: int, control_dim: int, config: DynamicsConfig, periods=()):
+    """The jitted `make_train` for these sizes, settings and periods, built once per
+    process."""
+    periods = check_periods(periods, state_dim)
+    cache_key = (state_dim, control_dim, config, periods)
     if cache_key not in _TRAIN_CACHE:
-        _TRAIN_CACHE[cache_key] = eqx.filter_jit(make_train(state_dim, control_dim, config))
+        _TRAIN_CACHE[cache_key] = eqx.filter_jit(make_train(state_dim, control_dim, config,
+                                                            periods))
     return _TRAIN_CACHE[cache_key]
 
 
 def fit_dynamics(demos: Demonstrations, seed: int = 0, config: DynamicsConfig | None = None,
-                 **overrides) -> DynamicsModel:
+                 periods=(), **overrides) -> DynamicsModel:
     """Fit the dynamic network to every transition of `demos` (labels ignored: the dynamics do
-    not depend on the demonstrator's quality). `overrides` replace fields of `config`."""
+    not depend on the demonstrator's quality). `periods`: per state dimension its period, 0
+    for none (e.g. (2 pi, 0) for a pendulum's angle and speed). `overrides` replace fields of
+    `config`."""
     config = dataclasses.replace(config or DynamicsConfig(), **overrides)
+    periods = check_periods(periods, demos.state_dim)
     data = transitions_of(demos)
-    train = compiled_train(demos.state_dim, demos.control_dim, config)
-    model, loss = train(jax.random.key(seed), data, make_normaliser(data))
+    train = compiled_train(demos.state_dim, demos.control_dim, config, periods)
+    model, loss = train(jax.random.key(seed), data, make_normaliser(data, periods))
     if not np.isfinite(float(loss)):
         raise MixiocError("the dynamics fit diverged (non-finite loss); lower learning_rate")
     return model
 
 
-def stack_transitions(sets: list[Demonstrations]) -> tuple[Transitions, Normaliser]:
+def stack_transitions(sets: list[Demonstrations], periods=()) -> tuple[Transitions, Normaliser]:
     """Pad data sets to one length (zero-weight rows last) and stack them, with each set's own
     normaliser, for a vmapped `make_train`."""
     if not sets:
@@ -356,7 +404,7 @@ def stack_transitions(sets: list[Demonstrations]) -> tuple[Transitions, Normalis
     padded, normalisers = [], []
     for demos in sets:
         data = transitions_of(demos)
-        normalisers.append(make_normaliser(data))
+        normalisers.append(make_normaliser(data, periods))
         extra = longest - demos.n
         padded.append(jax.tree_util.tree_map(
             lambda a, extra=extra: jnp.concatenate([a, jnp.zeros((extra,) + a.shape[1:],
@@ -366,22 +414,23 @@ def stack_transitions(sets: list[Demonstrations]) -> tuple[Transitions, Normalis
 
 
 def fit_dynamics_many(sets: list[Demonstrations], seeds: list[int],
-                      config: DynamicsConfig | None = None) -> DynamicsModel:
+                      config: DynamicsConfig | None = None, periods=()) -> DynamicsModel:
     """One dynamic network per data set, each set's fit one vmapped program with the other
     sets of its length (so that no set is padded, and a fit never depends on which sets run
     beside it); returns them stacked on a leading axis, in the order given
-    (`mixioc.core.trees.take` picks one)."""
+    (`mixioc.core.trees.take` picks one). `periods` as in `fit_dynamics`."""
     config = config or DynamicsConfig()
     if not sets or len(sets) != len(seeds):
         raise MixiocError("fit_dynamics_many needs one seed per data set, and a set")
     d_x, d_u = sets[0].state_dim, sets[0].control_dim
-    train = compiled_train(d_x, d_u, config)
+    periods = check_periods(periods, d_x)
+    train = compiled_train(d_x, d_u, config, periods)
     by_length: dict[int, list[int]] = {}
     for i, demos in enumerate(sets):
         by_length.setdefault(demos.n, []).append(i)
     fitted: dict[int, DynamicsModel] = {}
     for members in by_length.values():
-        data, normalisers = stack_transitions([sets[i] for i in members])
+        data, normalisers = stack_transitions([sets[i] for i in members], periods)
         keys = jnp.stack([jax.random.key(seeds[i]) for i in members])
         models, losses = eqx.filter_vmap(train)(keys, data, normalisers)
         if not np.all(np.isfinite(np.asarray(losses))):
@@ -393,7 +442,9 @@ def fit_dynamics_many(sets: list[Demonstrations], seeds: list[int],
 
 
 def prediction_error(model: DynamicsModel, states, controls, next_states) -> np.ndarray:
-    """||x_{t+1} - (x_t + F + G u_t)||_2 per transition."""
+    """||x_{t+1} - (x_t + F + G u_t)||_2 per transition (a periodic dimension's difference the
+    short way round)."""
     predicted = jax.vmap(model.predict)(jnp.asarray(states, jnp.float32),
                                         jnp.asarray(controls, jnp.float32))
-    return np.linalg.norm(np.asarray(next_states) - np.asarray(predicted), axis=-1)
+    miss = increment(np.asarray(predicted), np.asarray(next_states, np.float32), model.periods)
+    return np.linalg.norm(np.asarray(miss), axis=-1)

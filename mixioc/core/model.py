@@ -247,7 +247,8 @@ def load(path, system: AbstractSystem | None = None) -> FittedModel:
     if saved.get("kind") == "nominal" and system is None:
         try:
             system = NominalSystem(saved["state_dim"], saved["control_cost"], saved["tau"],
-                                   saved["control_bounds"], name=saved.get("name"))
+                                   saved["control_bounds"], name=saved.get("name"),
+                                   periods=saved.get("periods"))
         except KeyError as missing:
             raise MixiocError(f"model file {path}: its system lacks {missing}") from None
     arrays = {k: v for k, v in arrays.items() if not k.startswith("dynamics_leaf_")}

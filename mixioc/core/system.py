@@ -258,9 +258,9 @@ class NominalSystem(AbstractSystem):
     never reads F or G. A saved model rebuilds it from its file."""
 
     def __init__(self, state_dim: int, control_cost, tau: float, control_bounds=None, *,
-                 name: str | None = None):
+                 name: str | None = None, periods=None):
         for field, value in system_fields(control_cost, tau, control_bounds, state_dim,
-                                          None).items():
+                                          periods or None).items():
             setattr(self, field, value)
         self.name = name
 
