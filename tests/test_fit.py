@@ -202,3 +202,43 @@ def test_a_fit_never_runs_past_max_steps(lq_problem, lq_demos):
     np.testing.assert_array_equal(short.history["step"], [50, 100, 150])
     states = np.random.default_rng(0).normal(size=(20, 3))
     np.testing.assert_allclose(long.policy(states), short.policy(states), rtol=1e-5, atol=1e-6)
+
+
+def test_tuned_cloning_holds_out_the_last_pairs_and_keeps_its_best_step(lq_problem, lq_demos):
+    from mixioc.core.methods.bc import BC_TUNED
+
+    train, held = BC_TUNED.weights(lq_demos)
+    assert held[:480].sum() == 0 and held[480:].all() and (train + held == 1).all()
+    assert BC_TUNED.weights(lq_demos.subset(np.arange(20)))[1].sum() == 0  # 4 < 5: none
+    # On the linear problem it clones the gain as plain BC does.
+    model = mixioc.fit(lq_problem["system"], lq_demos, method="bc-tuned", seed=0)
+    error = np.abs(_fitted_gain(model, np.random.default_rng(2)) - lq_problem["K"]).max()
+    assert error < 0.05 * np.abs(lq_problem["K"]).max(), error
+    # Held-out pairs labelled with half the gain: as the fit walks from zero to the gain, their
+    # loss falls and then rises again, and the step kept is the one where it was lowest,
+    # about half-way, not the last.
+    states = lq_demos.states
+    half = np.concatenate([-states[:480] @ lq_problem["K"].T,
+                           -0.5 * states[480:] @ lq_problem["K"].T])
+    model = mixioc.fit(lq_problem["system"], mixioc.Demonstrations(states, half, lq_demos.optimal),
+                       method="bc-tuned", seed=0, learning_rate=5e-5, tolerance=0.0)
+    validation = model.history["validation"]
+    lowest = int(np.argmin(validation))
+    assert 0 < lowest < len(validation) - 1 and validation[-1] > 2 * validation[lowest]
+    gain = np.abs(_fitted_gain(model, np.random.default_rng(2))).max()
+    assert 0.3 < gain / np.abs(lq_problem["K"]).max() < 0.8
+
+
+def test_weight_decay_shrinks_the_cloned_network(lq_problem, lq_demos):
+    import equinox as eqx
+    import jax
+
+    def size(model):
+        leaves = jax.tree_util.tree_leaves(eqx.filter(model.cloned_policy.net, eqx.is_array))
+        return float(sum(np.sum(np.asarray(a) ** 2) for a in leaves))
+
+    light, heavy = (mixioc.fit(lq_problem["system"], lq_demos, method="bc-tuned", seed=0,
+                               weight_decay=wd, max_steps=600) for wd in (0.0, 0.3))
+    assert size(heavy) < 0.7 * size(light)
+    with pytest.raises(MixiocError, match="weight_decay"):
+        mixioc.fit(lq_problem["system"], lq_demos, method="bc-tuned", weight_decay=-1.0)

@@ -13,7 +13,7 @@ def pendulum_demos():
     return mixioc.Demonstrations(states, controls, rng.random(200) > 0.1)
 
 
-@pytest.mark.parametrize("method", ["iocfdmq", "iocfod-kernel", "bc"])
+@pytest.mark.parametrize("method", ["iocfdmq", "iocfod-kernel", "bc", "bc-tuned"])
 def test_save_load_round_trip(tmp_path, pendulum_demos, method):
     system = mixioc.pendulum_system()
     model = mixioc.fit(system, pendulum_demos, method=method, max_steps=200)
@@ -22,7 +22,7 @@ def test_save_load_round_trip(tmp_path, pendulum_demos, method):
     states = pendulum_demos.states[:17]
     np.testing.assert_array_equal(back.policy(states), model.policy(states))
     assert back.method == method and back.config == model.config
-    if method != "bc":
+    if not method.startswith("bc"):
         np.testing.assert_array_equal(back.value(states), model.value(states))
         np.testing.assert_array_equal(back.reward(states), model.reward(states))
 

@@ -11,7 +11,8 @@ import numpy as np
 from mixioc.core.errors import MixiocError
 from mixioc.core.value import ACTIVATIONS
 
-HYPER_PARAMETERS = ("learning_rate", "lambda_minus", "margin", "lambda_value", "output_gain")
+HYPER_PARAMETERS = ("learning_rate", "lambda_minus", "margin", "lambda_value", "output_gain",
+                    "weight_decay")
 """The fields of FitConfig that a compiled fit takes as traced inputs (and so can vmap over)."""
 
 
@@ -73,6 +74,9 @@ class FitConfig:
     """IOCfOD-kernel: ridge on alpha, relative to the mean diagonal of the normal equations."""
     bc_activations: tuple[str, ...] = ("tanh", "tanh")
     """Behaviour cloning's hidden activations."""
+    weight_decay: float = 1e-4
+    """Decoupled weight decay (AdamW) of the trainers that use it (tuned behaviour cloning's);
+    the others ignore it."""
 
     def __post_init__(self):
         # A box given as lists (or read back from JSON) becomes tuples, so that configs stay
@@ -108,7 +112,8 @@ class FitConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise MixiocError(f"{name} must be positive, got {getattr(self, name)}")
-        for name in ["lambda_minus", "lambda_value", "kernel_ridge", "tolerance", "loss_floor"]:
+        for name in ["lambda_minus", "lambda_value", "kernel_ridge", "tolerance", "loss_floor",
+                     "weight_decay"]:
             if not getattr(self, name) >= 0:
                 raise MixiocError(f"{name} must be non-negative, got {getattr(self, name)}")
         if not 0 <= self.tolerance < 1:

@@ -121,19 +121,22 @@ class TrainResult(NamedTuple):
 
 
 def _optimise(loss_fn, params, rebuild, hyper, config: FitConfig, progress, batch: Batch,
-              key):
-    """Adam on `loss_fn(rebuild(params), batch, hyper) -> (loss, parts)` until converged or
-    max_steps; with `config.batch_size`, each step sees that many pairs of `batch`, drawn
-    with `key`.
+              key, weight_decay: bool = False, early_stopping: bool = False):
+    """Adam (AdamW with `weight_decay`) on `loss_fn(rebuild(params), batch, hyper) ->
+    (loss, parts)` until converged or max_steps; with `config.batch_size`, each step sees
+    that many pairs of `batch`, drawn with `key`.
 
     Returns (params, steps_taken, final_loss, history). The fit stops after `patience` chunks
-    without a relative improvement of `tolerance` on the best chunk loss. A chunk whose loss
-    turns non-finite is undone and ends the fit, so a diverging setting returns its last
-    finite model.
+    without a relative improvement of `tolerance` on the best chunk loss. With
+    `early_stopping` the parameters returned are those at the end of the chunk whose mean
+    'validation' part (the loss on held-out pairs) was lowest: early stopping with the whole
+    budget as its patience. A chunk whose loss turns non-finite is undone and ends the fit,
+    so a diverging setting returns its last finite model.
     """
     total = config.max_steps
+    decay = [optax.add_decayed_weights(hyper["weight_decay"])] if weight_decay else []
     optimiser = optax.chain(
-        optax.scale_by_adam(),
+        optax.scale_by_adam(), *decay,
         optax.scale_by_learning_rate(cosine_schedule(hyper["learning_rate"], total)))
     opt_state = optimiser.init(params)
 
@@ -158,7 +161,7 @@ def _optimise(loss_fn, params, rebuild, hyper, config: FitConfig, progress, batc
         return (optax.apply_updates(params, updates), opt_state, count + 1), (loss, parts)
 
     def chunk(carry, length: int):
-        params, opt_state, count, best, stale, last, history = carry
+        params, opt_state, count, best, stale, last, history, kept = carry
         (new_params, new_state, new_count), (losses, parts) = jax.lax.scan(
             step, (params, opt_state, count), None, length=length)
         tail = max(1, length // 4)
@@ -176,25 +179,32 @@ def _optimise(loss_fn, params, rebuild, hyper, config: FitConfig, progress, batc
         improved = current < best * (1.0 - config.tolerance)  # losses are non-negative
         stale = jnp.where(improved, 0, stale + 1)
         stale = jnp.where(finite, stale, config.patience)  # a diverged chunk ends the fit
+        if early_stopping:  # the parameters where the held-out loss was lowest so far
+            params_kept, lowest = kept
+            lower = finite & (means["validation"] < lowest)
+            kept = (jax.tree_util.tree_map(lambda a, b: jnp.where(lower, a, b), new_params,
+                                           params_kept),
+                    jnp.where(lower, means["validation"], lowest))
         return (keep(new_params, params), keep(new_state, opt_state), new_count,
                 jnp.where(improved & finite, current, best), stale,
-                jnp.where(finite, current, last), history)
+                jnp.where(finite, current, last), history, kept)
 
     def more(carry, length: int):
-        _, _, count, best, stale, _, _ = carry
+        _, _, count, best, stale, _, _, _ = carry
         return (count + length <= total) & (stale < config.patience) & (
             best > config.loss_floor)
 
     start = (params, opt_state, jnp.int32(0), jnp.float32(jnp.inf), jnp.int32(0),
-             jnp.float32(jnp.inf), history)
+             jnp.float32(jnp.inf), history,
+             (params, jnp.float32(jnp.inf)) if early_stopping else None)
     carry = jax.lax.while_loop(lambda c: more(c, config.check_every),
                                lambda c: chunk(c, config.check_every), start)
     remainder = total % config.check_every
     if remainder:  # a last, shorter chunk: the fit never takes more than max_steps steps
         carry = jax.lax.cond(more(carry, remainder), lambda c: chunk(c, remainder),
                              lambda c: c, carry)
-    params, _, count, _, _, last, history = carry
-    return params, count, last, history
+    params, _, count, _, _, last, history, kept = carry
+    return (kept[0] if early_stopping else params), count, last, history
 
 
 def make_train(system: AbstractSystem, config: FitConfig, method="iocfdmq",
@@ -231,7 +241,8 @@ def make_train(system: AbstractSystem, config: FitConfig, method="iocfdmq",
         # did before mini-batches existed.
         params, steps, loss, history = _optimise(loss_fn, params, rebuild, hyper, config,
                                                  progress, batch,
-                                                 jax.random.fold_in(key, 0x5EED))
+                                                 jax.random.fold_in(key, 0x5EED),
+                                                 trainer.weight_decay, trainer.early_stopping)
         return TrainResult(rebuild(params), steps, loss, history)
 
     return train

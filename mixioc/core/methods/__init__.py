@@ -8,13 +8,14 @@ from __future__ import annotations
 
 from mixioc.core.errors import MixiocError
 from mixioc.core.methods.base import Method, Trainer, product_grid
-from mixioc.core.methods.bc import BC, BC_TRAINER
+from mixioc.core.methods.bc import BC, BC_TRAINER, BC_TUNED
 from mixioc.core.methods.iocfdmq import IOCFDMQ, VALUE_TRAINER
 from mixioc.core.methods.iocfod import IOCFOD, LABEL_BLIND
 from mixioc.core.methods.kernel import IOCFOD_KERNEL, KERNEL_TRAINER, fit_kernel, kernel_design
 
 METHODS: dict[str, Method] = {
-    method.name: method for method in (IOCFDMQ, IOCFOD, IOCFOD_KERNEL, LABEL_BLIND, BC)
+    method.name: method for method in (IOCFDMQ, IOCFOD, IOCFOD_KERNEL, LABEL_BLIND, BC,
+                                        BC_TUNED)
 }
 """Name -> `Method`. Searches follow this order (a method after the one it builds on); tables
 and figures list methods by name."""
@@ -30,6 +31,6 @@ def get_method(name) -> Method:
     return METHODS[name]
 
 
-__all__ = ["BC", "BC_TRAINER", "IOCFDMQ", "IOCFOD", "IOCFOD_KERNEL", "KERNEL_TRAINER",
+__all__ = ["BC", "BC_TRAINER", "BC_TUNED", "IOCFDMQ", "IOCFOD", "IOCFOD_KERNEL", "KERNEL_TRAINER",
            "LABEL_BLIND", "METHODS", "VALUE_TRAINER", "Method", "Trainer", "fit_kernel",
            "get_method", "kernel_design", "product_grid"]

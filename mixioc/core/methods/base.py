@@ -36,6 +36,11 @@ class Trainer:
     """(model, system, batch, hyper, config) -> (scalar loss, dict of its parts): pure."""
     solve: Callable | None = None
     """(system, pairs, key, config, input_map, control_scale) -> the fitted model."""
+    weight_decay: bool = False
+    """Train with decoupled weight decay (AdamW, `FitConfig.weight_decay`)."""
+    early_stopping: bool = False
+    """Its loss reports a 'validation' part (on held-out pairs): the fit returns the
+    parameters of the chunk where that was lowest."""
 
     def __post_init__(self):
         if self.produces not in ("value", "policy"):

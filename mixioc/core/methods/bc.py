@@ -1,10 +1,24 @@
-"""Behaviour cloning: an MLP regressing the optimal controls on their states."""
+"""Behaviour cloning: an MLP regressing the optimal controls on their states, plain (the
+paper's kind of baseline) and tuned as practitioners tune it."""
 
 from __future__ import annotations
 
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mixioc.core.data import Demonstrations
 from mixioc.core.losses import behaviour_cloning_loss
 from mixioc.core.methods.base import Method, Trainer, product_grid
 from mixioc.core.value import MLPPolicy
+
+VALIDATION_SHARE = 0.2
+"""Tuned BC holds out this share of its pairs (the last ones) to stop on."""
+MIN_VALIDATION = 5
+"""Below this many held-out pairs there is nothing to stop on: tuned BC trains on all."""
 
 
 def initial_policy(key, input_map, output_scale, system, config):
@@ -16,7 +30,36 @@ def cloning_loss(model, system, batch, hyper, config):
     return behaviour_cloning_loss(model, batch)
 
 
+def held_out_cloning_loss(model, system, batch, hyper, config):
+    """The cloning loss on the training pairs (D+ weights), and as its 'validation' part the
+    same loss on the held-out pairs (the D- weights of `HeldOutCloning`), without gradient;
+    with no held-out pair the training loss stands in."""
+    loss, _ = behaviour_cloning_loss(model, batch)
+    held, _ = behaviour_cloning_loss(model, eqx.tree_at(lambda b: b.positive_weight, batch,
+                                                        batch.negative_weight))
+    held = jnp.where(jnp.sum(batch.negative_weight) > 0, held, loss)
+    return loss, {"validation": jax.lax.stop_gradient(held)}
+
+
 BC_TRAINER = Trainer("bc", "policy", initial=initial_policy, loss=cloning_loss)
+TUNED_BC_TRAINER = Trainer("bc-tuned", "policy", initial=initial_policy,
+                           loss=held_out_cloning_loss, weight_decay=True, early_stopping=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class HeldOutCloning(Method):
+    """Behaviour cloning that holds out the last `VALIDATION_SHARE` of its optimal pairs (a
+    contiguous stretch of time for consecutive pairs, the last episodes for pairs sorted by
+    episode) as its second weight, to stop on."""
+
+    def weights(self, demos: Demonstrations) -> tuple[np.ndarray, np.ndarray]:
+        n = demos.n
+        held = round(VALIDATION_SHARE * n)
+        held = held if held >= MIN_VALIDATION else 0
+        validation = np.zeros(n, np.float32)
+        validation[n - held:] = 1.0 if held else 0.0
+        return 1.0 - validation, validation
+
 
 BC = Method(
     name="bc",
@@ -27,4 +70,17 @@ BC = Method(
     labels=True,
     search_grid=product_grid(learning_rate=(1e-3, 3e-3, 1e-2)),
     plot_style=(0, (1, 1)),
+)
+
+BC_TUNED = HeldOutCloning(
+    name="bc-tuned",
+    label="BC (tuned)",
+    summary="BC with inputs standardised, AdamW weight decay, and early stopping on the "
+            "last 20% of its D+ pairs (the best step kept)",
+    trainer=TUNED_BC_TRAINER,
+    uses_suboptimal=False,
+    labels=True,
+    search_grid=product_grid(weight_decay=(1e-4, 1e-3, 1e-2)),
+    search_base="bc",
+    plot_style=(0, (3, 1, 1, 1)),
 )
