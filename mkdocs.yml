@@ -5,6 +5,7 @@ site_dir: site
 strict: true
 not_in_nav: |
   figures/*.md
+  figures/*/*.md
 nav:
   - Home: index.md
   - Getting started:

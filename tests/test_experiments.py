@@ -67,7 +67,8 @@ def test_tiny_sweep_writes_its_files_and_resumes(tmp_path, monkeypatch):
             assert np.isnan(point["normalized_ci"]).all()
     # Each mix of IOCfDMQ against IOCfOD and BC, paired by seed, from the table's own rows.
     assert {line["label"] for line in summary["paired"]} == {"IOCfDMQ 90/10 − IOCfOD (net)",
-                                                             "IOCfDMQ 90/10 − BC"}
+                                                             "IOCfDMQ 90/10 − BC",
+                                                             "IOCfDMQ 90/10 − BC (tuned)"}
     score = {(r["method"], int(r["n_pairs"]), int(r["seed"])): float(r["normalized_score"])
              for r in rows}
     point = summary["paired"][0]["points"][0]
@@ -175,6 +176,7 @@ def test_search_runs_every_method_and_records_its_choices(tmp_path, monkeypatch)
              "iocfdmq": ((("lambda_minus", 0.1),), (("lambda_minus", 1.0),)),
              "label-blind": ((("learning_rate", 3e-3),),),
              "bc": ((("learning_rate", 3e-3),),),
+             "bc-tuned": ((("weight_decay", 1e-3),),),
              "iocfod-kernel": ((("kernel_width", 0.5),), (("kernel_width", 1.0),))}
     for name, grid in small.items():
         monkeypatch.setitem(METHODS, name, dataclasses.replace(METHODS[name], search_grid=grid))
@@ -191,6 +193,8 @@ def test_search_runs_every_method_and_records_its_choices(tmp_path, monkeypatch)
     # IOCfDMQ searches on top of IOCfOD's choice (same network and optimiser)
     assert result["chosen"]["iocfdmq"]["learning_rate"] == result["chosen"]["iocfod"][
         "learning_rate"]
+    # ... and tuned BC on top of BC's
+    assert result["chosen"]["bc-tuned"] == {"learning_rate": 3e-3, "weight_decay": 1e-3}
     assert len(result["table"]) == sum(len(g) for g in small.values())
     recorded = json.loads(path.read_text())
     assert recorded["pendulum"]["chosen"] == result["chosen"]
@@ -340,10 +344,41 @@ def test_compare_pairs_an_ablation_with_the_full_method(tmp_path, capsys):
     other = tmp_path / "other"
     other.mkdir()
     manifest = json.loads((tmp_path / "full" / "sweep.json").read_text())
-    manifest["config"]["task"] = "another task"
+    manifest["draws"] = "another task"
     (other / "sweep.json").write_text(json.dumps(manifest))
     (other / "results.csv").write_text((tmp_path / "full" / "results.csv").read_text())
     assert main(["compare", str(tmp_path / "full"), str(other), "--method", "iocfdmq"]) == 2
-    assert "differ in task" in capsys.readouterr().err
+    assert "differ in draws" in capsys.readouterr().err
     assert main(["compare", str(tmp_path / "full"), str(tmp_path), "--method", "iocfdmq"]) == 2
     assert "holds no sweep" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_learned_dynamics_rung_runs_and_pairs_with_the_known_model(tmp_path, capsys):
+    """The ladder's first rung end to end on a tiny budget: the pendulum with F and G learned
+    writes each fit's policy error and each dynamic network's G error, and pairs seed by seed
+    with the known-model sweep of the same draws; behaviour cloning, which never reads G, is
+    the same fit in both."""
+    from mixioc.cli import main
+
+    methods = ("iocfdmq", "iocfod", "bc")
+    known = _tiny(n_pairs=(40,), methods=methods)
+    learned = dataclasses.replace(
+        known, task=PendulumTask(expert_grid=51, learned_dynamics=True),
+        dynamics=mixioc.DynamicsConfig(steps=100), dynamics_fractions=(0.0, 0.1))
+    engine.run_sweep(known, tmp_path / "known", progress=False)
+    summary = engine.run_sweep(learned, tmp_path / "learned", progress=False)
+    rows = _rows(tmp_path / "learned" / "results.csv")
+    assert len(rows) == 3 * 2 and all(float(r["policy_error"]) >= 0 for r in rows)
+    dynamics = _rows(tmp_path / "learned" / "dynamics.csv")
+    assert len(dynamics) == 2 * 2 and all(0 < float(r["g_error"]) < 10 for r in dynamics)
+    assert summary["dynamics"][0]["points"][0]["g_error_mean"] > 0
+    assert "simulator's one-step G" in (tmp_path / "learned" / "table.md").read_text()
+    bc = [{k: v for k, v in r.items() if k in ("seed", "average_return")}
+          for folder in ("known", "learned") for r in _rows(tmp_path / folder / "results.csv")
+          if r["method"] == "bc"]
+    assert bc[:2] == bc[2:]
+    capsys.readouterr()
+    assert main(["compare", str(tmp_path / "learned"), str(tmp_path / "known"),
+                 "--method", "iocfod"]) == 0
+    assert "iocfod (learned) − iocfod (known)" in capsys.readouterr().out

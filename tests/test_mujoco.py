@@ -1,6 +1,8 @@
 """MuJoCo tasks: the batched rollout against gymnasium itself, the sub-optimal segmentation,
 the shipped experts, and a tiny run of each `reproduce` command."""
 
+import dataclasses
+
 import gymnasium
 import numpy as np
 import pytest
@@ -11,7 +13,8 @@ from mixioc.core.io import read_npz
 from mixioc.tasks import actors, get_task, gym, mujoco
 
 
-@pytest.mark.parametrize("task", ["hopper", "walker2d"])
+@pytest.mark.parametrize("task", ["hopper", "walker2d", "inverted-pendulum",
+                                  "inverted-double-pendulum"])
 def test_batched_rollout_matches_gymnasium_step_by_step(task):
     env_id = get_task(task).env_id
     episodes = gym.run_episodes(env_id, None, [3, 4, 5], record=True, random_key=11)
@@ -56,7 +59,10 @@ def test_fall_segments_keep_exactly_the_last_five_pairs_of_falls():
     assert short.terminated.sum() < len(seeds)
 
 
-@pytest.mark.parametrize("task,threshold", [("hopper", 600.0), ("walker2d", 600.0)])
+@pytest.mark.parametrize("task,threshold", [
+    ("hopper", 600.0), ("walker2d", 600.0),
+    # +1 per step alive: the poles stay up for all 250 steps (IDP: up to 9.4 a step)
+    ("inverted-pendulum", 249.5), ("inverted-double-pendulum", 2000.0)])
 def test_shipped_expert_acts_as_sbx_did_and_walks(task, threshold):
     actor, header = actors.load_expert(task)
     _, arrays = read_npz(actors.expert_path(task), actors.EXPERT_FORMAT,
@@ -68,6 +74,22 @@ def test_shipped_expert_acts_as_sbx_did_and_walks(task, threshold):
                            seed=gym.VALIDATION_SEED, max_steps=250)
     assert returns.min() > threshold, returns
     assert header["env_id"] == get_task(task).env_id
+
+
+def test_an_actor_maps_its_tanh_onto_its_action_box():
+    rng = np.random.default_rng(0)
+    arrays = {"w0": rng.normal(size=(4, 8)), "b0": rng.normal(size=8),
+              "w1": rng.normal(size=(8, 2)), "b1": rng.normal(size=2)}
+    for i, width in enumerate((4, 8)):
+        arrays.update({f"norm_mean{i}": np.zeros(width), f"norm_var{i}": np.ones(width),
+                       f"norm_scale{i}": np.ones(width), f"norm_bias{i}": np.zeros(width)})
+    arrays = {k: np.asarray(v, np.float32) for k, v in arrays.items()}
+    states = rng.normal(size=(5, 4)).astype(np.float32)
+    unit = np.asarray(actors.actor_from_arrays(arrays)(states))  # files without a box: [-1, 1]
+    boxed = actors.actor_from_arrays({**arrays, **actors.action_box_arrays([-3.0, 0.0],
+                                                                          [3.0, 2.0])})
+    np.testing.assert_allclose(np.asarray(boxed(states)),
+                               np.stack([3 * unit[:, 0], 1 + unit[:, 1]], 1), rtol=1e-6)
 
 
 def test_expert_loader_refuses_garbage(tmp_path):
@@ -209,3 +231,40 @@ def test_draw_and_sweep_refuse_impossible_requests():
         pools["pools"].of(7)
     with pytest.raises(MixiocError, match="demonstration seeds lie in"):
         gym.pool_seeds("optimal", gym.MAX_DEMONSTRATION_SEED + 1, 3)
+
+
+def test_the_coverage_protocol_labels_noisy_states_with_the_clean_expert_control():
+    """DART-style pools: the expert driven with action noise, every visited state labelled
+    with the expert's own control and the executed one kept for the dynamics; sub-optimal
+    pairs are the noisier expert's last pairs before its falls, labelled with what it did."""
+    task = dataclasses.replace(get_task("inverted-pendulum-coverage"), expert_episodes=2,
+                               fall_episodes=6)
+    expert = task.load_expert()
+    pool = task.make_pool(expert, seed=0)
+    optimal, falls = pool.optimal, pool.suboptimal
+    clean = np.clip(np.asarray(expert(optimal.states)), -3.0, 3.0)
+    np.testing.assert_allclose(optimal.controls, clean, atol=1e-5)
+    assert optimal.executed_controls is not None
+    noise = optimal.executed_controls - optimal.controls
+    assert 0.5 < noise.std() < 1.2  # 0.3 of the half-width 3, less what the box clips
+    # the executed controls are what drove the environment: replay the first episode
+    env = gymnasium.make(task.env_id)
+    first = optimal.episode_ids == optimal.episode_ids[0]
+    observation, _ = env.reset(seed=int(optimal.episode_ids[0]))
+    for state, executed, after in zip(optimal.states[first][:50],
+                                      optimal.executed_controls[first][:50],
+                                      optimal.next_states[first][:50], strict=True):
+        np.testing.assert_array_equal(observation, state)
+        observation = env.step(executed)[0]
+        np.testing.assert_array_equal(observation, after)
+    # falls: at most the last 5 pairs of each episode that fell, labelled with the executed
+    # (noisy) control, which is not what the expert would have done
+    assert falls.executed_controls is None and not falls.optimal.any()
+    ids, counts = np.unique(falls.episode_ids, return_counts=True)
+    assert len(ids) >= 3 and counts.max() <= 5
+    assert np.abs(falls.controls - np.clip(np.asarray(expert(falls.states)), -3, 3)).max() > 0.5
+    assert task._pool_digest(0) != dataclasses.replace(task, coverage_noise=0.0,
+                                                       fall_noise=None)._pool_digest(0)
+    assert task.hyperparameter_key == "inverted-pendulum"
+    with pytest.raises(MixiocError, match="coverage_noise"):
+        dataclasses.replace(task, coverage_noise=-1.0)

@@ -240,3 +240,31 @@ def test_seeds_and_the_search_never_share_a_pair(tmp_path):
             pendulum.sample_start_states(jax.random.key(key), 100)).tolist()}
     states = {pair[:2] for s in seeds for pair in pairs[s]}
     assert not starts & states
+
+
+def test_the_learned_dynamics_variant_draws_the_known_tasks_pairs(expert):
+    known, learned = pendulum.PendulumTask(), pendulum.PendulumTask(learned_dynamics=True)
+    assert learned.system() is None and known.system() is not None
+    assert learned.name == "pendulum-learned" and learned.hyperparameter_key == "pendulum"
+    assert learned.draws() == known.draws()
+    a, b = (task.demonstrations(expert, 0.1, 100, 3) for task in (known, learned))
+    for field in ("states", "controls", "next_states", "optimal"):
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+    # behaviour cloning sees the same state space (the angle periodic) with or without G
+    assert learned.nominal_system().periods == known.system().periods
+    assert known.held_out(expert) is None
+    optimal, flipped = learned.held_out(expert)
+    assert optimal.n == flipped.n == pendulum.HELD_OUT_PAIRS
+    assert optimal.optimal.all() and not flipped.optimal.any()
+    # the flipped policy's own controls (re-evaluated in another batch, the interpolated
+    # expert can differ by float rounding at a few states on its switching curves)
+    flip = np.clip(-np.asarray(expert.policy(flipped.states)), -2, 2)
+    assert np.mean(np.abs(flipped.controls - flip) < 1e-4) > 0.95
+    # held-out pairs come from their own episodes: none is a state some seed demonstrates
+    drawn = np.concatenate([learned.demonstrations(expert, 0.3, 1600, s).states
+                            for s in range(5)])
+    held = np.concatenate([optimal.states, flipped.states])
+    assert not (held[:, None, :] == drawn[None, :, :]).all(-1).any()
+    # the simulator's one-step G is the gain times (dt^2, dt)
+    g = learned.true_control_matrix(expert, optimal.states[:3], optimal.controls[:3])
+    np.testing.assert_allclose(g[0, :, 0], [3 * 0.05**2, 3 * 0.05], rtol=1e-6)

@@ -1,6 +1,6 @@
 """`mixioc compare RUN [BASELINE_RUN]`: one method of a sweep against a method of another
-sweep of the same task (an ablation against the full method), or of the same sweep (one mix
-against another), paired by N and seed."""
+sweep with the same draws (an ablation against the full method, a learned model against the
+known one), or of the same sweep (one mix against another), paired by N and seed."""
 
 from __future__ import annotations
 
@@ -19,14 +19,16 @@ def add_parser(commands) -> None:
         "compare", formatter_class=HelpFormatter, help="pair a method of two sweeps by seed",
         description="Pair METHOD of the sweep in RUN with BASELINE (default METHOD) of the\n"
                     "sweep in BASELINE_RUN (default RUN), N by N, seed by seed, and mix by mix\n"
-                    "unless --baseline-share names the baseline's mix. Both sweeps must be of\n"
-                    "one task (so a seed's pairs and test episodes are the same). Prints the\n"
+                    "unless --baseline-share names the baseline's mix. Both sweeps must draw\n"
+                    "the same pairs and test episodes (one task, or its known- and learned-\n"
+                    "dynamics variants, e.g. pendulum and pendulum-learned). Prints the\n"
                     "mean difference of normalised scores with its 95% bootstrap interval,\n"
                     "the seeds ahead and behind, and the failing seeds. Examples:\n"
                     "  mixioc compare runs/pendulum runs/pendulum-ablation-no-hinge --method "
                     "iocfdmq\n"
                     "  mixioc compare runs/pendulum --method iocfdmq --share 0.05 "
-                    "--baseline-share 0.1")
+                    "--baseline-share 0.1\n"
+                    "  mixioc compare runs/pendulum-learned runs/pendulum --method iocfdmq")
     parser.add_argument("run_dir", metavar="RUN", help="a sweep folder (`mixioc reproduce --out`)")
     parser.add_argument("baseline_run", metavar="BASELINE_RUN", nargs="?",
                         help="another sweep folder (default: RUN)")
@@ -58,6 +60,10 @@ def _sweep(folder: Path) -> tuple[dict, list[dict]]:
     needed = {"method", "suboptimal_fraction", "n_pairs", "seed", "normalized_score"}
     if not needed <= set(columns):
         raise MixiocError(f"{tables[0]} is not a sweep's results table")
+    try:  # sweeps written before `draws` was recorded draw what their task does
+        described["draws"] = json.loads(manifest.read_text()).get("draws", described["task"])
+    except (AttributeError, KeyError, TypeError):
+        raise MixiocError(f"{folder} holds no sweep (no readable sweep.json)") from None
     return described, read_rows(tables[0], columns)
 
 
@@ -65,10 +71,11 @@ def run(args) -> int:
     run_dir = Path(args.run_dir)
     base_dir = Path(args.baseline_run) if args.baseline_run else run_dir
     (ours, rows), (theirs, base_rows) = _sweep(run_dir), _sweep(base_dir)
-    for field in ("task", "episodes"):
+    for field in ("draws", "episodes"):
         if ours.get(field) != theirs.get(field):
             raise MixiocError(f"{run_dir} and {base_dir} differ in {field}, so their seeds do "
-                              "not share pairs or test episodes; only sweeps of one task pair")
+                              "not share pairs or test episodes; only sweeps with the same "
+                              "draws pair")
     baseline = args.baseline or args.method
     other = args.baseline_share
 

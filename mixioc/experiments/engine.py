@@ -21,6 +21,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
@@ -94,7 +95,8 @@ class SweepConfig:
     """The dynamic network's settings, for tasks that learn their dynamics."""
     panels: tuple[tuple[str, tuple[str, ...]], ...] = ()
     """The returns figure's panels, ((title, methods), ...); empty: one panel of all."""
-    comparisons: tuple[tuple[str, str], ...] = (("iocfdmq", "iocfod"), ("iocfdmq", "bc"))
+    comparisons: tuple[tuple[str, str], ...] = (("iocfdmq", "iocfod"), ("iocfdmq", "bc"),
+                                                ("iocfdmq", "bc-tuned"))
     """(method, baseline) pairs whose paired differences over seeds the summary reports (each
     mix of the method against the baseline on the same draw); pairs with a method the sweep
     does not run are skipped."""
@@ -175,6 +177,16 @@ def chosen_hyper(task_name: str, ablation: str | None = None, path=None) -> tupl
     return tuple((m, tuple(sorted(v.items()))) for m, v in sorted(chosen.items()))
 
 
+def _inherited(hyper: tuple) -> tuple:
+    """The recorded choices, with a method that has none of its own starting from those of
+    the method its search builds on (`Method.search_base`), as its search would."""
+    chosen = dict(hyper)
+    for name, method in METHODS.items():
+        if name not in chosen and method.search_base in chosen:
+            chosen[name] = chosen[method.search_base]
+    return tuple(sorted(chosen.items()))
+
+
 def default_config(task, quick: bool = False, ablation: str | None = None,
                    hyperparameters=None, **changes) -> SweepConfig:
     """The task's own protocol (`Task.protocol`), full or quick, on the recorded search
@@ -190,7 +202,7 @@ def default_config(task, quick: bool = False, ablation: str | None = None,
     if task_changes:
         task = dataclasses.replace(task, **task_changes)
     fit = FitConfig().replace(**dict(protocol.pop("fit", ())))
-    hyper = chosen_hyper(task.name, path=hyperparameters)
+    hyper = _inherited(chosen_hyper(task.hyperparameter_key, path=hyperparameters))
     config = SweepConfig(task=task, fit=fit, hyper=hyper, **protocol)
     if ablation is not None:
         ablations = task.ablations()
@@ -199,7 +211,7 @@ def default_config(task, quick: bool = False, ablation: str | None = None,
             raise MixiocError(f"unknown ablation {ablation!r} for {task.name}; choose from "
                               f"{known}")
         methods, changed = ablations[ablation]
-        own = dict(chosen_hyper(task.name, ablation, path=hyperparameters))
+        own = dict(chosen_hyper(task.hyperparameter_key, ablation, path=hyperparameters))
         settings = dict(config.hyper)
         for method in methods:
             base = dict(own.get(method, settings.get(method, ())))
@@ -253,7 +265,8 @@ def _systems(task: Task, config: SweepConfig, cells: list[Cell], demos: list[Dem
         if key not in sets:
             sets[key] = get_method(cell.method).training_pairs(d)
         index.append(list(sets).index(key))
-    models = fit_dynamics_many(list(sets.values()), [key[2] for key in sets], config.dynamics)
+    models = fit_dynamics_many(list(sets.values()), [key[2] for key in sets], config.dynamics,
+                               task.periods)
     learned = [take(models, i).as_system(task.control_cost, task.tau, task.control_bounds,
                                          dt=task.dt) for i in range(len(sets))]
     return [learned[i] for i in index]
@@ -352,16 +365,34 @@ def _references(task: Task, data, config: SweepConfig, out: Path) -> dict:
     return refs
 
 
+def control_matrix_error(model, true_g: np.ndarray, states) -> float:
+    """The learned one-step G_nu against the simulator's at `states`: the RMS over states of
+    ||G_nu - G||_F, relative to the RMS of ||G||_F."""
+    learned = np.asarray(jax.vmap(model.control_matrix)(jnp.asarray(states, jnp.float32)))
+    miss = np.sum((learned - true_g) ** 2, axis=(1, 2)).mean()
+    return float(np.sqrt(miss / np.sum(true_g ** 2, axis=(1, 2)).mean()))
+
+
+def dynamics_columns(task: Task) -> tuple[str, ...]:
+    """The dynamics table's columns: the cell, the next-state errors, the task's extras."""
+    return DYNAMICS_COLUMNS + tuple(task.dynamics_metrics)
+
+
 def run_dynamics(config: SweepConfig, data, out: Path, progress: bool = True) -> list[dict]:
     """The dynamic network's next-state error on held-out optimal and sub-optimal pairs,
-    per (N, training mix, seed) (the paper's Fig. 2a); resumable like the returns."""
+    per (N, training mix, seed) (the paper's Fig. 2a), and where the task knows the true G
+    (`dynamics_metrics` 'g_error'), the learned G's relative error at the held-out expert
+    states; resumable like the returns."""
     task = config.task
     if task.system() is not None or not config.dynamics_fractions:
         return []
     held_out = task.held_out(data)
     if held_out is None:
         return []
-    table = ResultTable(out / task.outputs["dynamics"], DYNAMICS_COLUMNS, _dynamics_key)
+    table = ResultTable(out / task.outputs["dynamics"], dynamics_columns(task), _dynamics_key)
+    true_g = None
+    if "g_error" in task.dynamics_metrics:
+        true_g = task.true_control_matrix(data, held_out[0].states, held_out[0].controls)
     bar = tqdm(total=len(config.n_pairs), desc=f"{task.name} dynamics", unit="N",
                disable=not progress)
     for n in config.n_pairs:
@@ -369,15 +400,19 @@ def run_dynamics(config: SweepConfig, data, out: Path, progress: bool = True) ->
                  if (_share(f), n, s) not in table.done]
         if cells:
             sets = [task.demonstrations(data, f, n, s) for f, s in cells]
-            models = fit_dynamics_many(sets, [s for _, s in cells], config.dynamics)
+            models = fit_dynamics_many(sets, [s for _, s in cells], config.dynamics, task.periods)
             rows = []
             for i, (f, s) in enumerate(cells):
                 model = take(models, i)
                 errors = [float(prediction_error(model, t.states, t.controls,
                                                  t.next_states).mean()) for t in held_out]
-                rows.append({"task": task.name, "suboptimal_fraction": f"{f:.2f}",
-                             "n_pairs": n, "seed": s, "error_optimal": f"{errors[0]:.6f}",
-                             "error_suboptimal": f"{errors[1]:.6f}"})
+                row = {"task": task.name, "suboptimal_fraction": f"{f:.2f}",
+                       "n_pairs": n, "seed": s, "error_optimal": f"{errors[0]:.6f}",
+                       "error_suboptimal": f"{errors[1]:.6f}"}
+                if true_g is not None:
+                    error = control_matrix_error(model, true_g, held_out[0].states)
+                    row["g_error"] = f"{error:.6f}"
+                rows.append(row)
             table.add(rows)
         bar.update(1)
     bar.close()
@@ -391,7 +426,7 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
     config.validate()
     task = config.task
     out = Path(out_dir)
-    claim(out, config.digest(), {"config": dataclasses.asdict(config)})
+    claim(out, config.digest(), {"config": dataclasses.asdict(config), "draws": task.draws()})
     data = task.prepare(out, progress, seeds=config.seeds)
     task.check_pairs(data, [(n, f) for n in config.n_pairs for f in config.dynamics_fractions]
                      + [(c.n_pairs, c.fraction) for c in config.cells()])
@@ -480,19 +515,23 @@ def summarise(rows: list[dict], refs: dict, config: SweepConfig,
         lines.append({"method": method, "suboptimal_fraction": fraction,
                       "label": get_method(method).display(fraction), "points": points})
     dynamics: dict = {}
+    measured = ("error_optimal", "error_suboptimal") + tuple(config.task.dynamics_metrics)
     for r in dynamics_rows or []:
         dynamics.setdefault(float(r["suboptimal_fraction"]), {}).setdefault(
-            int(r["n_pairs"]), []).append((float(r["error_optimal"]),
-                                           float(r["error_suboptimal"])))
+            int(r["n_pairs"]), []).append([float(r.get(name) or "nan") for name in measured])
     dynamics_lines = []
     for fraction, by_n in sorted(dynamics.items()):
         points = []
         for n, values in sorted(by_n.items()):
             v = np.array(values)
-            points.append({"n_pairs": n, "optimal_mean": float(v[:, 0].mean()),
-                           "optimal_std": float(v[:, 0].std()),
-                           "suboptimal_mean": float(v[:, 1].mean()),
-                           "suboptimal_std": float(v[:, 1].std()), "seeds": len(v)})
+            point = {"n_pairs": n, "optimal_mean": float(v[:, 0].mean()),
+                     "optimal_std": float(v[:, 0].std()),
+                     "suboptimal_mean": float(v[:, 1].mean()),
+                     "suboptimal_std": float(v[:, 1].std()), "seeds": len(v)}
+            for i, name in enumerate(measured[2:], start=2):
+                point.update({f"{name}_mean": float(v[:, i].mean()),
+                              f"{name}_std": float(v[:, i].std())})
+            points.append(point)
         dynamics_lines.append({"suboptimal_fraction": fraction, "points": points})
     paired = [line for method, baseline in config.comparisons
               if method in config.methods and baseline in config.methods
@@ -555,6 +594,16 @@ def markdown_table(summary: dict) -> str:
                          if n in by_n else "" for n in dns]
                 lines.append(f"| {line['suboptimal_fraction']:.0%} | {which} | "
                              + " | ".join(cells) + " |")
+        if "g_error_mean" in summary["dynamics"][0]["points"][0]:
+            lines += ["", "The learned G_nu against the simulator's one-step G at the held-out "
+                      "expert states, RMS of ||G_nu - G||_F relative to ||G||_F, mean ± std over "
+                      "seeds:", "", "| sub-optimal share | " + " | ".join(f"N={n}" for n in dns)
+                      + " |", "|" + "---|" * (len(dns) + 1)]
+            for line in summary["dynamics"]:
+                by_n = {p["n_pairs"]: p for p in line["points"]}
+                cells = [f"{by_n[n]['g_error_mean']:.3f} ± {by_n[n]['g_error_std']:.3f}"
+                         if n in by_n else "" for n in dns]
+                lines.append(f"| {line['suboptimal_fraction']:.0%} | " + " | ".join(cells) + " |")
     lines += ["", "Normalised score, mean over seeds [95% bootstrap interval over seeds]:", ""]
     lines += grid(lambda p: f"{p['normalized']:.2f} {interval_text(p['normalized_ci'])}")
     lines += ["", f"Failing seeds (normalised score below "

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -13,6 +14,11 @@ import numpy as np  # noqa: E402
 
 from mixioc.core.io import atomic_path  # noqa: E402
 from mixioc.core.methods import get_method  # noqa: E402
+
+
+def _suptitle(figure, text: str) -> None:
+    """A figure's title, wrapped so that a long task title is not cut at the edges."""
+    figure.suptitle("\n".join(textwrap.wrap(text, 95)), fontsize=11)
 
 
 def _save(figure, path) -> None:
@@ -60,8 +66,7 @@ def plot_returns(summary: dict, path, panels=()) -> None:
         axes.grid(alpha=0.3)
         axes.legend(fontsize=7, loc="lower right" if negative else "upper left")
     axes_list[0][0].set_ylabel(f"average return ({summary['episodes']} test episodes)")
-    figure.suptitle(f"{summary['title']}: mean ± std over {len(summary['seeds'])} seeds",
-                    fontsize=11)
+    _suptitle(figure, f"{summary['title']}: mean ± std over {len(summary['seeds'])} seeds")
     figure.tight_layout()
     _save(figure, path)
 
@@ -89,8 +94,8 @@ def plot_paired(summary: dict, path) -> None:
         axes.grid(alpha=0.3)
         axes.legend(fontsize=7)
     axes_list[0][0].set_ylabel("paired difference of normalised score")
-    figure.suptitle(f"{summary['title']}: mean paired difference over "
-                    f"{len(summary['seeds'])} seeds, 95% bootstrap interval", fontsize=11)
+    _suptitle(figure, f"{summary['title']}: mean paired difference over "
+                      f"{len(summary['seeds'])} seeds, 95% bootstrap interval")
     figure.tight_layout()
     _save(figure, path)
 

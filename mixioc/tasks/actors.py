@@ -19,15 +19,20 @@ EXPERT_FORMAT = "mixioc-expert-actor"
 EXPERT_VERSION = 1
 BATCH_RENORM_EPSILON = 1e-3
 """sbx's BatchRenorm epsilon; at evaluation it divides by sqrt(running var + epsilon)."""
+
+
 class ExpertActor(eqx.Module):
     """sbx CrossQ's actor at evaluation: BatchRenorm (running statistics) before the first
-    layer and after each hidden ReLU layer, then tanh of the Gaussian mean (its mode)."""
+    layer and after each hidden ReLU layer, then tanh of the Gaussian mean (its mode), mapped
+    from [-1, 1] onto the action box as stable-baselines3 does."""
 
     weights: tuple
     biases: tuple
     norm_shift: tuple   # per BatchRenorm layer: running mean
     norm_scale: tuple   # per BatchRenorm layer: scale / sqrt(running var + eps)
     norm_bias: tuple
+    action_centre: jax.Array  # (high + low) / 2 of the action box
+    action_half: jax.Array    # (high - low) / 2
 
     def __call__(self, states: jax.Array) -> jax.Array:
         h = states
@@ -37,7 +42,7 @@ class ExpertActor(eqx.Module):
             h = h @ self.weights[i] + self.biases[i]
             if i < layers - 1:
                 h = jax.nn.relu(h)
-        return jnp.tanh(h)
+        return self.action_centre + self.action_half * jnp.tanh(h)
 
 
 def actor_arrays(params: dict, batch_stats: dict) -> dict[str, np.ndarray]:
@@ -63,10 +68,19 @@ def actor_arrays(params: dict, batch_stats: dict) -> dict[str, np.ndarray]:
     return arrays
 
 
+def action_box_arrays(low, high) -> dict[str, np.ndarray]:
+    """The action box an actor's tanh output is mapped onto, as arrays of its file (files
+    without them act on [-1, 1], as the first shipped experts do)."""
+    return {"action_low": np.asarray(low, np.float32), "action_high": np.asarray(high, np.float32)}
+
+
 def actor_from_arrays(arrays: dict[str, np.ndarray]) -> ExpertActor:
     layers = sum(1 for k in arrays if k[0] == "w" and k[1:].isdigit())
     if layers == 0:
         raise MixiocError("an expert file holds no layers")
+    width = arrays[f"b{layers - 1}"].shape[-1]
+    low = np.asarray(arrays.get("action_low", -np.ones(width)), np.float32)
+    high = np.asarray(arrays.get("action_high", np.ones(width)), np.float32)
     scale = tuple(jnp.asarray(arrays[f"norm_scale{i}"]
                               / np.sqrt(arrays[f"norm_var{i}"] + BATCH_RENORM_EPSILON))
                   for i in range(layers))
@@ -75,7 +89,8 @@ def actor_from_arrays(arrays: dict[str, np.ndarray]) -> ExpertActor:
         biases=tuple(jnp.asarray(arrays[f"b{i}"]) for i in range(layers)),
         norm_shift=tuple(jnp.asarray(arrays[f"norm_mean{i}"]) for i in range(layers)),
         norm_scale=scale,
-        norm_bias=tuple(jnp.asarray(arrays[f"norm_bias{i}"]) for i in range(layers)))
+        norm_bias=tuple(jnp.asarray(arrays[f"norm_bias{i}"]) for i in range(layers)),
+        action_centre=jnp.asarray((high + low) / 2.0), action_half=jnp.asarray((high - low) / 2.0))
 
 
 def save_expert(path, arrays: dict[str, np.ndarray], header: dict) -> None:

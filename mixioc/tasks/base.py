@@ -9,6 +9,7 @@ experiment engine (`mixioc.experiments.engine`) is written against this interfac
 from __future__ import annotations
 
 import abc
+import dataclasses
 import re
 from pathlib import Path
 from typing import Any
@@ -72,6 +73,27 @@ class Task(abc.ABC):
     metrics: tuple[str, ...] = ()
     """Extra per-fit result columns the task measures (e.g. 'policy_error')."""
 
+    dynamics_metrics: tuple[str, ...] = ()
+    """Extra columns of the dynamics table (e.g. 'g_error', where `true_control_matrix` can
+    say what G should be)."""
+
+    periods: tuple[float, ...] = ()
+    """Per state dimension its period (0 for none; empty: none is periodic), for a dynamic
+    network learned on the task's states (an angle enters it as (cos, sin))."""
+
+    @property
+    def hyperparameter_key(self) -> str:
+        """The key of the task's recorded search choices (`mixioc search` writes them under
+        the name): by default its own name; a variant that shares another task's data and
+        settings may read that task's."""
+        return self.name
+
+    def draws(self) -> dict:
+        """What a sweep's demonstrations and test episodes depend on. Two sweeps whose tasks
+        give the same draws pair seed by seed (`mixioc compare`), even if the tasks differ in
+        something else (a known model against a learned one); by default the task's fields."""
+        return dataclasses.asdict(self) if dataclasses.is_dataclass(self) else {"name": self.name}
+
     def system(self) -> AbstractSystem | None:
         """The known control-affine model, or None: then it is learned from the data."""
         return None
@@ -83,7 +105,7 @@ class Task(abc.ABC):
         if known is not None:
             return known
         return NominalSystem(self.state_dim, self.control_cost, self.tau, self.control_bounds,
-                             name=self.name)
+                             name=self.name, periods=self.periods)
 
     @abc.abstractmethod
     def prepare(self, work: Path | None, progress: bool = False, seeds=()) -> Any:
@@ -120,6 +142,11 @@ class Task(abc.ABC):
         `StackedPolicy`, or any JAX policy (n, d_x) -> (n, d_u), which counts as one), shape
         (policies' fits, episodes), each on the same `episodes` episodes of the split (or from
         `seed`), all stepped side by side."""
+
+    def true_control_matrix(self, data, states, controls) -> np.ndarray | None:
+        """The simulator's own one-step control matrix d x_{t+1} / d u_t at (x_t, u_t), shape
+        (n, d_x, d_u), what a learned G_nu tries to be; None if the task cannot say."""
+        return None
 
     def held_out(self, data) -> tuple[Demonstrations, Demonstrations] | None:
         """(optimal, sub-optimal) pairs no fit trains on, for the policy error and the

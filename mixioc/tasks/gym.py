@@ -23,7 +23,7 @@ import json
 import math
 from collections.abc import Callable
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
@@ -190,7 +190,7 @@ def jax_policy(policy_fn: Callable) -> Callable:
 
 def run_episodes(env_id: str, policy: Callable | None, seeds, max_steps: int | None = None,
                  record: bool = False, random_key: int | None = None,
-                 action_noise: float = 0.0, progress: bool = False) -> Episodes:
+                 action_noise=0.0, progress: bool = False) -> Episodes:
     """Run one episode per seed, all side by side; `policy` maps numpy states (E, d_x) to
     controls (E, d_u) (wrap a JAX policy with `jax_policy`) and is called once per step for
     every episode, ended ones included.
@@ -198,8 +198,9 @@ def run_episodes(env_id: str, policy: Callable | None, seeds, max_steps: int | N
     Episodes end when the environment terminates (a fall) or after `max_steps` (default the
     environment's time limit). `policy=None` is the uniformly random policy; each episode
     draws its own actions from (random_key, its seed), so an episode does not depend on which
-    others run beside it. `action_noise` adds Gaussian noise of that standard deviation to the
-    policy's actions (drawn the same way). Actions are clipped to the box."""
+    others run beside it. `action_noise` adds Gaussian noise of that standard deviation (a
+    number, or one per control dimension) to the policy's actions (drawn the same way).
+    Actions are clipped to the box."""
     spec = env_spec(env_id)
     seeds = [int(s) for s in seeds]
     if not seeds:
@@ -217,7 +218,8 @@ def run_episodes(env_id: str, policy: Callable | None, seeds, max_steps: int | N
     lengths = np.zeros(count, dtype=np.int64)
     terminated = np.zeros(count, dtype=bool)
     alive = np.ones(count, dtype=bool)
-    noisy = policy is not None and action_noise > 0
+    action_noise = np.asarray(action_noise, np.float64)
+    noisy = policy is not None and bool(np.any(action_noise > 0))
     if record:
         states = np.zeros((steps, count, d_x))
         controls = np.zeros((steps, count, d_u))
@@ -375,25 +377,35 @@ def record_episodes(env_id: str, policy: Callable, episodes: int, seed: int = 0,
 
 # --- the paper's protocol on any environment -------------------------------------------------
 
-def expert_pairs(env_id: str, policy, seeds) -> Demonstrations:
-    """Every (x_t, u_t, x_{t+1}) of the expert's episodes (one per seed), labelled optimal."""
-    episodes = run_episodes(env_id, policy, seeds, record=True)
+def expert_pairs(env_id: str, policy, seeds, noise=0.0) -> Demonstrations:
+    """Every (x_t, u_t, x_{t+1}) of the expert's episodes (one per seed), labelled optimal.
+
+    With `noise` (a standard deviation, or one per control dimension) the environment is driven
+    by the expert's control plus Gaussian noise, as in DART: the episodes wander off the
+    expert's narrow path (and may fall), each visited state is labelled with the expert's own,
+    clean control, and the executed one is kept as `executed_controls` for the dynamics."""
+    episodes = run_episodes(env_id, policy, seeds, record=True, action_noise=noise)
     return flatten(episodes, np.asarray(list(seeds)), optimal=True)
 
 
-def fall_segments(env_id: str, seeds, keep: int = SEGMENT,
-                  max_steps: int | None = None) -> Demonstrations:
-    """The last `keep` pairs of every uniformly random episode that ended in a fall
-    (terminated, not truncated), the final, fallen state included as the last x_{t+1};
-    labelled sub-optimal. Episodes shorter than `keep` give all their pairs; episodes that
-    survive to the time limit give none."""
+def fall_segments(env_id: str, seeds, keep: int = SEGMENT, max_steps: int | None = None,
+                  policy=None, noise=0.0) -> Demonstrations:
+    """The last `keep` pairs of every episode that ended in a fall (terminated, not
+    truncated), the final, fallen state included as the last x_{t+1}; labelled sub-optimal.
+    The episodes are uniformly random (the paper's), or with `policy` that policy's plus
+    Gaussian action noise `noise`, labelled with the executed (noisy) control that led to the
+    fall. Episodes shorter than `keep` give all their pairs; episodes that survive to the time
+    limit give none."""
     seeds = np.asarray(list(seeds))
-    episodes = run_episodes(env_id, None, seeds, max_steps, record=True, random_key=7)
+    episodes = run_episodes(env_id, policy, seeds, max_steps, record=True, random_key=7,
+                            action_noise=noise)
     fell = episodes.terminated
+    who = "random" if policy is None else "noisy expert"
     if not fell.any():
-        raise MixiocError(f"none of {len(seeds)} random episodes of {env_id} ended before the "
+        raise MixiocError(f"none of {len(seeds)} {who} episodes of {env_id} ended before the "
                           "time limit, so there are no falls to take sub-optimal pairs from")
     chosen = Episodes(*(None if a is None else a[fell] for a in episodes))
+    chosen = chosen._replace(clean_controls=None)  # the executed control is the demonstrated
     return flatten(chosen, seeds[fell], optimal=False,
                    keep=lambda length: (max(0, length - keep), length))
 
@@ -562,6 +574,22 @@ class GymTask(Task):
     """How optimal training pairs are drawn from the pool (see `draw`)."""
     segment: int = SEGMENT
     """Sub-optimal pairs kept from the end of each random episode that fell."""
+    coverage_noise: float = 0.0
+    """The coverage protocol (0: the paper's clean expert episodes): the optimal pools' expert
+    episodes are driven with Gaussian action noise of this standard deviation, as a fraction
+    of the action box's half-width (DART), each state labelled with the expert's clean
+    control; the dynamics learn from the executed ones."""
+    fall_noise: float | None = None
+    """Where sub-optimal pairs come from: None, the last `segment` pairs of uniformly random
+    episodes that fell (the paper's); a number, those of the expert's episodes driven with
+    this much action noise (a fraction of the half-width) that fell, near the expert's path,
+    labelled with the executed control."""
+    settings_of: str | None = None
+    """The task whose recorded search choices this one uses (default its own name): a
+    protocol variant keeps its base task's hyper-parameters."""
+    sweep: tuple[tuple[str, Any], ...] = ()
+    """Changes to the full default sweep (`protocol`), as (SweepConfig field, value) pairs:
+    a task whose good episodes run long may take fewer test episodes, for example."""
 
     metrics = ("policy_error",)
 
@@ -572,6 +600,11 @@ class GymTask(Task):
         if self.sampling not in ("consecutive", "uniform"):
             raise MixiocError(f"sampling must be 'consecutive' or 'uniform', not "
                               f"{self.sampling!r}")
+        for name in ("coverage_noise", "fall_noise"):
+            value = getattr(self, name)
+            if value is not None and (not np.isfinite(value) or value < 0):
+                raise MixiocError(f"{name} must be a non-negative fraction of the action "
+                                  f"box, got {value}")
 
     # --- what the environment says -------------------------------------------------------
 
@@ -584,7 +617,16 @@ class GymTask(Task):
         return self.task_name or self.env_id
 
     @property
+    def hyperparameter_key(self) -> str:
+        return self.settings_of or self.name
+
+    @property
     def title(self) -> str:
+        if self.coverage_noise or self.fall_noise is not None:
+            falls = ("random falls" if self.fall_noise is None
+                     else f"falls at noise {self.fall_noise:g}")
+            return (f"{self.name}: learned dynamics, coverage protocol (expert noise "
+                    f"{self.coverage_noise:g}, {falls})")
         return f"{self.name}: learned dynamics"
 
     @property
@@ -640,17 +682,35 @@ class GymTask(Task):
         """What a pool file was made from; `seed` None for the test pools."""
         sizes = ((self.test_pairs,) if seed is None
                  else (self.expert_episodes, self.fall_episodes))
-        text = json.dumps([POOL_VERSION, self.env_id, seed, sizes, self.segment,
-                           actors.expert_fingerprint(self.expert)])
-        return hashlib.sha256(text.encode()).hexdigest()[:12]
+        made = [POOL_VERSION, self.env_id, seed, sizes, self.segment,
+                actors.expert_fingerprint(self.expert)]
+        if seed is not None and (self.coverage_noise or self.fall_noise is not None):
+            made.append(["coverage", self.coverage_noise, self.fall_noise])
+        return hashlib.sha256(json.dumps(made).encode()).hexdigest()[:12]
+
+    def _noise(self, fraction: float) -> np.ndarray:
+        """A noise level as a fraction of the action box's half-width, in control units."""
+        bounds = self.control_bounds
+        if bounds is None:
+            raise MixiocError(f"{self.name}: the coverage protocol scales its noise by the "
+                              "action box, and this environment's is unbounded")
+        return float(fraction) * (bounds[1] - bounds[0]) / 2.0
 
     def make_pool(self, expert, seed: int) -> SeedPool:
         """Demonstration seed `seed`'s optimal and sub-optimal pools, from its own episodes
-        (`pool_seeds`)."""
-        optimal = expert_pairs(self.env_id, jax_policy(expert),
-                               pool_seeds("optimal", seed, self.expert_episodes))
-        suboptimal = fall_segments(self.env_id, pool_seeds("suboptimal", seed,
-                                                           self.fall_episodes), self.segment)
+        (`pool_seeds`): the expert's (with the coverage protocol's action noise), and the
+        falls of random episodes (or of the noisy expert's, `fall_noise`)."""
+        policy = jax_policy(expert)
+        optimal = expert_pairs(self.env_id, policy,
+                               pool_seeds("optimal", seed, self.expert_episodes),
+                               noise=self._noise(self.coverage_noise) if self.coverage_noise
+                               else 0.0)
+        falls = pool_seeds("suboptimal", seed, self.fall_episodes)
+        if self.fall_noise is None:
+            suboptimal = fall_segments(self.env_id, falls, self.segment)
+        else:
+            suboptimal = fall_segments(self.env_id, falls, self.segment, policy=policy,
+                                       noise=self._noise(self.fall_noise))
         return SeedPool(optimal, suboptimal)
 
     def make_test_pools(self, expert) -> tuple[Demonstrations, Demonstrations]:
@@ -751,16 +811,19 @@ class GymTask(Task):
     def protocol(self, quick: bool = False) -> dict:
         """Fig. 2: the paper's N = 40 ... 120 (dynamics error and returns) and N up to 10^4
         (returns), 0-50% sub-optimal, 5 seeds, 100 test episodes, mini-batches of 512; quick:
-        N = 40, 120 and 1000, two mixes, two seeds, 10 episodes, smaller pools."""
+        N = 40, 120 and 1000, two mixes, two seeds, 10 episodes, smaller pools. The task's
+        `sweep` changes the full protocol."""
         full = dict(n_pairs=(40, 60, 80, 100, 120), extended_pairs=(300, 1000, 3000, 10000),
                     dynamics_fractions=(0.0, 0.1, 0.3, 0.5),
                     suboptimal_fractions=(0.05, 0.1, 0.3, 0.5), seeds=(0, 1, 2, 3, 4),
                     episodes=100, methods=("iocfdmq", "iocfod", "bc"),
                     fit=(("batch_size", 512),))
+        full.update(dict(self.sweep))
         if quick:
             full.update(n_pairs=(40, 120), extended_pairs=(1000,), dynamics_fractions=(0.0, 0.3),
                         suboptimal_fractions=(0.1, 0.3), seeds=(0, 1), episodes=10,
-                        task=(("expert_episodes", 4), ("fall_episodes", 500)))
+                        task=(("expert_episodes", max(4, self.expert_episodes // 3)),
+                              ("fall_episodes", 500)))
         return full
 
     def search_protocol(self) -> dict:

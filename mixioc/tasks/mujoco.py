@@ -1,9 +1,12 @@
-"""MuJoCo Hopper-v5 and Walker2d-v5 (Sec. V-B): two configured `GymTask`s with their shipped
-sbx CrossQ experts (`mixioc.tasks.actors`), and the simulator's own control matrix, for
+"""MuJoCo tasks as configured `GymTask`s with shipped sbx CrossQ experts (`mixioc.tasks.actors`):
+the paper's Hopper-v5 and Walker2d-v5 (Sec. V-B), and the model-free ladder's lower rungs,
+InvertedPendulum-v5 and InvertedDoublePendulum-v5; and the simulator's own control matrix, for
 diagnosing a learned G.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 
@@ -24,7 +27,37 @@ def _mujoco_task(name: str, env_id: str, control_dim: int) -> GymTask:
 
 HOPPER = _mujoco_task("hopper", "Hopper-v5", 3)
 WALKER2D = _mujoco_task("walker2d", "Walker2d-v5", 6)
-MUJOCO_TASKS = {"hopper": HOPPER, "walker2d": WALKER2D}
+# Both balancing tasks reward +1 per step alive and charge nothing for the control, so R is
+# the default identity (its scale is absorbed by V) and tau the default 0.99 per step. An
+# episode ends when the pole falls, so the paper's sub-optimal pairs (the last pairs of random
+# episodes that fell) apply unchanged. Their sweep: N on a log grid to 10^4, the 5/10/30%
+# mixes, and 20 test episodes instead of 100 (a balancing policy's episodes run all 1000
+# steps, each stepped in Python).
+LADDER_SWEEP = (("n_pairs", (40, 100, 300)), ("extended_pairs", (1000, 3000, 10000)),
+                ("suboptimal_fractions", (0.05, 0.1, 0.3)),
+                ("dynamics_fractions", (0.0, 0.1, 0.3)), ("episodes", 20),
+                ("methods", ("iocfdmq", "iocfod", "bc", "bc-tuned")))
+INVERTED_PENDULUM = GymTask(env_id="InvertedPendulum-v5", task_name="inverted-pendulum",
+                            expert="inverted-pendulum", sweep=LADDER_SWEEP)
+INVERTED_DOUBLE_PENDULUM = GymTask(env_id="InvertedDoublePendulum-v5",
+                                   task_name="inverted-double-pendulum",
+                                   expert="inverted-double-pendulum", sweep=LADDER_SWEEP)
+# The coverage protocol (issue 12): the expert driven with action noise (a fraction of the
+# action box's half-width) labelled with its clean control, and sub-optimal pairs from the
+# falls of the expert driven with more noise, near its path. The levels are read off 10
+# probe episodes (RESULTS, section 7): the balancing experts keep the pole up at their
+# coverage noise (InvertedPendulum: all 1000 steps at 0.3, none at 0.5; IDP: all at 0.15,
+# 232 steps at 0.2) and fall at their fall noise; Hopper at 0.3 falls after about 330 steps,
+# as in the issue's probe, and 40 episodes fill its pool to 10^4 pairs.
+COVERAGE = {"inverted-pendulum": (INVERTED_PENDULUM, 0.3, 0.5, 12),
+            "inverted-double-pendulum": (INVERTED_DOUBLE_PENDULUM, 0.15, 0.3, 12),
+            "hopper": (HOPPER, 0.3, 1.0, 40), "walker2d": (WALKER2D, 0.3, 1.0, 40)}
+COVERAGE_TASKS = [dataclasses.replace(task, task_name=f"{name}-coverage", coverage_noise=noise,
+                                      fall_noise=falls, expert_episodes=episodes,
+                                      fall_episodes=800, settings_of=name)
+                  for name, (task, noise, falls, episodes) in COVERAGE.items()]
+MUJOCO_TASKS = {task.name: task for task in (HOPPER, WALKER2D, INVERTED_PENDULUM,
+                                             INVERTED_DOUBLE_PENDULUM, *COVERAGE_TASKS)}
 
 
 def simulator_control_matrix(task: GymTask, states, controls, eps: float = 0.05,

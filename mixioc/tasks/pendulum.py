@@ -329,12 +329,30 @@ TEST_KEY = 10_000
 VALIDATION_KEY = 20_000
 """Seed of the validation start states used by the hyper-parameter search."""
 SPLIT_KEYS = {"test": TEST_KEY, "validation": VALIDATION_KEY}
+HELD_OUT_KEY = 30_000
+"""Seed of the held-out pairs (policy error, dynamics error) of the learned-dynamics task: their
+own expert and flipped episodes, from starts no demonstration, test or validation uses."""
+HELD_OUT_PAIRS = 200
+"""Held-out optimal pairs, and as many sub-optimal ones."""
+_HELD_OUT: dict = {}
+
+
+def step_control_matrix(states: jax.Array) -> jax.Array:
+    """The simulator's one-step control matrix d x_{t+1} / d u at states (n, 2): (3 / (m l^2))
+    (dt^2, dt) inside the torque and speed clips, the column a learned G_nu tries to be;
+    (n, 2, 1)."""
+    gain = 3.0 / (MASS * LENGTH**2)
+    column = jnp.array([gain * PENDULUM_DT**2, gain * PENDULUM_DT], jnp.float32)
+    return jnp.broadcast_to(column[:, None], states.shape[:-1] + (2, 1))
 
 
 @dataclasses.dataclass(frozen=True)
 class PendulumTask(Task):
     """The paper's Sec. V-A task: the pendulum with its known model and the HJB expert;
-    sub-optimal pairs flip the expert's control."""
+    sub-optimal pairs flip the expert's control. With `learned_dynamics` the same
+    demonstrations, seeds and test episodes, but F and G are learned from the pairs' next
+    states by the dynamic network (the model-free ladder's first rung), and each fit's policy
+    error and each dynamic network's G error are measured on held-out pairs."""
 
     bounded: bool = True
     """Torque in [-2, 2] as in gymnasium; False is the unbounded task."""
@@ -342,6 +360,8 @@ class PendulumTask(Task):
     """Sub-optimal pairs: 'rollout' of the flipped policy, or 'label-flip' at expert states."""
     expert_grid: int = 201
     """HJB grid points per dimension for the expert."""
+    learned_dynamics: bool = False
+    """Learn F and G from the demonstrations instead of using the known model."""
 
     def __post_init__(self):
         if self.mode not in ("rollout", "label-flip"):
@@ -349,32 +369,71 @@ class PendulumTask(Task):
 
     @property
     def name(self) -> str:
-        return "pendulum" if self.bounded else "pendulum-unbounded"
+        return ("pendulum" if self.bounded else "pendulum-unbounded") + (
+            "-learned" if self.learned_dynamics else "")
 
     @property
     def title(self) -> str:
         torque = "bounded" if self.bounded else "unbounded"
-        return f"Pendulum ({torque} torque), sub-optimal pairs by {self.mode}"
+        model = ", learned dynamics" if self.learned_dynamics else ""
+        return f"Pendulum ({torque} torque{model}), sub-optimal pairs by {self.mode}"
 
     state_dim = 2
     control_dim = 1
     dt = PENDULUM_DT
     episode_steps = EPISODE_STEPS
+    periods = (2.0 * math.pi, 0.0)
+
+    @property
+    def metrics(self) -> tuple[str, ...]:
+        return ("policy_error",) if self.learned_dynamics else ()
+
+    @property
+    def dynamics_metrics(self) -> tuple[str, ...]:
+        return ("g_error",) if self.learned_dynamics else ()
+
+    @property
+    def hyperparameter_key(self) -> str:
+        """The known-model task's recorded choices: the learned variant differs only in G."""
+        return "pendulum" if self.bounded else "pendulum-unbounded"
+
+    def draws(self) -> dict:
+        """The known and the learned variant draw the same pairs and test episodes."""
+        return dict(bounded=self.bounded, mode=self.mode, expert_grid=self.expert_grid)
 
     @property
     def control_cost(self) -> np.ndarray:
-        return self.system().control_cost
+        return self._known.control_cost
 
     @property
     def control_bounds(self):
-        return self.system().control_bounds
+        return self._known.control_bounds
 
     @property
     def tau(self) -> float:
-        return self.system().tau
+        return self._known.tau
+
+    @property
+    def _known(self):
+        return _SYSTEMS[bool(self.bounded)]
 
     def system(self):
-        return _SYSTEMS[bool(self.bounded)]
+        return None if self.learned_dynamics else self._known
+
+    def true_control_matrix(self, data, states, controls):
+        return np.asarray(step_control_matrix(jnp.asarray(states, jnp.float32)))
+
+    def held_out(self, expert: HJBSolution):
+        """Learned dynamics: HELD_OUT_PAIRS expert pairs and as many sub-optimal (flipped)
+        pairs, from their own episodes; None for the known model."""
+        if not self.learned_dynamics:
+            return None
+        key = (self.bounded, self.mode, self.expert_grid)
+        if key not in _HELD_OUT:
+            draw = partial(make_demonstrations, expert, jax.random.key(HELD_OUT_KEY),
+                           HELD_OUT_PAIRS, mode=self.mode, bounded=self.bounded)
+            _HELD_OUT[key] = (draw(suboptimal_fraction=0.0), draw(suboptimal_fraction=1.0))
+        return _HELD_OUT[key]
 
     def expert_policy(self, data: HJBSolution):
         return data.policy
@@ -430,13 +489,23 @@ class PendulumTask(Task):
                     suboptimal_fractions=(0.05, 0.1, 0.3),
                     methods=("iocfdmq", "iocfod", "iocfod-kernel", "label-blind", "bc"),
                     episodes=100, panels=panels)
+        if self.learned_dynamics:
+            # IOCfOD-kernel and label-blind answer questions of the known model (Fig. 1);
+            # the rung adds the dynamics' error on held-out pairs, per training mix.
+            full.update(methods=("iocfdmq", "iocfod", "bc"), panels=(),
+                        dynamics_fractions=(0.0, 0.1, 0.3))
         if quick:
             full.update(n_pairs=(50, 200, 400), seeds=(0, 1), episodes=50,
                         suboptimal_fractions=(0.1,))
+            if self.learned_dynamics:
+                full.update(dynamics_fractions=(0.0, 0.1))
         return full
 
     @property
     def outputs(self) -> dict[str, str]:
+        if self.learned_dynamics:
+            return {**super().outputs, "returns_figure": f"returns_{self.slug}.png",
+                    "dynamics_figure": f"dynamics_{self.slug}.png"}
         return {**super().outputs, "returns_figure": "fig1_pendulum.png"}
 
     def search_protocol(self) -> dict:
@@ -463,3 +532,4 @@ class PendulumTask(Task):
 
 PENDULUM = PendulumTask(bounded=True)
 PENDULUM_UNBOUNDED = PendulumTask(bounded=False)
+PENDULUM_LEARNED = PendulumTask(bounded=True, learned_dynamics=True)

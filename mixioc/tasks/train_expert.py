@@ -24,6 +24,7 @@ import numpy as np
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_path, atomic_write_text
 from mixioc.tasks.actors import (
+    action_box_arrays,
     actor_arrays,
     actor_from_arrays,
     expert_path,
@@ -96,6 +97,7 @@ def train_expert(task_name: str, steps: int = 130_000, work_dir=None, out=None, 
     def export() -> dict[str, np.ndarray]:
         actor = model.policy.actor_state
         arrays = actor_arrays(actor.params, actor.batch_stats)
+        arrays.update(action_box_arrays(env.action_space.low, env.action_space.high))
         # The JAX actor must act as sbx's own deterministic policy does; a few of sbx's own
         # actions travel in the file, so the tests can check it without sbx.
         states = model.replay_buffer.observations[:256, 0]
