@@ -13,8 +13,6 @@ the wrap.
 
 from __future__ import annotations
 
-import time
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -34,25 +32,23 @@ def main() -> None:
     optimal, flipped = task.held_out(expert)
     truth = task.true_control_matrix(expert, optimal.states, optimal.controls)
     print("| N | steps | angle | wrap crossings | G error | next-state error, optimal | "
-          "sub-optimal | seconds per fit |")
-    print("|---|---|---|---|---|---|---|---|")
+          "sub-optimal |")
+    print("|---|---|---|---|---|---|---|")
     for n, steps in CELLS:
         for periods, name in (((), "plain"), (task.periods, "periodic")):
             measured = []
             for seed in SEEDS:
                 demos = task.demonstrations(expert, FRACTION, n, seed)
-                started = time.perf_counter()
                 model = fit_dynamics(demos, seed=seed, steps=steps, periods=periods)
-                seconds = time.perf_counter() - started
                 crossings = int(np.sum(np.abs(demos.next_states[:, 0] - demos.states[:, 0])
                                        > np.pi))
                 errors = [float(np.mean(_short_error(model, d, task.periods)))
                           for d in (optimal, flipped)]
                 measured.append([crossings, control_matrix_error(model, truth, optimal.states),
-                                 *errors, seconds])
+                                 *errors])
             m = np.mean(measured, axis=0)
             print(f"| {n} | {steps} | {name} | {m[0]:.1f} | {m[1]:.3f} | {m[2]:.4f} | "
-                  f"{m[3]:.4f} | {m[4]:.1f} |")
+                  f"{m[3]:.4f} |")
     print(f"\nmean over seeds {SEEDS}, {FRACTION:.0%} sub-optimal pairs; held-out pairs: "
           f"{optimal.n} optimal, {flipped.n} flipped")
 
