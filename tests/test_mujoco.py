@@ -198,24 +198,34 @@ def test_demos_command_writes_a_cell_and_a_minari_dataset(tmp_path, monkeypatch,
                                   demos.states)
 
 
-def test_simulator_control_matrix_predicts_small_control_changes():
+@pytest.mark.parametrize("task", ["hopper", "inverted-pendulum", "inverted-double-pendulum"])
+def test_simulator_control_matrix_predicts_small_control_changes(task):
     """dx_{t+1}/du by central differences: stepping with u + delta moves the next state by
-    G delta, to first order, from states on a real episode."""
-    actor, _ = actors.load_expert("hopper")
-    episode = gym.run_episodes("Hopper-v5", gym.jax_policy(actor), [gym.VALIDATION_SEED],
+    G delta, to first order, from states on a real episode, each rebuilt from its
+    observation alone."""
+    task = get_task(task)
+    actor, _ = actors.load_expert(task.expert)
+    episode = gym.run_episodes(task.env_id, gym.jax_policy(actor), [gym.VALIDATION_SEED],
                                max_steps=40, record=True)
     states, controls = episode.states[0, 10:40:10], episode.controls[0, 10:40:10]
-    g = mujoco.simulator_control_matrix(mujoco.HOPPER, states, controls)
-    env = gymnasium.make("Hopper-v5").unwrapped
+    g = mujoco.simulator_control_matrix(task, states, controls)
+    env = gymnasium.make(task.env_id).unwrapped
     env.reset(seed=0)
-    delta = np.array([0.02, -0.01, 0.015])
+    low, high = task.control_bounds
+    delta = 0.01 * (high - low) * np.linspace(1.0, -0.5, len(low))
+    rebuild = mujoco.MUJOCO_STATES[task.env_id]
     for x, u, matrix in zip(states, controls, g, strict=True):
         ends = []
-        for push in (np.zeros(3), delta):
-            env.set_state(np.concatenate([[0.0], x[:5]]), x[5:])
-            ends.append(env.step(np.clip(u + push, -1, 1))[0])
+        env.set_state(*rebuild(x, env.model.nq))
+        seen = env._get_obs()[:8]  # the observation back (IDP's 9th is a constraint force)
+        np.testing.assert_allclose(seen, x[:8], atol=1e-9)
+        for push in (np.zeros_like(delta), delta):
+            env.set_state(*rebuild(x, env.model.nq))
+            ends.append(env.step(np.clip(u + push, low, high))[0])
         moved = ends[1] - ends[0]
+        assert np.linalg.norm(moved) > 0
         assert np.linalg.norm(moved - matrix @ delta) < 0.1 * np.linalg.norm(moved) + 1e-6
+    assert task.dynamics_metrics == ("g_error",)
 
 
 def test_draw_and_sweep_refuse_impossible_requests():

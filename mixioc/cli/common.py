@@ -154,11 +154,11 @@ def control_cost(text: str | None, control_dim: int, default) -> np.ndarray:
 def task_of(name: str, unbounded: bool = False, mode: str | None = None):
     """The task a command names: a registered task or any gymnasium id, with the pendulum's
     --unbounded and --mode applied (and refused for other tasks)."""
-    if unbounded:
-        if name != "pendulum":
-            raise MixiocError("--unbounded: for the pendulum only")
-        name = "pendulum-unbounded"
     task = get_task(name)
+    if unbounded:
+        if not hasattr(task, "bounded"):
+            raise MixiocError(f"--unbounded: for the pendulum tasks only, not {task.name}")
+        task = dataclasses.replace(task, bounded=False)
     if mode not in (None, "rollout"):
         if not hasattr(task, "mode"):
             raise MixiocError(f"--mode: for the pendulum only, not {task.name}")

@@ -775,6 +775,21 @@ class GymTask(Task):
         chain = jax_policy(PolicyChain(tuple(policies)))
         return run_episodes(self.env_id, chain, seeds).returns.reshape(fits, episodes)
 
+    @property
+    def dynamics_metrics(self) -> tuple[str, ...]:
+        """The learned G's error where the simulator's G can be had (MuJoCo tasks whose
+        state the observation gives back)."""
+        from mixioc.tasks.mujoco import MUJOCO_STATES
+
+        return ("g_error",) if self.env_id in MUJOCO_STATES else ()
+
+    def true_control_matrix(self, data, states, controls):
+        from mixioc.tasks.mujoco import simulator_control_matrix
+
+        if not self.dynamics_metrics:
+            return None
+        return simulator_control_matrix(self, states, controls)
+
     def held_out(self, data):
         pools = data["pools"]
         return pools.test_optimal, pools.test_suboptimal

@@ -10,6 +10,7 @@ import dataclasses
 
 import numpy as np
 
+from mixioc.core.errors import MixiocError
 from mixioc.tasks.gym import GymTask, env_spec, environments
 
 TAU = 0.8
@@ -60,17 +61,38 @@ MUJOCO_TASKS = {task.name: task for task in (HOPPER, WALKER2D, INVERTED_PENDULUM
                                              INVERTED_DOUBLE_PENDULUM, *COVERAGE_TASKS)}
 
 
+def _walker_state(x, nq):
+    # qpos[0], the forward position, is not observed; the dynamics do not depend on it.
+    return np.concatenate([[0.0], x[:nq - 1]]), x[nq - 1:]
+
+
+def _double_pendulum_state(x, nq):
+    # [cart, sin th1, sin th2, cos th1, cos th2, speeds (3), a constraint force]
+    return np.concatenate([x[:1], np.arctan2(x[1:3], x[3:5])]), x[5:8]
+
+
+MUJOCO_STATES = {
+    "Hopper-v5": _walker_state, "Walker2d-v5": _walker_state,
+    "InvertedPendulum-v5": lambda x, nq: (x[:nq], x[nq:]),
+    "InvertedDoublePendulum-v5": _double_pendulum_state,
+}
+"""Per environment, how its MuJoCo (qpos, qvel) is rebuilt from an observation x."""
+
+
 def simulator_control_matrix(task: GymTask, states, controls, eps: float = 0.05,
                              env=None) -> np.ndarray:
     """The simulator's own one-step control matrix dx_{t+1}/du at (x, u), by central
     differences of gymnasium's step, shape (n, d_x, d_u): what a learned G_nu(x) tries to be.
 
-    The MuJoCo state is rebuilt from the observation (qpos[0], the forward position, is not
-    observed; the dynamics do not depend on it). Observed speeds are clipped to +-10, so a
-    state whose speed hits the clip is rebuilt inexactly; such states are rare on the experts'
-    paths.
+    The MuJoCo state is rebuilt from the observation (`MUJOCO_STATES`). Observed speeds are
+    clipped to +-10, so a state whose speed hits the clip is rebuilt inexactly; such states
+    are rare on the experts' paths.
     """
     spec = env_spec(task.env_id)
+    if task.env_id not in MUJOCO_STATES:
+        raise MixiocError(f"no rebuild of the MuJoCo state from {task.env_id}'s observations "
+                          f"(known: {', '.join(MUJOCO_STATES)})")
+    rebuild = MUJOCO_STATES[task.env_id]
     if env is None:  # a pooled environment: it is reset before any rollout uses it
         env = environments(task.env_id, 1)[0]
         env.reset(seed=0)
@@ -78,8 +100,7 @@ def simulator_control_matrix(task: GymTask, states, controls, eps: float = 0.05,
     states, controls = np.asarray(states, np.float64), np.asarray(controls, np.float64)
     out = np.zeros((len(states), spec.state_dim, spec.control_dim))
     for i, (x, u) in enumerate(zip(states, controls, strict=True)):
-        qpos = np.concatenate([[0.0], x[:nq - 1]])
-        qvel = x[nq - 1:]
+        qpos, qvel = rebuild(x, nq)
         for j in range(spec.control_dim):
             ends = []
             for sign in (1.0, -1.0):
