@@ -5,11 +5,15 @@ For each task, N and sub-optimal share, fits the dynamic network on the sweep's 
 of gymnasium's step at the demonstrated control) on the held-out optimal and sub-optimal pairs.
 Prints the relative Frobenius error ||G_nu - G_sim|| / ||G_sim||, averaged over test states.
 
-    .venv/bin/python benchmarks/mujoco_g_error.py
+    .venv/bin/python benchmarks/mujoco_g_error.py [TASK ...]   (default: hopper walker2d)
+
+The balancing tasks of the model-free ladder (inverted-pendulum, inverted-double-pendulum and
+their -coverage variants) work too: their MuJoCo state is rebuilt from the observation.
 """
 
 from __future__ import annotations
 
+import sys
 import tempfile
 from pathlib import Path
 
@@ -27,10 +31,10 @@ FRACTIONS = (0.0, 0.3)
 SEEDS = (0, 1, 2)
 
 
-def main() -> None:
+def main(tasks=("hopper", "walker2d")) -> None:
     rows = []
     with tempfile.TemporaryDirectory() as folder:
-        for task in ("hopper", "walker2d"):
+        for task in tasks:
             config = engine.default_config(task)
             pools = config.task.prepare(Path(folder) / task, seeds=SEEDS)["pools"]
             tests = {"optimal": pools.test_optimal, "sub-optimal": pools.test_suboptimal}
@@ -53,15 +57,15 @@ def main() -> None:
                     rows.append((task, n, fraction, errors["optimal"], errors["sub-optimal"]))
     print_table(rows)
     print()
-    noisy_control()
+    noisy_control(tasks)
 
 
 def print_table(rows) -> None:
-    print(f"{'task':<9} {'N':>6} {'sub-opt share':>13} {'G error, optimal':>17} "
+    print(f"{'task':<26} {'N':>6} {'sub-opt share':>13} {'G error, optimal':>17} "
           f"{'G error, sub-optimal':>21}")
-    print("-" * 70)
+    print("-" * 87)
     for task, n, fraction, optimal, suboptimal in rows:
-        print(f"{task:<9} {n:>6} {fraction:>13.0%} {optimal:>17.2f} {suboptimal:>21.2f}")
+        print(f"{task:<26} {n:>6} {fraction:>13.0%} {optimal:>17.2f} {suboptimal:>21.2f}")
     print("\nrelative Frobenius error ||G_nu - G_sim|| / ||G_sim||, mean over 100 held-out "
           f"pairs and seeds {SEEDS}")
 
@@ -70,7 +74,7 @@ NOISE = 0.3
 NOISY_EPISODES = 5
 
 
-def noisy_control() -> None:
+def noisy_control(tasks=("hopper", "walker2d")) -> None:
     """The positive control: dynamics learned from the 10^4 expert pairs plus transitions of
     the expert with Gaussian action noise (std NOISE; NOISY_EPISODES episodes from their own
     seeds), whose controls vary near the expert's states. Prints G's error at the held-out
@@ -80,16 +84,17 @@ def noisy_control() -> None:
     from mixioc.core.data import Demonstrations
     from mixioc.core.dynamics import fit_dynamics
 
-    print(f"{'task':<9} {'dynamics learned from':<44} {'G error':>8} {'IOCfOD return':>14}")
-    print("-" * 78)
+    print(f"{'task':<26} {'dynamics learned from':<44} {'G error':>8} {'IOCfOD return':>14}")
+    print("-" * 95)
     with tempfile.TemporaryDirectory() as folder:
-        for task in ("hopper", "walker2d"):
+        for task in tasks:
             config, spec, actor, pools, optimal = _expert_pairs(task, Path(folder))
             test = pools.test_optimal
             truth = mujoco.simulator_control_matrix(spec, test.states, test.controls)
             seeds = range(3_000_000, 3_000_000 + NOISY_EPISODES)
+            low, high = spec.control_bounds
             noisy = gym.run_episodes(spec.env_id, gym.jax_policy(actor), seeds, record=True,
-                                     random_key=3, action_noise=NOISE)
+                                     random_key=3, action_noise=NOISE * (high - low) / 2)
             keep = [(noisy.states[i, :n], noisy.controls[i, :n], noisy.next_states[i, :n])
                     for i, n in enumerate(noisy.lengths)]
             mixed = Demonstrations(
@@ -106,17 +111,18 @@ def noisy_control() -> None:
                     jnp.asarray(test.states, jnp.float32)))
                 error = np.mean(np.linalg.norm(learned - truth, axis=(1, 2))
                                 / np.linalg.norm(truth, axis=(1, 2)))
-                system = model.as_system(spec.control_cost, mujoco.TAU, (-1.0, 1.0),
+                system = model.as_system(spec.control_cost, spec.tau, spec.control_bounds,
                                          dt=spec.dt)
                 policy = mixioc.fit(system, optimal, "iocfod", seed=0, config=fit)
                 returns = gym.evaluate(spec.env_id, gym.jax_policy(policy.policy_fn()), 20)
-                print(f"{task:<9} {name:<44} {error:>8.2f} {returns.mean():>14.0f}")
-    print(f"\nIOCfOD sees only the {10_000} optimal pairs; only the dynamics' data differ.")
+                print(f"{task:<26} {name:<44} {error:>8.2f} {returns.mean():>14.0f}")
+    print(f"\nIOCfOD sees only the {10_000} optimal pairs; only the dynamics' data differ. "
+          f"Noise std {NOISE} of the action box's half-width.")
     print()
-    oracle_control()
+    oracle_control(tasks)
 
 
-def oracle_control(episodes: int = 10) -> None:
+def oracle_control(tasks=("hopper", "walker2d"), episodes: int = 10) -> None:
     """IOCfOD on the 10^4 expert pairs with the simulator's own G (central differences at
     u = 0), at training and at every step of the test episodes, against the same fit with the
     learned G (linearised the same way for a fair comparison of the policy class)."""
@@ -125,17 +131,18 @@ def oracle_control(episodes: int = 10) -> None:
     from mixioc.core.dynamics import fit_dynamics
     from mixioc.core.fit import compiled_train, jit_train, prepare
 
-    print(f"{'task':<9} {'G at training and test':<28} {'IOCfOD return':>14} {'episode steps':>14}")
-    print("-" * 68)
+    print(f"{'task':<26} {'G at training and test':<28} {'IOCfOD return':>14} "
+          f"{'episode steps':>14}")
+    print("-" * 85)
     with tempfile.TemporaryDirectory() as folder:
-        for task in ("hopper", "walker2d"):
+        for task in tasks:
             config, spec, _, pools, optimal = _expert_pairs(task, Path(folder))
             probe = spec.make_env(disable_env_checker=True).unwrapped
             probe.reset(seed=0)
             zeros = np.zeros_like(optimal.controls)
             truth = mujoco.simulator_control_matrix(spec, optimal.states, zeros, env=probe)
             dynamics = fit_dynamics(optimal, config=config.dynamics)
-            system = dynamics.as_system(spec.control_cost, mujoco.TAU, (-1.0, 1.0),
+            system = dynamics.as_system(spec.control_cost, spec.tau, spec.control_bounds,
                                         dt=spec.dt)
             fit = config.fit_config("iocfod")
             ready = prepare(system, optimal, "iocfod", fit)
@@ -151,7 +158,7 @@ def oracle_control(episodes: int = 10) -> None:
                 policy = _value_policy(spec, value, gain, probe if name == "simulator"
                                        else dynamics)
                 returns, steps = _rollouts(spec, policy, episodes)
-                print(f"{task:<9} {name:<28} {returns.mean():>14.0f} {steps.mean():>14.0f}")
+                print(f"{task:<26} {name:<28} {returns.mean():>14.0f} {steps.mean():>14.0f}")
     print(f"\n{episodes} test episodes (seeds 0-{episodes - 1}) per line.")
 
 
@@ -181,7 +188,8 @@ def _value_policy(spec, value, gain, source):
             g = mujoco.simulator_control_matrix(
                 spec, states, np.zeros((len(states), spec.control_dim)), env=source)
         columns = jnp.asarray(np.swapaxes(g, 1, 2), jnp.float32)
-        return np.clip(np.asarray(derivatives(value, x, columns)) @ gain.T, -1.0, 1.0)
+        low, high = spec.control_bounds
+        return np.clip(np.asarray(derivatives(value, x, columns)) @ gain.T, low, high)
 
     return policy
 
@@ -206,4 +214,4 @@ def _rollouts(spec, policy, episodes: int):
 
 
 if __name__ == "__main__":
-    main()
+    main(tuple(sys.argv[1:]) or ("hopper", "walker2d"))
