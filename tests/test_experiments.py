@@ -171,6 +171,19 @@ def test_sweep_killed_mid_way_resumes_to_the_same_table(tmp_path, which, results
         assert refs["expert"]["mean"] > 90 > refs["random"]["mean"]  # 100 steps up vs falls
 
 
+def test_a_search_of_some_methods_builds_on_the_recorded_choices(tmp_path, monkeypatch):
+    grid = ((("weight_decay", 1e-4), ("keep_best", 0.0)), (("weight_decay", 1e-2),
+                                                            ("keep_best", 1.0)))
+    monkeypatch.setitem(METHODS, "bc-tuned",
+                        dataclasses.replace(METHODS["bc-tuned"], search_grid=grid))
+    protocol = engine.SearchConfig(n_pairs=(30,), seeds=(5,), episodes=3)
+    result = engine.run_search("pendulum", tmp_path / "chosen.json", progress=False,
+                               protocol=protocol, config=_tiny(methods=("bc-tuned",)))
+    assert list(result["chosen"]) == ["bc-tuned"] and len(result["table"]) == 2
+    recorded_bc = dict(dict(engine.chosen_hyper("pendulum"))["bc"])
+    assert result["chosen"]["bc-tuned"]["learning_rate"] == recorded_bc["learning_rate"]
+
+
 def test_search_runs_every_method_and_records_its_choices(tmp_path, monkeypatch):
     small = {"iocfod": ((("learning_rate", 1e-3),), (("learning_rate", 3e-3),)),
              "iocfdmq": ((("lambda_minus", 0.1),), (("lambda_minus", 1.0),)),

@@ -227,6 +227,14 @@ def test_tuned_cloning_holds_out_the_last_pairs_and_keeps_its_best_step(lq_probl
     assert 0 < lowest < len(validation) - 1 and validation[-1] > 2 * validation[lowest]
     gain = np.abs(_fitted_gain(model, np.random.default_rng(2))).max()
     assert 0.3 < gain / np.abs(lq_problem["K"]).max() < 0.8
+    # keep_best 0: the last step instead, near the whole gain
+    last = mixioc.fit(lq_problem["system"], mixioc.Demonstrations(states, half, lq_demos.optimal),
+                      method="bc-tuned", seed=0, learning_rate=5e-5, tolerance=0.0,
+                      keep_best=0.0)
+    gain = np.abs(_fitted_gain(last, np.random.default_rng(2))).max()
+    assert gain / np.abs(lq_problem["K"]).max() > 0.85
+    with pytest.raises(MixiocError, match="keep_best"):
+        mixioc.fit(lq_problem["system"], lq_demos, method="bc-tuned", keep_best=0.5)
 
 
 def test_weight_decay_shrinks_the_cloned_network(lq_problem, lq_demos):

@@ -3,8 +3,9 @@ episodes, recorded in a file the user names."""
 
 from __future__ import annotations
 
-from mixioc.cli.common import HelpFormatter, task_of
-from mixioc.experiments.engine import run_search
+from mixioc.cli.common import HelpFormatter, list_of, task_of
+from mixioc.core.methods import get_method
+from mixioc.experiments.engine import default_config, run_search
 
 
 def add_parser(commands) -> None:
@@ -26,6 +27,9 @@ def add_parser(commands) -> None:
     parser.add_argument("--hyperparameters", metavar="FILE",
                         help="with --ablation: the main search's choices its other methods "
                              "build on (default: the package's)")
+    parser.add_argument("--methods", type=list_of(str, "methods"), metavar="M,...",
+                        help="search only these methods (a method that builds on another's "
+                             "choice takes the recorded one when that is not searched)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(run=run, resumable=False)
 
@@ -33,10 +37,17 @@ def add_parser(commands) -> None:
 def run(args) -> int:
     task = task_of(args.task, args.unbounded)
     command = (f"mixioc search {args.task}" + (" --unbounded" if args.unbounded else "")
-               + (f" --ablation {args.ablation}" if args.ablation else ""))
+               + (f" --ablation {args.ablation}" if args.ablation else "")
+               + (f" --methods {','.join(args.methods)}" if args.methods else ""))
+    config = None
+    if args.methods:
+        for method in args.methods:
+            get_method(method)
+        config = default_config(task, ablation=args.ablation,
+                                hyperparameters=args.hyperparameters, methods=args.methods)
     result = run_search(task, args.out, ablation=args.ablation,
                         progress=not args.no_progress, hyperparameters=args.hyperparameters,
-                        command=command)
+                        config=config, command=command)
     for method, chosen in result["chosen"].items():
         print(f"{method}: " + ", ".join(f"{k}={v:g}" for k, v in chosen.items()))
     print(f"search took {result['seconds']:.0f} s; recorded in {args.out}")

@@ -12,7 +12,7 @@ from mixioc.core.errors import MixiocError
 from mixioc.core.value import ACTIVATIONS
 
 HYPER_PARAMETERS = ("learning_rate", "lambda_minus", "margin", "lambda_value", "output_gain",
-                    "weight_decay")
+                    "weight_decay", "keep_best")
 """The fields of FitConfig that a compiled fit takes as traced inputs (and so can vmap over)."""
 
 
@@ -77,6 +77,9 @@ class FitConfig:
     weight_decay: float = 1e-4
     """Decoupled weight decay (AdamW) of the trainers that use it (tuned behaviour cloning's);
     the others ignore it."""
+    keep_best: float = 1.0
+    """Trainers that hold out pairs (tuned behaviour cloning): 1 returns the step with the
+    lowest held-out loss, 0 the last step. A number, so that a search can vmap over it."""
 
     def __post_init__(self):
         # A box given as lists (or read back from JSON) becomes tuples, so that configs stay
@@ -116,6 +119,8 @@ class FitConfig:
                      "weight_decay"]:
             if not getattr(self, name) >= 0:
                 raise MixiocError(f"{name} must be non-negative, got {getattr(self, name)}")
+        if self.keep_best not in (0.0, 1.0):
+            raise MixiocError(f"keep_best must be 0 or 1, got {self.keep_best}")
         if not 0 <= self.tolerance < 1:
             raise MixiocError(f"tolerance must be in [0, 1), got {self.tolerance}")
         if self.batch_size is not None and int(self.batch_size) < 1:

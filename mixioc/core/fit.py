@@ -129,9 +129,10 @@ def _optimise(loss_fn, params, rebuild, hyper, config: FitConfig, progress, batc
     Returns (params, steps_taken, final_loss, history). The fit stops after `patience` chunks
     without a relative improvement of `tolerance` on the best chunk loss. With
     `early_stopping` the parameters returned are those at the end of the chunk whose mean
-    'validation' part (the loss on held-out pairs) was lowest: early stopping with the whole
-    budget as its patience. A chunk whose loss turns non-finite is undone and ends the fit,
-    so a diverging setting returns its last finite model.
+    'validation' part (the loss on held-out pairs) was lowest (early stopping with the whole
+    budget as its patience), or with hyper-parameter `keep_best` 0 the last ones. A chunk
+    whose loss turns non-finite is undone and ends the fit, so a diverging setting returns its
+    last finite model.
     """
     total = config.max_steps
     decay = [optax.add_decayed_weights(hyper["weight_decay"])] if weight_decay else []
@@ -181,7 +182,7 @@ def _optimise(loss_fn, params, rebuild, hyper, config: FitConfig, progress, batc
         stale = jnp.where(finite, stale, config.patience)  # a diverged chunk ends the fit
         if early_stopping:  # the parameters where the held-out loss was lowest so far
             params_kept, lowest = kept
-            lower = finite & (means["validation"] < lowest)
+            lower = finite & ((means["validation"] < lowest) | (hyper["keep_best"] < 0.5))
             kept = (jax.tree_util.tree_map(lambda a, b: jnp.where(lower, a, b), new_params,
                                            params_kept),
                     jnp.where(lower, means["validation"], lowest))

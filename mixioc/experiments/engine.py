@@ -692,9 +692,10 @@ def run_search(task, path, quick: bool = False, ablation: str | None = None,
                config: SweepConfig | None = None, command: str | None = None) -> dict:
     """Run `search` and record its choices, whole table and cost in the JSON file `path`
     (never the package's record) under the task's name (and ablation), merged with what the
-    file holds. With an `ablation`, only its methods are searched, with its settings fixed;
-    the methods it does not search build on the choices of `hyperparameters` (default the
-    package's record)."""
+    file holds. With an `ablation`, only its methods are searched, with its settings fixed.
+    A method whose search builds on one that is not searched (an ablation's, or a `config`
+    with fewer methods) starts from the choices of `hyperparameters` (default the package's
+    record)."""
     path = Path(path)
     if path.resolve() == RECORDED.resolve():
         raise MixiocError(f"{RECORDED} is the package's read-only record; write the search to "
@@ -704,7 +705,8 @@ def run_search(task, path, quick: bool = False, ablation: str | None = None,
     config = dataclasses.replace(base, hyper=())
     name = config.task.name
     fixed = config.task.ablations()[ablation][1] if ablation else {}
-    prior = {m: dict(v) for m, v in chosen_hyper(name, path=hyperparameters)} if ablation else {}
+    prior = {m: dict(v) for m, v in chosen_hyper(config.task.hyperparameter_key,
+                                                 path=hyperparameters)}
     key = name + (f"/{ablation}" if ablation else "")
     protocol = protocol or default_search(config.task)
     work = default_cache_dir() / "search" / config.task.slug

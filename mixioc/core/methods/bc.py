@@ -76,11 +76,11 @@ BC_TUNED = HeldOutCloning(
     name="bc-tuned",
     label="BC (tuned)",
     summary="BC with inputs standardised, AdamW weight decay, and early stopping on the "
-            "last 20% of its D+ pairs (the best step kept)",
+            "last 20% of its D+ pairs (the best step kept, unless keep_best is 0)",
     trainer=TUNED_BC_TRAINER,
     uses_suboptimal=False,
     labels=True,
-    search_grid=product_grid(weight_decay=(1e-4, 1e-3, 1e-2)),
+    search_grid=product_grid(weight_decay=(1e-4, 1e-3, 1e-2), keep_best=(0.0, 1.0)),
     search_base="bc",
     plot_style=(0, (3, 1, 1, 1)),
 )
