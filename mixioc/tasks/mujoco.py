@@ -53,10 +53,11 @@ INVERTED_DOUBLE_PENDULUM = GymTask(env_id="InvertedDoublePendulum-v5",
 COVERAGE = {"inverted-pendulum": (INVERTED_PENDULUM, 0.3, 0.5, 12),
             "inverted-double-pendulum": (INVERTED_DOUBLE_PENDULUM, 0.15, 0.3, 12),
             "hopper": (HOPPER, 0.3, 1.0, 40), "walker2d": (WALKER2D, 0.3, 1.0, 40)}
-COVERAGE_TASKS = [dataclasses.replace(task, task_name=f"{name}-coverage", coverage_noise=noise,
-                                      fall_noise=falls, expert_episodes=episodes,
-                                      fall_episodes=800, settings_of=name)
-                  for name, (task, noise, falls, episodes) in COVERAGE.items()]
+COVERAGE_TASKS = [dataclasses.replace(
+    task, task_name=f"{name}-coverage", coverage_noise=noise, fall_noise=falls,
+    expert_episodes=episodes, fall_episodes=800, settings_of=name,
+    sweep=task.sweep or (("methods", ("iocfdmq", "iocfod", "bc", "bc-tuned")),))
+    for name, (task, noise, falls, episodes) in COVERAGE.items()]
 MUJOCO_TASKS = {task.name: task for task in (HOPPER, WALKER2D, INVERTED_PENDULUM,
                                              INVERTED_DOUBLE_PENDULUM, *COVERAGE_TASKS)}
 
