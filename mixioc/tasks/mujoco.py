@@ -49,15 +49,17 @@ INVERTED_DOUBLE_PENDULUM = GymTask(env_id="InvertedDoublePendulum-v5",
 # probe episodes (RESULTS, section 7): the balancing experts keep the pole up at their
 # coverage noise (InvertedPendulum: all 1000 steps at 0.3, none at 0.5; IDP: all at 0.15,
 # 232 steps at 0.2) and fall at their fall noise; Hopper at 0.3 falls after about 330 steps,
-# as in the probe, and 40 episodes fill its pool to 10^4 pairs.
-COVERAGE = {"inverted-pendulum": (INVERTED_PENDULUM, 0.3, 0.5, 12),
-            "inverted-double-pendulum": (INVERTED_DOUBLE_PENDULUM, 0.15, 0.3, 12),
-            "hopper": (HOPPER, 0.3, 1.0, 40), "walker2d": (WALKER2D, 0.3, 1.0, 40)}
+# as in the probe. The pools hold N = 10^4 optimal pairs and the largest mix's falls:
+# IDP's noisy episodes fall now and then (12 episodes gave 9,467 pairs), and Hopper's 50% mix
+# at 10^4 needs 1,000 falls.
+COVERAGE = {"inverted-pendulum": (INVERTED_PENDULUM, 0.3, 0.5, 12, 800),
+            "inverted-double-pendulum": (INVERTED_DOUBLE_PENDULUM, 0.15, 0.3, 16, 800),
+            "hopper": (HOPPER, 0.3, 1.0, 40, 1200), "walker2d": (WALKER2D, 0.3, 1.0, 40, 1200)}
 COVERAGE_TASKS = [dataclasses.replace(
     task, task_name=f"{name}-coverage", coverage_noise=noise, fall_noise=falls,
-    expert_episodes=episodes, fall_episodes=800, settings_of=name,
+    expert_episodes=episodes, fall_episodes=fall_episodes, settings_of=name,
     sweep=task.sweep or (("methods", ("iocfdmq", "iocfod", "bc", "bc-tuned")),))
-    for name, (task, noise, falls, episodes) in COVERAGE.items()]
+    for name, (task, noise, falls, episodes, fall_episodes) in COVERAGE.items()]
 MUJOCO_TASKS = {task.name: task for task in (HOPPER, WALKER2D, INVERTED_PENDULUM,
                                              INVERTED_DOUBLE_PENDULUM, *COVERAGE_TASKS)}
 
