@@ -273,6 +273,12 @@ def test_the_coverage_protocol_labels_noisy_states_with_the_clean_expert_control
     ids, counts = np.unique(falls.episode_ids, return_counts=True)
     assert len(ids) >= 3 and counts.max() <= 5
     assert np.abs(falls.controls - np.clip(np.asarray(expert(falls.states)), -3, 3)).max() > 0.5
+    # a mix keeps every pair's executed control, which the dynamic network learns from
+    mixed = gym.draw(pool, 40, 0.25, seed=0)
+    assert mixed.n_suboptimal == 10
+    np.testing.assert_array_equal(mixed.executed_controls[:30],
+                                  gym.draw(pool, 40, 0.0, seed=0).executed_controls[:30])
+    np.testing.assert_array_equal(mixed.executed_controls[30:], mixed.controls[30:])
     assert task._pool_digest(0) != dataclasses.replace(task, coverage_noise=0.0,
                                                        fall_noise=None)._pool_digest(0)
     assert task.hyperparameter_key == "inverted-pendulum"

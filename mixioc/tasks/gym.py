@@ -495,13 +495,17 @@ def draw(pool: SeedPool, n_pairs: int, fraction: float, seed: int,
             break
     suboptimal = pool.suboptimal.subset(np.asarray(rows))
     falls = sorted(int(e) for e in np.unique(suboptimal.episode_ids))
+    executed = None  # with the coverage protocol the optimal pairs' executed controls differ
+    if optimal.executed_controls is not None or suboptimal.executed_controls is not None:
+        executed = np.concatenate([d.controls if d.executed_controls is None
+                                   else d.executed_controls for d in (optimal, suboptimal)])
     return Demonstrations(
         np.concatenate([optimal.states, suboptimal.states]),
         np.concatenate([optimal.controls, suboptimal.controls]),
         np.concatenate([optimal.optimal, suboptimal.optimal]),
         episode_ids=np.concatenate([optimal.episode_ids, suboptimal.episode_ids]),
         next_states=np.concatenate([optimal.next_states, suboptimal.next_states]),
-        metadata={"terminated_episodes": falls})
+        metadata={"terminated_episodes": falls}, executed_controls=executed)
 
 
 POOL_KINDS = ("optimal", "suboptimal")
