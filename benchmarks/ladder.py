@@ -51,9 +51,10 @@ def main(root: Path) -> None:
             tuned = root / "pendulum-bc-tuned" / "summary.json"
         if tuned.is_file():
             scores.update(_scores(json.loads(tuned.read_text())))
-        for n in sorted({n for by_n in scores.values() for n in by_n}):
+        for i, n in enumerate(sorted({n for by_n in scores.values() for n in by_n})):
             cells = [f"{scores[m][n]:.2f}" if n in scores.get(m, {}) else "" for m in METHODS]
-            print(f"| {rung} | {n} | " + " | ".join(cells) + f" | {times.get(rung, '')} |")
+            wall = times.get(rung, "") if i == 0 else ""
+            print(f"| {rung if i == 0 else ''} | {n} | " + " | ".join(cells) + f" | {wall} |")
     print("\nnormalised score (0 random, 1 expert), mean over seeds; iocfdmq: its best mix at "
           "each N")
 
