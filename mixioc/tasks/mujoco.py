@@ -46,12 +46,12 @@ INVERTED_DOUBLE_PENDULUM = GymTask(env_id="InvertedDoublePendulum-v5",
 # The coverage protocol (issue 12): the expert driven with action noise (a fraction of the
 # action box's half-width) labelled with its clean control, and sub-optimal pairs from the
 # falls of the expert driven with more noise, near its path. The levels are read off 10
-# probe episodes (RESULTS, section 7): the balancing experts keep the pole up at their
-# coverage noise (InvertedPendulum: all 1000 steps at 0.3, none at 0.5; IDP: all at 0.15,
-# 232 steps at 0.2) and fall at their fall noise; Hopper at 0.3 falls after about 330 steps,
-# as in the issue's probe. The pools hold N = 10^4 optimal pairs and the largest mix's falls:
-# IDP's noisy episodes fall now and then (12 episodes gave 9,467 pairs), and Hopper's 50% mix
-# at 10^4 needs 1,000 falls.
+# probe episodes (`benchmarks/noise_probe.py`): the balancing experts keep the pole up at
+# their coverage noise (InvertedPendulum: all 1000 steps at 0.3, 127 steps at 0.5; IDP: all
+# at 0.15, 232 steps at 0.2) and fall at their fall noise; Hopper at 0.3 falls after about
+# 380 steps, Walker2d survives it. The pools hold N = 10^4 optimal pairs and the largest
+# mix's falls: IDP's noisy episodes fall now and then (12 episodes gave 9,467 pairs), and
+# Hopper's 50% mix at 10^4 needs 1,000 falls.
 COVERAGE = {"inverted-pendulum": (INVERTED_PENDULUM, 0.3, 0.5, 12, 800),
             "inverted-double-pendulum": (INVERTED_DOUBLE_PENDULUM, 0.15, 0.3, 16, 800),
             "hopper": (HOPPER, 0.3, 1.0, 40, 1200), "walker2d": (WALKER2D, 0.3, 1.0, 40, 1200)}
