@@ -46,8 +46,11 @@ def add_parser(commands) -> None:
 def _sweep(folder: Path) -> tuple[dict, list[dict]]:
     manifest = folder / "sweep.json"
     try:
-        described = json.loads(manifest.read_text())["config"]
-    except (OSError, json.JSONDecodeError, KeyError, TypeError):
+        recorded = json.loads(manifest.read_text())
+        described = recorded["config"]
+        # sweeps written before `draws` was recorded draw what their task does
+        described["draws"] = recorded.get("draws", described["task"])
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, AttributeError):
         raise MixiocError(f"{folder} holds no sweep (no readable sweep.json)") from None
     tables = [folder / name for name in ("results.csv", "returns.csv") if (folder / name).is_file()]
     if not tables:
@@ -60,10 +63,6 @@ def _sweep(folder: Path) -> tuple[dict, list[dict]]:
     needed = {"method", "suboptimal_fraction", "n_pairs", "seed", "normalized_score"}
     if not needed <= set(columns):
         raise MixiocError(f"{tables[0]} is not a sweep's results table")
-    try:  # sweeps written before `draws` was recorded draw what their task does
-        described["draws"] = json.loads(manifest.read_text()).get("draws", described["task"])
-    except (AttributeError, KeyError, TypeError):
-        raise MixiocError(f"{folder} holds no sweep (no readable sweep.json)") from None
     return described, read_rows(tables[0], columns)
 
 

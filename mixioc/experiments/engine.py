@@ -201,6 +201,10 @@ def default_config(task, quick: bool = False, ablation: str | None = None,
     task_changes = dict(protocol.pop("task", ()))
     if task_changes:
         task = dataclasses.replace(task, **task_changes)
+    unknown = set(protocol) - {field.name for field in dataclasses.fields(SweepConfig)}
+    if unknown:
+        raise MixiocError(f"{task.name}'s protocol names settings a sweep does not have: "
+                          f"{', '.join(sorted(unknown))}")
     fit = FitConfig().replace(**dict(protocol.pop("fit", ())))
     hyper = _inherited(chosen_hyper(task.hyperparameter_key, path=hyperparameters))
     config = SweepConfig(task=task, fit=fit, hyper=hyper, **protocol)

@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import dataclasses
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from mixioc.core.data import Demonstrations
-from mixioc.core.losses import behaviour_cloning_loss
+from mixioc.core.losses import behaviour_cloning_loss, positive_loss
 from mixioc.core.methods.base import Method, Trainer, product_grid
 from mixioc.core.value import MLPPolicy
 
@@ -34,9 +33,9 @@ def held_out_cloning_loss(model, system, batch, hyper, config):
     """The cloning loss on the training pairs (D+ weights), and as its 'validation' part the
     same loss on the held-out pairs (the D- weights of `HeldOutCloning`), without gradient;
     with no held-out pair the training loss stands in."""
-    loss, _ = behaviour_cloning_loss(model, batch)
-    held, _ = behaviour_cloning_loss(model, eqx.tree_at(lambda b: b.positive_weight, batch,
-                                                        batch.negative_weight))
+    residual = (batch.controls - jax.vmap(model)(batch.states)) / batch.control_scale
+    loss = positive_loss(residual, batch.positive_weight)  # one forward pass serves both
+    held = positive_loss(residual, batch.negative_weight)
     held = jnp.where(jnp.sum(batch.negative_weight) > 0, held, loss)
     return loss, {"validation": jax.lax.stop_gradient(held)}
 
@@ -57,7 +56,7 @@ class HeldOutCloning(Method):
         held = round(VALIDATION_SHARE * n)
         held = held if held >= MIN_VALIDATION else 0
         validation = np.zeros(n, np.float32)
-        validation[n - held:] = 1.0 if held else 0.0
+        validation[n - held:] = 1.0  # an empty slice when none is held out
         return 1.0 - validation, validation
 
 
