@@ -266,6 +266,25 @@ def test_ablations_run_only_their_methods_with_only_their_settings_changed():
         engine.default_config("hopper", ablation="no-hinge")
 
 
+def test_a_variant_reads_its_own_search_before_the_one_it_takes_settings_from(tmp_path):
+    path = tmp_path / "chosen.json"
+    path.write_text(json.dumps({"hopper": {"chosen": {"iocfod": {"learning_rate": 0.01}}},
+                                "hopper/squashed": {"chosen": {"iocfod": {"margin": 0.5}}}}))
+    coverage = engine.default_config("hopper-coverage", hyperparameters=path)
+    assert coverage.fit_config("iocfod").learning_rate == 0.01  # none of its own: hopper's
+    squashed = engine.default_config("hopper-coverage", ablation="squashed",
+                                     hyperparameters=path)
+    assert squashed.fit_config("iocfod").margin == 0.5 and squashed.fit_config(
+        "iocfod").squashed
+    recorded = json.loads(path.read_text())
+    recorded["hopper-coverage"] = {"chosen": {"iocfod": {"learning_rate": 0.001}}}
+    path.write_text(json.dumps(recorded))
+    coverage = engine.default_config("hopper-coverage", hyperparameters=path)
+    assert coverage.fit_config("iocfod").learning_rate == 0.001  # its own search wins
+    assert engine.default_config("hopper", hyperparameters=path).fit_config(
+        "iocfod").learning_rate == 0.01
+
+
 def test_bootstrap_interval_brackets_the_mean_and_handles_few_seeds():
     low, high = paired.bootstrap_ci([0.1, 0.5, 0.9, 0.3, 0.7])
     assert low < 0.5 < high and 0.1 <= low and high <= 0.9

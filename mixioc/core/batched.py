@@ -20,6 +20,7 @@ from mixioc.core.data import Demonstrations
 from mixioc.core.errors import MixiocError
 from mixioc.core.fit import compiled_train, prepare
 from mixioc.core.methods import get_method
+from mixioc.core.model import ModelPolicy
 from mixioc.core.policy import batched_policy
 from mixioc.core.system import AbstractSystem
 from mixioc.core.trees import stack
@@ -47,26 +48,24 @@ class StackedPolicy(eqx.Module):
     cloned: eqx.Module | None
     count: int = eqx.field(static=True)
     per_fit: bool = eqx.field(static=True, default=False)
+    squashed: bool = eqx.field(static=True, default=False)
+    """The value models' policies squash into the box instead of clipping
+    (`FitConfig.squashed`)."""
 
     def __call__(self, states):
         grouped = states.reshape(self.count, -1, states.shape[-1])
         if self.per_fit:
             controls = eqx.filter_vmap(
-                lambda system, value, cloned, x: _policy(system, value, cloned, x))(
+                lambda system, value, cloned, x: ModelPolicy(system, value, cloned,
+                                                             self.squashed)(x))(
                 self.system, self.value_models, self.cloned, grouped)
         elif self.cloned is not None:
             controls = jax.vmap(lambda net, x: self.system.clip(jax.vmap(net)(x)))(
                 self.cloned, grouped)
         else:
-            controls = jax.vmap(lambda v, x: batched_policy(self.system, v, x))(
+            controls = jax.vmap(lambda v, x: batched_policy(self.system, v, x, self.squashed))(
                 self.value_models, grouped)
         return controls.reshape(states.shape[0], -1)
-
-
-def _policy(system, value, cloned, states):
-    if cloned is not None:
-        return system.clip(jax.vmap(cloned)(states))
-    return batched_policy(system, value, states)
 
 
 def fit_stack(system, demos: list[Demonstrations], methods: list, seeds: list[int],
@@ -116,7 +115,9 @@ def fit_stack(system, demos: list[Demonstrations], methods: list, seeds: list[in
     value, cloned = ((stacked_models, None) if trainer.produces == "value"
                      else (None, stacked_models))
     shared = stack(systems) if per_fit else systems[0]
-    stacked = StackedPolicy(shared, value, cloned, len(seeds), per_fit)
+    squashed = bool(configs[0].squashed and trainer.produces == "value"
+                    and systems[0].bounded)
+    stacked = StackedPolicy(shared, value, cloned, len(seeds), per_fit, squashed)
     jax.block_until_ready(stacked)
     elapsed = (time.perf_counter() - started) / len(seeds)
     for item in info:

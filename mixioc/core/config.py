@@ -28,6 +28,11 @@ class FitConfig:
     """Feed periodic state dimensions (system.periods) as (cos, sin); the paper feeds raw x."""
     saturated: bool = True
     """With bounds, match the clipped policy (see losses.py); False is the paper's raw form."""
+    squashed: bool = False
+    """With bounds, the value network's policy is m + b tanh((phi - m) / b) (the box's centre m,
+    half width b), the closed form of a barrier control cost, fit by its matching loss (see
+    losses.py); False (the paper's, the default) clips phi. The model keeps it: its policy and
+    reward use the same form."""
     learning_rate: float = 3e-3
     """Adam's peak step size; a cosine schedule decays it to 2% over max_steps."""
     lambda_minus: float = 0.1

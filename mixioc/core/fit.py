@@ -325,6 +325,9 @@ def prepare(system: AbstractSystem, demos: Demonstrations, method,
     method = get_method(method)
     config.validate()
     check_against_system(demos, system.state_dim, system.control_dim)
+    if config.squashed and not system.bounded:
+        raise MixiocError("squashed needs control bounds: without a box there is nothing to "
+                          "squash into")
     pairs = method.training_pairs(demos)
     normalising = pairs
     if method.labels and pairs.n_suboptimal and not config.suboptimal_in_normaliser:

@@ -11,6 +11,14 @@ Two departures from the paper, both documented and both switchable:
   what the HJB optimum is. A demonstrated control at a bound is violated only by a prediction
   that falls short of it; a prediction past the bound on the demonstration's side is exact.
   `saturated=False` is the paper's raw R^-1 G^T grad V.
+
+With `squashed=True` (bounds needed) the policy is the barrier cost's squash
+m + b tanh((phi - m) / b) instead of the clip (`mixioc.core.system`), and L+ is that squash's
+*matching loss* (Helmbold, Kivinen and Warmuth, 1999): per coordinate the integral of
+squash(s) - u over s from squash^-1(u) to phi. It is convex in phi, zero only at
+squash^-1(u), its gradient is squash(phi) - u (no tanh' that vanishes near the bounds), it stays
+finite for a demonstration at a bound, and near the box's centre it is 1/2 (u - phi)^2. L-
+compares sub-optimal controls with the squashed policy, the control the closed loop applies.
 """
 
 from __future__ import annotations
@@ -19,8 +27,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from mixioc.core.errors import MixiocError
 from mixioc.core.policy import batched_raw_policy
-from mixioc.core.system import AbstractSystem
+from mixioc.core.system import AbstractSystem, box_centre_half, negentropy, squash_into
 from mixioc.core.value import AbstractValueModel
 
 _AT_BOUND = 1e-4
@@ -86,6 +95,29 @@ def suboptimal_distance(predicted, controls, bounds=None, saturated: bool = True
     return jnp.sum(per_coordinate, axis=-1)
 
 
+def _log_cosh(z):
+    return jnp.logaddexp(z, -z) - jnp.log(2.0).astype(z.dtype)
+
+
+def matching_loss(predicted, controls, bounds):
+    """The squash's matching loss per pair, shape (n,), doubled so that it is (u - phi)^2 to
+    leading order at the box's centre (see the module doc).
+
+    With t = (u - m) / b clipped to [-1, 1] and z = (phi - m) / b, per coordinate it is
+    2 b^2 (log cosh z - t z + t atanh t + 1/2 log(1 - t^2)).
+    """
+    centre, half = box_centre_half(bounds, controls.dtype)
+    target = jnp.clip((controls - centre) / half, -1.0, 1.0)
+    z = (predicted - centre) / half
+    per_coordinate = 2.0 * half**2 * (_log_cosh(z) - target * z + negentropy(target))
+    return jnp.sum(per_coordinate, axis=-1)
+
+
+def squashed_distance(predicted, controls, bounds):
+    """||u - squash(phi)||^2 per pair, shape (n,): the squashed policy's L- distance."""
+    return jnp.sum((controls - squash_into(predicted, bounds)) ** 2, axis=-1)
+
+
 def positive_loss(residual, weight):
     """L+ (eq. 9) as a weighted mean of ||u - phi(x)||^2 over D+."""
     return jnp.sum(weight * jnp.sum(residual**2, axis=-1)) / jnp.maximum(jnp.sum(weight), 1e-12)
@@ -107,22 +139,32 @@ def value_regulariser(values, weight):
 
 def iocfdmq_loss(value: AbstractValueModel, system: AbstractSystem, batch: Batch,
                  lambda_minus, margin, lambda_value, saturated: bool = True,
-                 regularise_suboptimal: bool = True):
+                 regularise_suboptimal: bool = True, squashed: bool = False):
     """Eq. 14: L+ + lambda^- L- + lambda B, in control-scale units. Returns (total, parts).
 
     B divides V by the model's fixed output scale when it has one, so that B measures the
-    network's own output and lambda is unit-free.
+    network's own output and lambda is unit-free. `squashed` (which needs bounds, and makes
+    `saturated` moot) fits the squashed policy by its matching loss (see the module doc).
     """
     values, predicted = batched_raw_policy(system, value, batch.states, batch.columns)
     scale = batch.control_scale
     bounds = system.control_bounds if system.bounded else None
-    residual = optimal_residual(predicted, batch.controls, bounds, saturated) / scale
-    distance = suboptimal_distance(predicted, batch.controls, bounds, saturated) / scale**2
+    if squashed and bounds is None:
+        raise MixiocError("the squashed policy needs control bounds")
+    if squashed:
+        positive = jnp.sum(batch.positive_weight * matching_loss(
+            predicted, batch.controls, bounds)) / jnp.maximum(jnp.sum(batch.positive_weight),
+                                                              1e-12) / scale**2
+        distance = squashed_distance(predicted, batch.controls, bounds) / scale**2
+    else:
+        residual = optimal_residual(predicted, batch.controls, bounds, saturated) / scale
+        positive = positive_loss(residual, batch.positive_weight)
+        distance = suboptimal_distance(predicted, batch.controls, bounds, saturated) / scale**2
     values = values / jax.lax.stop_gradient(getattr(value, "output_scale", 1.0))
     everywhere = (jnp.maximum(batch.positive_weight, batch.negative_weight)
                   if regularise_suboptimal else batch.positive_weight)
     parts = {
-        "positive": positive_loss(residual, batch.positive_weight),
+        "positive": positive,
         "negative": negative_loss(distance, batch.negative_weight, margin),
         "regulariser": value_regulariser(values, everywhere),
     }

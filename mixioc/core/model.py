@@ -24,11 +24,24 @@ FORMAT_VERSION = 2
 free-form metadata; version 1 files still load."""
 
 
+class ModelPolicy(eqx.Module):
+    """One fitted model's policy as a pytree callable on states (n, d_x) -> (n, d_u), so
+    that compiled rollouts taking it are not recompiled per model."""
+
+    system: AbstractSystem
+    value: eqx.Module | None
+    cloned: eqx.Module | None
+    squashed: bool = eqx.field(static=True, default=False)
+
+    def __call__(self, states):
+        if self.cloned is not None:
+            return self.system.clip(jax.vmap(self.cloned)(states))
+        return closed_form.batched_policy(self.system, self.value, states, self.squashed)
+
+
 @eqx.filter_jit
-def _batched_policy(system, value, cloned, states):
-    if cloned is not None:
-        return system.clip(jax.vmap(cloned)(states))
-    return closed_form.batched_policy(system, value, states)
+def _batched_policy(policy_fn, states):
+    return policy_fn(states)
 
 
 @eqx.filter_jit
@@ -37,8 +50,8 @@ def _batched_value(value, states):
 
 
 @eqx.filter_jit
-def _batched_reward(system, value, states):
-    return jax.vmap(lambda x: closed_form.reward(system, value, x))(states)
+def _batched_reward(system, value, squashed, states):
+    return jax.vmap(lambda x: closed_form.reward(system, value, x, squashed))(states)
 
 
 class FittedModel:
@@ -74,6 +87,13 @@ class FittedModel:
         return (f"FittedModel(method={self.method!r}, system={self.system.name!r}, "
                 f"d_x={self.system.state_dim}, d_u={self.system.control_dim})")
 
+    @property
+    def squashed(self) -> bool:
+        """Whether its policy squashes R^-1 G^T grad V into the box instead of clipping it
+        (`FitConfig.squashed`; a cloned policy is always clipped)."""
+        return bool(self.config.squashed and self.value_model is not None
+                    and self.system.bounded)
+
     def _states(self, states) -> jax.Array:
         array = np.asarray(states, dtype=np.float32)
         single = array.ndim == 1
@@ -93,14 +113,13 @@ class FittedModel:
     def policy_fn(self):
         """The policy as a JAX function of a batch of states (n, d_x) -> (n, d_u), for
         compiled rollouts."""
-        # A Partial is a pytree: compiled rollouts taking it are not recompiled per call.
-        return eqx.Partial(_batched_policy, self.system, self.value_model, self.cloned_policy)
+        return ModelPolicy(self.system, self.value_model, self.cloned_policy, self.squashed)
 
     def policy(self, states) -> np.ndarray:
-        """Controls, shape (n, d_u): clip(R^-1 G^T grad V) (eq. 5), or the cloned policy."""
+        """Controls, shape (n, d_u): clip(R^-1 G^T grad V) (eq. 5; squashed instead of clipped
+        for a `squashed` fit), or the cloned policy."""
         array, single = self._states(states)
-        out = np.asarray(_batched_policy(self.system, self.value_model, self.cloned_policy,
-                                         array))
+        out = np.asarray(_batched_policy(self.policy_fn(), array))
         return out[0] if single else out
 
     def value(self, states) -> np.ndarray:
@@ -114,7 +133,7 @@ class FittedModel:
         """The recovered state reward q(x), shape (n,) (eq. 6, bounded form with a box)."""
         self._needs_value("reward")
         array, single = self._states(states)
-        out = np.asarray(_batched_reward(self.system, self.value_model, array))
+        out = np.asarray(_batched_reward(self.system, self.value_model, self.squashed, array))
         return out[0] if single else out
 
     # --- files ------------------------------------------------------------------------------

@@ -5,6 +5,10 @@
 
 With box bounds (diagonal R) the optimal control is clip(phi(x)) and eq. 6 becomes
 q(x) = V / tau - grad V^T F - max_{u in box} (-1/2 u^T R u + grad V^T G u).
+
+`squashed=True` reads the control cost as the barrier cost of
+`AbstractSystem.hamiltonian_control_part` instead: the optimal control is then
+m + b tanh((phi(x) - m) / b) (the box's centre m and half width b), smooth everywhere.
 """
 
 from __future__ import annotations
@@ -49,17 +53,22 @@ def batched_raw_policy(system: AbstractSystem, value: AbstractValueModel,
     return values, derivatives @ inverse.T
 
 
-def batched_policy(system: AbstractSystem, value: AbstractValueModel, states: jax.Array):
-    """The HJB-optimal controls (n, d_u) for states (n, d_x): eq. 5, clipped to the box."""
-    return system.clip(batched_raw_policy(system, value, states)[1])
+def batched_policy(system: AbstractSystem, value: AbstractValueModel, states: jax.Array,
+                   squashed: bool = False):
+    """The HJB-optimal controls (n, d_u) for states (n, d_x): eq. 5, clipped to the box (or
+    squashed into it, with `squashed`)."""
+    return system.bound(batched_raw_policy(system, value, states)[1], squashed)
 
 
-def policy(system: AbstractSystem, value: AbstractValueModel, state: jax.Array):
-    """The HJB-optimal control for one state: eq. 5, clipped to the box when there is one."""
-    return system.clip(raw_policy(system, value, state))
+def policy(system: AbstractSystem, value: AbstractValueModel, state: jax.Array,
+           squashed: bool = False):
+    """The HJB-optimal control for one state: eq. 5, clipped to the box when there is one
+    (or squashed into it, with `squashed`)."""
+    return system.bound(raw_policy(system, value, state), squashed)
 
 
-def reward(system: AbstractSystem, value: AbstractValueModel, state: jax.Array):
+def reward(system: AbstractSystem, value: AbstractValueModel, state: jax.Array,
+           squashed: bool = False):
     """The state reward q(x) recovered from V (eq. 6; its bounded form with a box).
 
     Policy matching determines G^T grad V only, so q is known up to what V leaves free: a
@@ -67,5 +76,5 @@ def reward(system: AbstractSystem, value: AbstractValueModel, state: jax.Array):
     constant along the columns of G.
     """
     v, gradient = jax.value_and_grad(value)(state)
-    control_part, _ = system.hamiltonian_control_part(gradient, state)
+    control_part, _ = system.hamiltonian_control_part(gradient, state, squashed)
     return v / system.tau - gradient @ system.drift(state) - control_part

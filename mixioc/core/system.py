@@ -174,17 +174,71 @@ class AbstractSystem(eqx.Module):
         low, high = self.control_bounds
         return jnp.clip(control, low.astype(control.dtype), high.astype(control.dtype))
 
-    def hamiltonian_control_part(self, value_gradient: jax.Array, state: jax.Array):
-        """max over admissible u of  -1/2 u^T R u + grad V^T G u, and the maximiser.
+    def squash(self, control: jax.Array) -> jax.Array:
+        """m + b tanh((phi - m) / b) per coordinate, with m the box's centre and b its half
+        width: the maximiser of the barrier control cost's Hamiltonian (see
+        `hamiltonian_control_part`). Identity without bounds."""
+        if self._control_bounds is None:
+            return control
+        return squash_into(control, self.control_bounds)
 
-        Without bounds this is 1/2 grad V^T G R^-1 G^T grad V (the last term of eq. 6). With
-        bounds and diagonal R the problem separates per coordinate, and the maximiser is the
-        clipped closed form.
+    def bound(self, control: jax.Array, squashed: bool = False) -> jax.Array:
+        """The admissible control of a raw policy R^-1 G^T grad V: clipped to the box (the
+        quadratic cost's optimum), or with `squashed` the barrier cost's `squash`."""
+        return self.squash(control) if squashed else self.clip(control)
+
+    def hamiltonian_control_part(self, value_gradient: jax.Array, state: jax.Array,
+                                 squashed: bool = False):
+        """max over admissible u of  -c(u) + grad V^T G u, and the maximiser.
+
+        With the quadratic cost c(u) = 1/2 u^T R u and no bounds this is
+        1/2 grad V^T G R^-1 G^T grad V (the last term of eq. 6). With bounds and diagonal R the
+        problem separates per coordinate, and the maximiser is the clipped closed form.
+
+        With `squashed` (bounds and diagonal R) c is the barrier cost whose marginal cost is
+        c_i'(u) = R_ii (m_i + b_i atanh((u - m_i) / b_i)), the box's centre m and half width
+        b: it is 1/2 R u^2 near the centre (exactly, for a box centred on 0, to second order)
+        and infinite at the bounds, and its maximiser is `squash` of the raw policy.
         """
         gtv = self.control_matrix(state).T @ value_gradient
-        control = self.clip(self.raw_policy(value_gradient, state))
+        raw = self.raw_policy(value_gradient, state)
+        control = self.bound(raw, squashed)
+        if squashed and self.bounded:
+            return gtv @ control - barrier_cost(self, control), control
         cost = jnp.asarray(self.control_cost, control.dtype)
         return -0.5 * control @ cost @ control + gtv @ control, control
+
+
+def box_centre_half(bounds, dtype) -> tuple[jax.Array, jax.Array]:
+    """A control box's centre m and half width b, each (d_u,)."""
+    low, high = (jnp.asarray(b, dtype) for b in bounds)
+    return 0.5 * (low + high), 0.5 * (high - low)
+
+
+def squash_into(control: jax.Array, bounds) -> jax.Array:
+    """m + b tanh((u - m) / b) per coordinate, for the box (low, high) of centre m, half
+    width b."""
+    centre, half = box_centre_half(bounds, control.dtype)
+    return centre + half * jnp.tanh((control - centre) / half)
+
+
+def negentropy(t):
+    """h(t) = t atanh(t) + 1/2 log(1 - t^2) on [-1, 1] (t clipped to it), finite at the ends
+    (h(+-1) = log 2): the antiderivative of atanh that the barrier cost is built from."""
+    t = jnp.clip(t, -1.0, 1.0)
+    return 0.5 * (jax.scipy.special.xlogy(1.0 + t, 1.0 + t)
+                  + jax.scipy.special.xlogy(1.0 - t, 1.0 - t))
+
+
+def barrier_cost(system: AbstractSystem, control: jax.Array) -> jax.Array:
+    """The squashed policy's control cost c(u) for one control (d_u,), with c(0) = 0 (see
+    `AbstractSystem.hamiltonian_control_part`): per coordinate
+    R_ii (m u + b^2 (h((u - m) / b) - h(-m / b))), h the `negentropy`."""
+    centre, half = box_centre_half(system.control_bounds, control.dtype)
+    weight = jnp.diag(jnp.asarray(system.control_cost, control.dtype))
+    per = centre * control + half**2 * (negentropy((control - centre) / half)
+                                        - negentropy(-centre / half))
+    return jnp.sum(weight * per)
 
 
 class ControlAffineSystem(AbstractSystem):

@@ -177,6 +177,16 @@ def chosen_hyper(task_name: str, ablation: str | None = None, path=None) -> tupl
     return tuple((m, tuple(sorted(v.items()))) for m, v in sorted(chosen.items()))
 
 
+def recorded_hyper(task, ablation: str | None = None, path=None) -> tuple:
+    """A task's recorded choices (`chosen_hyper`): those of its own search when one is
+    recorded under its name, else those of the task it takes its settings from
+    (`Task.hyperparameter_key`)."""
+    own = chosen_hyper(task.name, ablation, path)
+    if own or task.hyperparameter_key == task.name:
+        return own
+    return chosen_hyper(task.hyperparameter_key, ablation, path)
+
+
 def _inherited(hyper: tuple) -> tuple:
     """The recorded choices, with a method that has none of its own starting from those of
     the method its search builds on (`Method.search_base`), as its search would."""
@@ -206,7 +216,7 @@ def default_config(task, quick: bool = False, ablation: str | None = None,
         raise MixiocError(f"{task.name}'s protocol names settings a sweep does not have: "
                           f"{', '.join(sorted(unknown))}")
     fit = FitConfig().replace(**dict(protocol.pop("fit", ())))
-    hyper = _inherited(chosen_hyper(task.hyperparameter_key, path=hyperparameters))
+    hyper = _inherited(recorded_hyper(task, path=hyperparameters))
     config = SweepConfig(task=task, fit=fit, hyper=hyper, **protocol)
     if ablation is not None:
         ablations = task.ablations()
@@ -215,7 +225,7 @@ def default_config(task, quick: bool = False, ablation: str | None = None,
             raise MixiocError(f"unknown ablation {ablation!r} for {task.name}; choose from "
                               f"{known}")
         methods, changed = ablations[ablation]
-        own = dict(chosen_hyper(task.hyperparameter_key, ablation, path=hyperparameters))
+        own = dict(recorded_hyper(task, ablation, path=hyperparameters))
         settings = dict(config.hyper)
         for method in methods:
             base = dict(own.get(method, settings.get(method, ())))
@@ -709,8 +719,7 @@ def run_search(task, path, quick: bool = False, ablation: str | None = None,
     config = dataclasses.replace(base, hyper=())
     name = config.task.name
     fixed = config.task.ablations()[ablation][1] if ablation else {}
-    prior = {m: dict(v) for m, v in chosen_hyper(config.task.hyperparameter_key,
-                                                 path=hyperparameters)}
+    prior = {m: dict(v) for m, v in recorded_hyper(config.task, path=hyperparameters)}
     key = name + (f"/{ablation}" if ablation else "")
     protocol = protocol or default_search(config.task)
     work = default_cache_dir() / "search" / config.task.slug

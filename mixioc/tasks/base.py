@@ -83,9 +83,9 @@ class Task(abc.ABC):
 
     @property
     def hyperparameter_key(self) -> str:
-        """The key of the task's recorded search choices (`mixioc search` writes them under
-        the name): by default its own name; a variant that shares another task's data and
-        settings may read that task's."""
+        """The key of the recorded search choices the task falls back on when none is recorded
+        under its own name (`mixioc search` writes them under the name): by default its own
+        name; a variant that shares another task's data and settings may read that task's."""
         return self.name
 
     def draws(self) -> dict:

@@ -849,3 +849,9 @@ class GymTask(Task):
         """Demonstration seeds 1000 and 1001, N = 120 and 1000, 10 validation episodes, the
         mixed methods at 10% sub-optimal."""
         return dict(n_pairs=(120, 1000), seeds=(1000, 1001), episodes=10, fractions=(0.1,))
+
+    def ablations(self) -> dict:
+        """`squashed`: IOCfDMQ and IOCfOD with the squashed policy m + b tanh((phi - m) / b)
+        and its matching loss instead of the clip (`FitConfig.squashed`): an RL expert's
+        actor squashes its actions the same way."""
+        return {"squashed": (("iocfdmq", "iocfod"), {"squashed": True})}

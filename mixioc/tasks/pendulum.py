@@ -516,9 +516,10 @@ class PendulumTask(Task):
     def ablations(self) -> dict:
         """IOCfDMQ with parts switched off, to tell which part of it the sub-optimal pairs
         help through (the hinge L-, their states in B, their states in the input
-        normalisation), the paper's unsaturated loss instead of the clipped-policy one, and
+        normalisation), the paper's unsaturated loss instead of the clipped-policy one,
         both methods normalised by the known state box instead of their data (does IOCfOD gain
-        what the sub-optimal states give the normaliser without any sub-optimal pair?)."""
+        what the sub-optimal states give the normaliser without any sub-optimal pair?), and,
+        with bounded torque, both with the squashed policy and its matching loss."""
         return {
             "no-hinge": (("iocfdmq",), {"lambda_minus": 0.0}),
             "no-hinge-optimal-regulariser": (("iocfdmq",), {"lambda_minus": 0.0,
@@ -527,7 +528,7 @@ class PendulumTask(Task):
                                                            "suboptimal_in_normaliser": False}),
             "raw-loss": (("iocfdmq", "iocfod"), {"saturated": False}),
             "box-normaliser": (("iocfdmq", "iocfod"), {"state_box": STATE_BOX}),
-        }
+        } | ({"squashed": (("iocfdmq", "iocfod"), {"squashed": True})} if self.bounded else {})
 
 
 PENDULUM = PendulumTask(bounded=True)

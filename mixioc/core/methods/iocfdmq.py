@@ -22,7 +22,7 @@ def value_loss(model, system, batch, hyper, config):
     """Eq. 14 with the batch's D+ / D- weights (see `mixioc.core.losses.iocfdmq_loss`)."""
     return iocfdmq_loss(model, system, batch, hyper["lambda_minus"], hyper["margin"],
                         hyper["lambda_value"], config.saturated,
-                        config.suboptimal_in_regulariser)
+                        config.suboptimal_in_regulariser, config.squashed)
 
 
 VALUE_TRAINER = Trainer("value", "value", initial=initial_value, loss=value_loss)

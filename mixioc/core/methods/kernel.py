@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mixioc.core.data import Demonstrations
+from mixioc.core.errors import MixiocError
 from mixioc.core.methods.base import Method, Trainer, product_grid
 from mixioc.core.system import AbstractSystem
 from mixioc.core.value import InputMap, KernelValue
@@ -38,6 +39,9 @@ def fit_kernel(system: AbstractSystem, demos: Demonstrations, key, config,
     With bounds and `saturated`, pairs at a bound whose prediction already passes it are
     dropped and the solve repeated (a few rounds): they are satisfied by clipping.
     """
+    if config.squashed:
+        raise MixiocError("the kernel baseline fits the clipped policy only; squashed applies "
+                          "to the value network's methods")
     states, controls = demos.states, demos.controls
     take = min(config.kernel_centers, len(states))
     chosen = np.asarray(jax.random.choice(key, len(states), (take,), replace=False))
