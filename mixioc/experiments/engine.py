@@ -743,12 +743,31 @@ def run_search(task, path, quick: bool = False, ablation: str | None = None,
         result["command"] = command or f"mixioc search {name}"
         result["protocol"] = dataclasses.asdict(protocol)
         recorded = existing()
-        recorded[key] = result
+        recorded[key] = _merged_search(recorded.get(key), result)
         atomic_write_text(path, json.dumps(recorded, indent=1) + "\n")
 
     result = search(config, protocol, work, progress, record, fixed, prior)
     record(result)
     return result
+
+
+def _merged_search(old, new: dict) -> dict:
+    """A search of some methods (`mixioc search --methods`) on top of an earlier record under
+    the same key: the methods it searched are replaced (choices and table rows), the others
+    kept; the costs add up and the commands are listed in order. A search of every method the
+    record holds, or one under another protocol (its scores are not comparable), replaces the
+    record whole."""
+    searched = set(new["chosen"])
+    if not isinstance(old, dict) or old.get("protocol") != new["protocol"] or not isinstance(
+            old.get("chosen"), dict) or set(old["chosen"]) <= searched:
+        return new
+    chosen = {m: v for m, v in old["chosen"].items() if m not in searched} | new["chosen"]
+    table = [row for row in old.get("table", []) if row.get("method") not in searched]
+    commands = old.get("commands") or [old.get("command")]
+    return {"chosen": chosen, "table": table + new["table"],
+            "seconds": float(old.get("seconds", 0.0)) + new["seconds"],
+            "command": new["command"], "commands": [*commands, new["command"]],
+            "protocol": new["protocol"]}
 
 
 def read_results(path: Path, task: Task) -> list[dict]:
