@@ -285,6 +285,12 @@ def test_ablations_run_only_their_methods_with_only_their_settings_changed():
         engine.default_config("pendulum", ablation="no-such-thing")
     with pytest.raises(mixioc.MixiocError, match="unknown ablation"):
         engine.default_config("hopper", ablation="no-hinge")
+    gym_base = engine.default_config("hopper")
+    for name, changed in (("squashed", {"squashed": True}), ("wide", {"hidden": (256, 256)})):
+        config = engine.default_config("hopper", ablation=name)
+        assert config.methods == ("iocfdmq", "iocfod")
+        for method in config.methods:
+            assert config.fit_config(method) == gym_base.fit_config(method).replace(**changed)
 
 
 def test_a_variant_reads_its_own_search_before_the_one_it_takes_settings_from(tmp_path):

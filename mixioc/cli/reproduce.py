@@ -42,7 +42,7 @@ def add_parser(commands) -> None:
                         help="pendulum: IOCfDMQ (and for some, IOCfOD) with settings changed: "
                              "no-hinge, no-hinge-optimal-regulariser, "
                              "no-hinge-optimal-normaliser, raw-loss, box-normaliser, squashed; "
-                             "a gymnasium task: squashed")
+                             "a gymnasium task: squashed, wide")
     parser.add_argument("--mode", choices=("rollout", "label-flip"),
                         help="pendulum: how sub-optimal pairs are made (default: rollout)")
     parser.add_argument("--n-pairs", type=list_of(positive_int, "positive integers"),

@@ -851,7 +851,9 @@ class GymTask(Task):
         return dict(n_pairs=(120, 1000), seeds=(1000, 1001), episodes=10, fractions=(0.1,))
 
     def ablations(self) -> dict:
-        """`squashed`: IOCfDMQ and IOCfOD with the squashed policy m + b tanh((phi - m) / b)
-        and its matching loss instead of the clip (`FitConfig.squashed`): an RL expert's
-        actor squashes its actions the same way."""
-        return {"squashed": (("iocfdmq", "iocfod"), {"squashed": True})}
+        """IOCfDMQ and IOCfOD with one change each. `squashed`: the squashed policy
+        m + b tanh((phi - m) / b) and its matching loss instead of the clip
+        (`FitConfig.squashed`); an RL expert's actor squashes its actions the same way.
+        `wide`: a (256, 256) value network instead of the paper's (64, 64)."""
+        return {"squashed": (("iocfdmq", "iocfod"), {"squashed": True}),
+                "wide": (("iocfdmq", "iocfod"), {"hidden": (256, 256)})}
