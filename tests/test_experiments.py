@@ -238,14 +238,14 @@ def test_search_runs_every_method_and_records_its_choices(tmp_path, monkeypatch)
 
 
 def test_a_search_of_some_methods_keeps_the_others_choices():
-    protocol = {"n_pairs": [120]}
     old = {"chosen": {"iocfod": {"learning_rate": 0.001}, "bc": {"learning_rate": 0.01}},
            "table": [{"method": "iocfod", "validation_return": 1.0},
                      {"method": "bc", "validation_return": 2.0}],
-           "seconds": 10.0, "command": "mixioc search x", "protocol": protocol}
+           "seconds": 10.0, "command": "mixioc search x", "protocol": {"n_pairs": [120]}}
     new = {"chosen": {"bc": {"learning_rate": 0.003}},
            "table": [{"method": "bc", "validation_return": 3.0}],
-           "seconds": 5.0, "command": "mixioc search x --methods bc", "protocol": protocol}
+           "seconds": 5.0, "command": "mixioc search x --methods bc",
+           "protocol": {"n_pairs": (120,)}}  # a new search's protocol holds tuples
     merged = engine._merged_search(old, new)
     assert merged["chosen"] == {"iocfod": {"learning_rate": 0.001}, "bc": {"learning_rate": 0.003}}
     assert [r["validation_return"] for r in merged["table"]] == [1.0, 3.0]
@@ -254,7 +254,7 @@ def test_a_search_of_some_methods_keeps_the_others_choices():
     # every method searched again, or another protocol: the new record alone
     everything = dict(new, chosen={"iocfod": {}, "bc": {}})
     assert engine._merged_search(old, everything) is everything
-    assert engine._merged_search(old, dict(new, protocol={"n_pairs": [40]}))["chosen"] == {
+    assert engine._merged_search(old, dict(new, protocol={"n_pairs": (40,)}))["chosen"] == {
         "bc": {"learning_rate": 0.003}}
 
 

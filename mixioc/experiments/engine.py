@@ -758,8 +758,10 @@ def _merged_search(old, new: dict) -> dict:
     record holds, or one under another protocol (its scores are not comparable), replaces the
     record whole."""
     searched = set(new["chosen"])
-    if not isinstance(old, dict) or old.get("protocol") != new["protocol"] or not isinstance(
-            old.get("chosen"), dict) or set(old["chosen"]) <= searched:
+    same_protocol = isinstance(old, dict) and old.get("protocol") == json.loads(
+        json.dumps(new["protocol"]))  # as the file holds it: lists, not tuples
+    if not same_protocol or not isinstance(old.get("chosen"), dict) or set(
+            old["chosen"]) <= searched:
         return new
     chosen = {m: v for m, v in old["chosen"].items() if m not in searched} | new["chosen"]
     table = [row for row in old.get("table", []) if row.get("method") not in searched]
