@@ -235,6 +235,16 @@ def test_search_runs_every_method_and_records_its_choices(tmp_path, monkeypatch)
     assert set(hinge["chosen"]) == {"iocfdmq"}
     main = result["chosen"]["iocfod"]
     assert {k: hinge["chosen"]["iocfdmq"][k] for k in main} == main
+    # A search of one method on top of the main record replaces only that method's part,
+    # however many partial records it writes on the way.
+    again = engine.run_search("pendulum", path, progress=False, protocol=protocol,
+                              config=_tiny(methods=("bc",)), command="bc only")
+    merged = json.loads(path.read_text())["pendulum"]
+    assert merged["chosen"] == result["chosen"] | again["chosen"]
+    assert merged["commands"] == ["mixioc search pendulum", "bc only"]
+    assert merged["seconds"] == pytest.approx(recorded["pendulum"]["seconds"] + again["seconds"])
+    assert [r for r in merged["table"] if r["method"] != "bc"] == [
+        r for r in recorded["pendulum"]["table"] if r["method"] != "bc"]
 
 
 def test_a_search_of_some_methods_keeps_the_others_choices():

@@ -736,14 +736,16 @@ def run_search(task, path, quick: bool = False, ablation: str | None = None,
                               f"another --out (nothing of it is overwritten)")
         return recorded
 
-    existing()  # refuse a foreign file before the search, not after it
+    # Refuse a foreign file before the search, not after it; what it held under this key is
+    # what this search's partial and final records build on.
+    before = existing().get(key)
 
     def record(result):
         result["seconds"] = time.perf_counter() - started
         result["command"] = command or f"mixioc search {name}"
         result["protocol"] = dataclasses.asdict(protocol)
         recorded = existing()
-        recorded[key] = _merged_search(recorded.get(key), result)
+        recorded[key] = _merged_search(before, result)
         atomic_write_text(path, json.dumps(recorded, indent=1) + "\n")
 
     result = search(config, protocol, work, progress, record, fixed, prior)
