@@ -1,12 +1,15 @@
 """The model-free ladder in one table: a row per rung (a finished `mixioc reproduce` sweep),
 its methods' normalised scores at a few N, and each sweep's wall time.
 
-Reads the sweeps' `summary.json` (and a `bc-tuned` sweep of the same draws where one was run
-into FOLDER-bc-tuned); it measures nothing itself. The rungs and their commands:
+Reads the sweeps' `summary.json`; it measures nothing itself. A method a rung's folder lacks
+comes from a sweep of the same draws: FOLDER-bc-tuned (a `--methods` sweep beside it), and
+for an ablation's rung (IOC only) its base task's folders. The rungs and their commands:
 
     mixioc reproduce pendulum-learned --out runs/ladder/pendulum-learned
     mixioc reproduce inverted-pendulum --out runs/ladder/inverted-pendulum
-    ...   (benchmarks/ladder.sh runs them all, timed into runs/ladder/times.tsv)
+    ...
+    mixioc reproduce hopper-coverage --ablation squashed --out runs/ladder/hopper-coverage-squashed
+    (benchmarks/ladder.sh runs them all, timed into runs/ladder/times.tsv)
 
     .venv/bin/python benchmarks/ladder.py [runs/ladder]
 """
@@ -19,7 +22,18 @@ import sys
 from pathlib import Path
 
 RUNGS = ("pendulum-learned", "inverted-pendulum", "inverted-double-pendulum",
-         "inverted-pendulum-coverage", "inverted-double-pendulum-coverage", "hopper-coverage")
+         "inverted-pendulum-coverage", "inverted-double-pendulum-coverage", "hopper-coverage",
+         "hopper-coverage-squashed")
+BASE_OF = {"hopper-coverage-squashed": "hopper-coverage"}
+"""An ablation's rung: the folder its other methods come from (the same draws)."""
+
+
+def _others(rung: str) -> list[str]:
+    """The folders a rung's missing methods are read from, in order."""
+    if rung == "pendulum-learned":  # BC never reads G: the known pendulum's draws
+        return ["pendulum-bc-tuned"]
+    base = BASE_OF.get(rung)
+    return [f"{rung}-bc-tuned"] + ([base, f"{base}-bc-tuned"] if base else [])
 METHODS = ("iocfdmq", "iocfod", "bc", "bc-tuned")
 
 
@@ -46,11 +60,10 @@ def main(root: Path) -> None:
         if not path.is_file():
             continue
         scores = _scores(json.loads(path.read_text()))
-        tuned = root / f"{rung}-bc-tuned" / "summary.json"
-        if rung == "pendulum-learned":  # BC never reads G: the known pendulum's draws
-            tuned = root / "pendulum-bc-tuned" / "summary.json"
-        if tuned.is_file():
-            scores.update(_scores(json.loads(tuned.read_text())))
+        for other in _others(rung):
+            if (root / other / "summary.json").is_file():
+                extra = _scores(json.loads((root / other / "summary.json").read_text()))
+                scores.update({m: v for m, v in extra.items() if m not in scores})
         for i, n in enumerate(sorted({n for by_n in scores.values() for n in by_n})):
             cells = [f"{scores[m][n]:.2f}" if n in scores.get(m, {}) else "" for m in METHODS]
             wall = times.get(rung, "") if i == 0 else ""

@@ -21,4 +21,5 @@ run pendulum-bc-tuned pendulum --methods bc-tuned
 run inverted-pendulum-coverage inverted-pendulum-coverage
 run inverted-double-pendulum-coverage inverted-double-pendulum-coverage
 run hopper-coverage hopper-coverage
+run hopper-coverage-squashed hopper-coverage --ablation squashed
 .venv/bin/python benchmarks/ladder.py "$out"
