@@ -197,8 +197,9 @@ class AbstractSystem(eqx.Module):
 
         With `squashed` (bounds and diagonal R) c is the barrier cost whose marginal cost is
         c_i'(u) = R_ii (m_i + b_i atanh((u - m_i) / b_i)), the box's centre m and half width
-        b: it is 1/2 R u^2 near the centre (exactly, for a box centred on 0, to second order)
-        and infinite at the bounds, and its maximiser is `squash` of the raw policy.
+        b (`barrier_cost`). For a box centred on 0 it agrees with 1/2 u^T R u to second order
+        at u = 0; it grows without bound towards the box's faces, and its maximiser is
+        `squash` of the raw policy.
         """
         gtv = self.control_matrix(state).T @ value_gradient
         raw = self.raw_policy(value_gradient, state)
