@@ -198,8 +198,8 @@ class AbstractSystem(eqx.Module):
         With `squashed` (bounds and diagonal R) c is the barrier cost whose marginal cost is
         c_i'(u) = R_ii (m_i + b_i atanh((u - m_i) / b_i)), the box's centre m and half width
         b (`barrier_cost`). For a box centred on 0 it agrees with 1/2 u^T R u to second order
-        at u = 0; it grows without bound towards the box's faces, and its maximiser is
-        `squash` of the raw policy.
+        at u = 0; its marginal grows without bound towards the box's faces (the cost itself stays
+        finite there), and its maximiser is `squash` of the raw policy.
         """
         gtv = self.control_matrix(state).T @ value_gradient
         raw = self.raw_policy(value_gradient, state)
