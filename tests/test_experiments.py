@@ -314,10 +314,12 @@ def test_a_variant_reads_its_own_search_before_the_one_it_takes_settings_from(tm
     assert squashed.fit_config("iocfod").margin == 0.5 and squashed.fit_config(
         "iocfod").squashed
     recorded = json.loads(path.read_text())
+    recorded["hopper"]["chosen"]["bc"] = {"learning_rate": 0.02}
     recorded["hopper-coverage"] = {"chosen": {"iocfod": {"learning_rate": 0.001}}}
     path.write_text(json.dumps(recorded))
     coverage = engine.default_config("hopper-coverage", hyperparameters=path)
     assert coverage.fit_config("iocfod").learning_rate == 0.001  # its own search wins
+    assert coverage.fit_config("bc").learning_rate == 0.02  # method by method
     assert engine.default_config("hopper", hyperparameters=path).fit_config(
         "iocfod").learning_rate == 0.01
 

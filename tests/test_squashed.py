@@ -146,7 +146,7 @@ def test_a_squashed_fit_learns_squashed_demonstrations_and_round_trips(tmp_path)
     test = _squashed_demos(100, seed=1)
     controls = model.policy(test.states)
     error = np.sqrt(np.mean((controls - test.controls) ** 2) / np.mean(test.controls**2))
-    assert error < 0.05, error  # measured 0.012 (the clipped fit: 0.022)
+    assert error < 0.05, error
     assert np.all(np.abs(controls) < 2.0)  # strictly inside: a squash never reaches the bound
     model.save(tmp_path / "m.npz")
     back = mixioc.load(tmp_path / "m.npz")

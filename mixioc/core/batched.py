@@ -21,7 +21,6 @@ from mixioc.core.errors import MixiocError
 from mixioc.core.fit import compiled_train, prepare
 from mixioc.core.methods import get_method
 from mixioc.core.model import ModelPolicy
-from mixioc.core.policy import batched_policy
 from mixioc.core.system import AbstractSystem
 from mixioc.core.trees import stack
 
@@ -54,17 +53,11 @@ class StackedPolicy(eqx.Module):
 
     def __call__(self, states):
         grouped = states.reshape(self.count, -1, states.shape[-1])
-        if self.per_fit:
-            controls = eqx.filter_vmap(
-                lambda system, value, cloned, x: ModelPolicy(system, value, cloned,
-                                                             self.squashed)(x))(
-                self.system, self.value_models, self.cloned, grouped)
-        elif self.cloned is not None:
-            controls = jax.vmap(lambda net, x: self.system.clip(jax.vmap(net)(x)))(
-                self.cloned, grouped)
-        else:
-            controls = jax.vmap(lambda v, x: batched_policy(self.system, v, x, self.squashed))(
-                self.value_models, grouped)
+        controls = eqx.filter_vmap(
+            lambda system, value, cloned, x: ModelPolicy(system, value, cloned,
+                                                         self.squashed)(x),
+            in_axes=(0 if self.per_fit else None, 0, 0, 0))(
+            self.system, self.value_models, self.cloned, grouped)
         return controls.reshape(states.shape[0], -1)
 
 

@@ -178,13 +178,14 @@ def chosen_hyper(task_name: str, ablation: str | None = None, path=None) -> tupl
 
 
 def recorded_hyper(task, ablation: str | None = None, path=None) -> tuple:
-    """A task's recorded choices (`chosen_hyper`): those of its own search when one is
-    recorded under its name, else those of the task it takes its settings from
-    (`Task.hyperparameter_key`)."""
-    own = chosen_hyper(task.name, ablation, path)
-    if own or task.hyperparameter_key == task.name:
-        return own
-    return chosen_hyper(task.hyperparameter_key, ablation, path)
+    """A task's recorded choices (`chosen_hyper`), method by method: a method's choice from
+    the task's own search when one is recorded under its name, else from the task it takes
+    its settings from (`Task.hyperparameter_key`)."""
+    own = dict(chosen_hyper(task.name, ablation, path))
+    if task.hyperparameter_key == task.name:
+        return tuple(sorted(own.items()))
+    base = dict(chosen_hyper(task.hyperparameter_key, ablation, path))
+    return tuple(sorted((base | own).items()))
 
 
 def _inherited(hyper: tuple) -> tuple:
