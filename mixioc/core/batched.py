@@ -56,7 +56,7 @@ class StackedPolicy(eqx.Module):
         controls = eqx.filter_vmap(
             lambda system, value, cloned, x: ModelPolicy(system, value, cloned,
                                                          self.squashed)(x),
-            in_axes=(0 if self.per_fit else None, 0, 0, 0))(
+            in_axes=(eqx.if_array(0) if self.per_fit else None, *[eqx.if_array(0)] * 3))(
             self.system, self.value_models, self.cloned, grouped)
         return controls.reshape(states.shape[0], -1)
 
