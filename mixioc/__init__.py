@@ -9,6 +9,7 @@ from mixioc.core.builtin import SYSTEMS, pendulum_system
 from mixioc.core.config import HYPER_PARAMETERS, FitConfig
 from mixioc.core.data import Demonstrations
 from mixioc.core.dynamics import DynamicsConfig, DynamicsModel, LearnedSystem, fit_dynamics
+from mixioc.core.encoder import EncodedPolicy, Encoder, EncoderConfig, fit_encoder
 from mixioc.core.errors import MixiocError
 from mixioc.core.fit import fit, fit_many, make_train, policy_error
 from mixioc.core.losses import (
@@ -31,7 +32,15 @@ from mixioc.core.system import (
     linear_system,
 )
 from mixioc.core.value import AbstractValueModel, KernelValue, MLPPolicy, MLPValue
-from mixioc.tasks import TASKS, GymTask, PendulumTask, Task, get_task, record_episodes
+from mixioc.tasks import (
+    TASKS,
+    GymTask,
+    ObservedPendulumTask,
+    PendulumTask,
+    Task,
+    get_task,
+    record_episodes,
+)
 
 _EXPERIMENTS = ("SearchConfig", "SweepConfig", "default_config", "run_search", "run_sweep")
 """The engine's entry points, imported on first use (scipy and matplotlib come with it)."""
@@ -60,6 +69,9 @@ __all__ = [
     "Demonstrations",
     "DynamicsConfig",
     "DynamicsModel",
+    "EncodedPolicy",
+    "Encoder",
+    "EncoderConfig",
     "FitConfig",
     "FittedModel",
     "GymTask",
@@ -70,6 +82,7 @@ __all__ = [
     "Method",
     "MixiocError",
     "NominalSystem",
+    "ObservedPendulumTask",
     "PendulumTask",
     "SearchConfig",
     "SweepConfig",
@@ -79,6 +92,7 @@ __all__ = [
     "discounted_lqr",
     "fit",
     "fit_dynamics",
+    "fit_encoder",
     "fit_many",
     "from_minari",
     "get_method",

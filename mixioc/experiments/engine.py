@@ -30,10 +30,11 @@ from mixioc.core.batched import PolicyChain, fit_stack
 from mixioc.core.config import FitConfig
 from mixioc.core.data import Demonstrations
 from mixioc.core.dynamics import DynamicsConfig, fit_dynamics_many, prediction_error
+from mixioc.core.encoder import EncodedPolicy, encode, encoded, fit_encoders, probe_r2
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_text, default_cache_dir
 from mixioc.core.methods import METHODS, get_method
-from mixioc.core.trees import take
+from mixioc.core.trees import stack, take
 from mixioc.experiments.paired import (
     FAILING_SCORE,
     bootstrap_ci,
@@ -287,28 +288,67 @@ def _systems(task: Task, config: SweepConfig, cells: list[Cell], demos: list[Dem
     return [learned[i] for i in index]
 
 
+def _encoded(task: Task, cells: list[Cell], drawn: dict):
+    """Each cell's demonstrations as its fits see them: as drawn, or, for a task whose
+    states are observations, in the latent of an encoder learned from the cell's own
+    training pairs (one per training set, as the dynamics). Returns (demonstrations per
+    cell, encoder per cell or None)."""
+    demos = [drawn[(c.fraction, c.n_pairs, c.seed)] for c in cells]
+    if task.encoder_config is None:
+        return demos, None
+    sets: dict = {}
+    index = []
+    for cell, d in zip(cells, demos, strict=True):
+        method = get_method(cell.method)
+        key = (cell.fraction, cell.n_pairs, cell.seed, method.uses_suboptimal)
+        if key not in sets:
+            sets[key] = method.training_pairs(d)
+        index.append(list(sets).index(key))
+    stacked = fit_encoders(list(sets.values()), [key[2] for key in sets], task.encoder_config)
+    encoders = [take(stacked, i) for i in range(len(sets))]
+    return ([encoded(encoders[i], d) for i, d in zip(index, demos, strict=True)],
+            [encoders[i] for i in index])
+
+
 def fit_block(config: SweepConfig, data, cells: list[Cell], configs: list[FitConfig]):
     """Fit every cell (one N) with its config, one program per trainer. Returns (policies,
     the position in `cells` of each fit in the policies' order, fit seconds per fit). Cells
-    may repeat (a search fits one cell at many grid points): each position is its own fit."""
+    may repeat (a search fits one cell at many grid points): each position is its own fit.
+    On a task whose states are observations each policy is an `EncodedPolicy`."""
     task = config.task
-    drawn = _demonstrations(task, data, cells)
+    started = time.perf_counter()
+    demos, encoders = _encoded(task, cells, _demonstrations(task, data, cells))
+    encoding = time.perf_counter() - started
     by_trainer: dict = {}
     for position, cell in enumerate(cells):
         by_trainer.setdefault(get_method(cell.method).trainer, []).append(position)
     policies, order, seconds = [], [], []
     for trainer, positions in by_trainer.items():
         group = [cells[i] for i in positions]
-        demos = [drawn[(c.fraction, c.n_pairs, c.seed)] for c in group]
         started = time.perf_counter()
-        systems = _systems(task, config, group, demos, trainer.reads_dynamics)
+        systems = _systems(task, config, group, [demos[i] for i in positions],
+                           trainer.reads_dynamics)
         learning = time.perf_counter() - started
-        stacked, info = fit_stack(systems, demos, [c.method for c in group],
-                                  [c.seed for c in group], [configs[i] for i in positions])
+        stacked, info = fit_stack(systems, [demos[i] for i in positions],
+                                  [c.method for c in group], [c.seed for c in group],
+                                  [configs[i] for i in positions])
+        if encoders is not None:
+            stacked = EncodedPolicy(stack([encoders[i] for i in positions]), stacked)
         policies.append(stacked)
         order += positions
-        seconds += [item["fit_seconds"] + learning / len(group) for item in info]
+        seconds += [item["fit_seconds"] + learning / len(group) + encoding / len(cells)
+                    for item in info]
     return policies, order, np.asarray(seconds)
+
+
+def probe_scores(policies, observations: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Per fit of `EncodedPolicy` stacks, a linear probe's R^2 from its encoder's latent to
+    each target on held-out observations (`mixioc.core.encoder.probe_r2`): (fits, k)."""
+    scores = []
+    for policy in policies:
+        for j in range(policy.count):
+            scores.append(probe_r2(encode(take(policy.encoders, j), observations), targets))
+    return np.asarray(scores)
 
 
 def policy_errors(policies, test: Demonstrations) -> np.ndarray:
@@ -331,6 +371,11 @@ def run_block(config: SweepConfig, data, cells: list[Cell], split: str = "test",
     metrics = {}
     if "policy_error" in config.task.metrics and split == "test":  # held-out test pairs
         metrics["policy_error"] = policy_errors(policies, config.task.held_out(data)[0])
+    probe = config.task.probe_targets(data) if split == "test" else None
+    if probe is not None:
+        scores = probe_scores(policies, *probe)
+        names = [m for m in config.task.metrics if m.startswith("probe_")]
+        metrics.update({name: scores[:, i] for i, name in enumerate(names)})
     # fit_block groups the cells by trainer; give the results back in the cells' order.
     rows = np.argsort(order)
     return BlockResult(list(cells), returns[rows], seconds[rows],
@@ -399,7 +444,9 @@ def run_dynamics(config: SweepConfig, data, out: Path, progress: bool = True) ->
     (`dynamics_metrics` 'g_error'), the learned G's relative error at the held-out expert
     states; resumable like the returns."""
     task = config.task
-    if task.system() is not None or not config.dynamics_fractions:
+    # An observed task's dynamics live in each fit's own latent: no common table of them.
+    if task.system() is not None or not config.dynamics_fractions or (
+            task.encoder_config is not None):
         return []
     held_out = task.held_out(data)
     if held_out is None:
@@ -592,9 +639,15 @@ def markdown_table(summary: dict) -> str:
               f"episodes, mean ± std over {len(summary['seeds'])} seeds; (normalised score). "
               f"{described[0].upper()}{described[1:]}."]
     for name in summary.get("metrics", []):
-        lines += ["", f"{name.replace('_', ' ').capitalize()} at held-out expert states (RMS, "
-                  f"control units; the expert's controls' own RMS is "
-                  f"{summary.get('control_rms', float('nan')):.2f}):", ""]
+        if name.startswith("probe_"):
+            caption = (f"A linear probe's R^2 from each fit's latent to {name[6:]} on held-out "
+                       f"observations (fit on half of them, scored on the other half), mean "
+                       f"over seeds:")
+        else:
+            caption = (f"{name.replace('_', ' ').capitalize()} at held-out expert states (RMS, "
+                       f"control units; the expert's controls' own RMS is "
+                       f"{summary.get('control_rms', float('nan')):.2f}):")
+        lines += ["", caption, ""]
         lines += grid(lambda p, name=name: f"{p[name]:.3f}")
     if summary.get("dynamics"):
         dns = sorted({p["n_pairs"] for line in summary["dynamics"] for p in line["points"]})

@@ -153,6 +153,17 @@ class Task(abc.ABC):
         dynamics' prediction error; None if the task has none."""
         return None
 
+    encoder_config = None
+    """For a task whose states are observations (images, range readings), the
+    `mixioc.core.encoder.EncoderConfig` of the encoder every fit learns first, from its own
+    training pairs; None for a task whose states are states."""
+
+    def probe_targets(self, data) -> tuple[np.ndarray, np.ndarray] | None:
+        """Observations no fit trains on and what each shows of the true state (n, k), for a
+        linear probe of each encoder's latent (`metrics` 'probe_...'); None if the task has
+        none."""
+        return None
+
     def check_pairs(self, data, needs) -> None:  # noqa: B027 - a hook most tasks keep empty
         """Refuse, before any fit, (N, fraction) requests the task cannot supply (by default
         it can supply any)."""

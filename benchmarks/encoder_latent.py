@@ -1,0 +1,109 @@
+"""Where the pendulum from pixels and range readings loses against the state: the latent's
+probe, and the latent dynamics' G against the chain rule's.
+
+For each sensor (and, for images, each pooling), on seed 0's draw of N pairs at the 90/10 mix
+(the sweep's draw), it fits the encoder and then the dynamic network on z, as a sweep's
+IOCfDMQ fit does, and prints (probes at the task's held-out expert and flipped states, the
+rest at its held-out expert states):
+
+- a linear probe's R^2 from z to cos theta, sin theta and theta_dot (`probe_r2`), and the
+  same probe with the products of z's entries added (the speed sits in the latent as a
+  difference of codes, phi'(theta) theta_dot dt, which only such a probe can read);
+- the learned latent G_nu against the latent's true one-step G, d E(o(x_{t+1})) / d u_t by
+  the chain rule through the simulator's step, the renderer and the encoder (the relative
+  RMS of the Frobenius error);
+- the dynamic network's one-step error in z, relative to the size of z's increments;
+- beside them, the state task's dynamic network on the same pairs: its G against the
+  simulator's one-step G (what `pendulum-learned` reports).
+
+    .venv/bin/python benchmarks/encoder_latent.py [--n-pairs 400] [--pools 2,4,8]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import mixioc
+from mixioc.core import encoder as enc
+from mixioc.tasks import observations as obs
+from mixioc.tasks import pendulum
+
+
+def relative_g_error(learned, true) -> float:
+    return float(np.sqrt(np.sum((learned - true) ** 2) / np.sum(true ** 2)))
+
+
+def quadratic_probe(latents, targets) -> np.ndarray:
+    products = np.einsum("ni,nj->nij", latents, latents).reshape(len(latents), -1)
+    return enc.probe_r2(np.concatenate([latents, products], axis=1), targets)
+
+
+def measure(task, expert, n_pairs, config, seed=0, fraction=0.1) -> dict:
+    started = time.perf_counter()
+    state_demos = pendulum.PendulumTask.demonstrations(task, expert, fraction, n_pairs, seed)
+    demos = task.demonstrations(expert, fraction, n_pairs, seed)
+    encoder = enc.fit_encoder(demos, seed=seed, config=config)
+    latent = enc.encoded(encoder, demos)
+    dynamics = mixioc.fit_dynamics(latent, seed=seed)
+    seconds = time.perf_counter() - started
+
+    observations, targets = task.probe_targets(expert)
+    z = enc.encode(encoder, observations)
+    held_out = pendulum.PendulumTask.held_out(task, expert)[0]
+    states = jnp.asarray(held_out.states)
+    controls = jnp.asarray(held_out.controls)
+
+    def next_latent(state, control):
+        return encoder(obs.observe(task.sensor, pendulum.step(state, control), task.size))
+
+    true_g = np.asarray(jax.vmap(jax.jacobian(next_latent, argnums=1))(states, controls))
+    latents = jax.vmap(encoder)(obs.observe(task.sensor, states, task.size))
+    learned_g = np.asarray(jax.vmap(dynamics.control_matrix)(latents))
+    following = jax.vmap(next_latent)(states, controls)
+    predicted = jax.vmap(dynamics.predict)(latents, controls)
+    one_step = float(jnp.sqrt(jnp.mean((predicted - following) ** 2)
+                              / jnp.mean((following - latents) ** 2)))
+
+    state_dynamics = mixioc.fit_dynamics(state_demos, seed=seed, periods=task_periods())
+    state_g = np.asarray(jax.vmap(state_dynamics.control_matrix)(states))
+    simulator_g = np.asarray(pendulum.step_control_matrix(states))
+    return dict(linear=enc.probe_r2(z, targets), quadratic=quadratic_probe(z, targets),
+                g_error=relative_g_error(learned_g, true_g), one_step=one_step,
+                state_g_error=relative_g_error(state_g, simulator_g), seconds=seconds)
+
+
+def task_periods():
+    return pendulum.PENDULUM_LEARNED.periods
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n-pairs", type=int, default=400)
+    parser.add_argument("--pools", default="2,4,8", help="image poolings to compare")
+    args = parser.parse_args()
+    expert = pendulum.solve_expert()
+    rows = [("range", obs.PENDULUM_RANGE, obs.default_encoder("range"))]
+    for pool in (int(p) for p in args.pools.split(",")):
+        config = dataclasses.replace(obs.default_encoder("pixels"), pool=pool)
+        rows.append((f"pixels, pool {pool}", obs.PENDULUM_PIXELS, config))
+    print(f"seed 0, N = {args.n_pairs}, 90/10 mix; probes and errors at the held-out expert "
+          "and flipped states\n")
+    print("| sensor | linear probe cos / sin / speed | with products: cos / sin / speed | "
+          "latent G error | latent one-step error | state G error (same pairs) | seconds |")
+    print("|---|---|---|---|---|---|---|")
+    for label, task, config in rows:
+        m = measure(task, expert, args.n_pairs, config)
+        fmt = lambda r: " / ".join(f"{v:.2f}" for v in r)  # noqa: E731
+        print(f"| {label} | {fmt(m['linear'])} | {fmt(m['quadratic'])} | {m['g_error']:.2f} | "
+              f"{m['one_step']:.2f} | {m['state_g_error']:.3f} | {m['seconds']:.0f} |",
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()

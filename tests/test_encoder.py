@@ -1,0 +1,212 @@
+"""The encoder path (pixels and range readings): the renderer's known images, the encoder's
+shapes and gradients, its latent's probe on a small budget, bad observations refused, and the
+observed tasks' smoke runs."""
+
+import dataclasses
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mixioc
+from mixioc.core import encoder as enc
+from mixioc.core.batched import fit_stack
+from mixioc.core.trees import take
+from mixioc.tasks import observations as obs
+from mixioc.tasks import pendulum
+
+
+def test_the_renderer_draws_a_known_angle():
+    size = 32
+    # theta = 0 now (the rod up); one step ago theta - theta_dot dt = -pi/2 (the rod left).
+    state = jnp.array([0.0, math.pi / 2 / pendulum.PENDULUM_DT])
+    now, before = np.asarray(obs.render(state, size)).reshape(2, size, size)
+    assert now.min() == 0.0 and now.max() == 1.0
+    # The rod reaches 0.8 of the half width: 12.8 pixels from the centre (row 16 from the top).
+    assert now[4:15, 15:17].min() == 1.0        # above the pivot, on the axis
+    assert now[18:, :].max() == 0.0             # nothing below it
+    assert now[:, :13].max() == 0.0 and now[:, 19:].max() == 0.0
+    assert before[15:17, 4:15].min() == 1.0     # left of the pivot
+    assert before[:, 19:].max() == 0.0
+    np.testing.assert_allclose(before, np.asarray(obs.render_angles(
+        jnp.asarray(-math.pi / 2), size)), atol=1e-6)
+    # a quarter turn of the state turns the image a quarter turn
+    right = np.asarray(obs.render_angles(jnp.asarray(math.pi / 2), size))
+    np.testing.assert_allclose(right, np.rot90(now, k=-1), atol=1e-5)
+
+
+def test_range_readings_by_hand():
+    readings = np.asarray(obs.range_readings(jnp.zeros(2)))
+    assert readings.shape == (2 * len(obs.RANGE_SENSORS),)
+    # Sensor 0 sits at 1.5 (cos 0.3, sin 0.3) = (1.433, 0.443); the rod (0, 0)-(0, 1) is
+    # nearest at (0, 0.443), so the reading is 1.5 cos 0.3 = 1.433 in both frames.
+    assert readings[0] == pytest.approx(1.5 * math.cos(0.3), rel=1e-6)
+    assert readings[len(obs.RANGE_SENSORS)] == pytest.approx(1.5 * math.cos(0.3), rel=1e-6)
+    assert np.all(readings >= 0.5)              # every sensor is half a rod away or more
+
+
+def _observed_pairs(sensor, n=120, seed=0, fraction=0.0):
+    task = obs.ObservedPendulumTask(sensor=sensor)
+    expert = pendulum.solve_expert()
+    return task, expert, task.demonstrations(expert, fraction, n, seed)
+
+
+def test_encoder_shapes_and_gradients_through_every_part():
+    config = obs.default_encoder("pixels")
+    task, _, demos = _observed_pairs("pixels", n=40)
+    assert demos.states.shape == (40, config.observation_dim) == (40, 2 * 32 * 32)
+    frames = jnp.asarray(enc.training_frames(demos, config))
+    assert frames.shape == (120, 32 * 32)  # each pair's two frames and its next frame
+    networks = enc._networks(jax.random.key(0), config)
+    shift, scale = enc._standardiser(np.asarray(frames), config)
+    inputs = (enc.pool_frames(frames, config) - shift) / scale
+    assert inputs.shape == (120, 16 * 16)
+
+    def reconstruction(nets):
+        encoder, decoder = nets
+        return jnp.mean((jax.vmap(decoder)(jax.vmap(encoder)(inputs)) - inputs) ** 2)
+
+    def code_penalty(nets):
+        return jnp.mean(jax.vmap(nets[0])(inputs) ** 2)
+
+    # the reconstruction reaches every array of the frame encoder and of its decoder, the
+    # code penalty every array of the frame encoder
+    for term, parts in ((reconstruction, (0, 1)), (code_penalty, (0,))):
+        grads = eqx.filter_grad(term)(networks)
+        for part in parts:
+            for leaf in jax.tree_util.tree_leaves(eqx.filter(grads[part], eqx.is_array)):
+                assert np.all(np.isfinite(leaf)) and float(jnp.abs(leaf).max()) > 0
+
+    encoder = enc.Encoder(networks[0], shift, scale, config)
+    z = jax.vmap(encoder)(jnp.asarray(demos.states))
+    assert z.shape == (40, config.latent_dim) == (40, 6)
+    codes = jax.vmap(encoder.codes)(jnp.asarray(demos.states))
+    np.testing.assert_allclose(z[:, :3], codes[:, 0], rtol=1e-6)
+    np.testing.assert_allclose(z[:, 3:], codes[:, 0] - codes[:, 1], rtol=1e-5, atol=1e-6)
+
+
+def test_the_autoencoder_fit_learns_and_ignores_padding():
+    config = dataclasses.replace(obs.default_encoder("range"), steps=400)
+    _, _, demos = _observed_pairs("range", n=20)
+    frames = jnp.asarray(enc.training_frames(demos, config))  # 60 frames: one whole batch
+    shift, scale = enc._standardiser(np.asarray(frames), config)
+    train = enc.make_train(config)
+    _, untrained = enc.make_train(dataclasses.replace(config, steps=1))(
+        jax.random.key(0), frames, jnp.ones(60), shift, scale)
+    encoder, trained = train(jax.random.key(0), frames, jnp.ones(60), shift, scale)
+    assert float(trained) < 0.2 * float(untrained)  # reached 0.03 of it
+    # rows of weight 0 (a stack's padding) change nothing
+    padded = jnp.concatenate([frames, 100.0 * jnp.ones((20, frames.shape[1]))])
+    weights = jnp.concatenate([jnp.ones(60), jnp.zeros(20)])
+    encoder_padded, loss_padded = train(jax.random.key(0), padded, weights, shift, scale)
+    assert float(loss_padded) == pytest.approx(float(trained), rel=1e-4)
+    np.testing.assert_allclose(jax.vmap(encoder_padded)(jnp.asarray(demos.states)),
+                               jax.vmap(encoder)(jnp.asarray(demos.states)), rtol=1e-3,
+                               atol=1e-4)
+
+
+def test_a_fitted_policy_runs_on_observations_and_depends_on_them():
+    config = dataclasses.replace(obs.default_encoder("range"), steps=300)
+    task, _, demos = _observed_pairs("range", n=60, fraction=0.2)
+    encoders = enc.fit_encoders([demos, demos], [0, 1], config)
+    latent = enc.encoded(take(encoders, 0), demos)
+    assert latent.states.shape == (60, 6) and latent.next_states.shape == (60, 6)
+    system = task.nominal_system()
+    stacked, _ = fit_stack(system, [latent, latent], ["bc", "bc"], [0, 1],
+                           [mixioc.FitConfig(max_steps=50)] * 2)
+    policy = enc.EncodedPolicy(encoders, stacked)
+    assert policy.count == 2
+    first, second = demos.states[:5], demos.states[5:10]
+    observations = jnp.asarray(np.concatenate([first, second]))
+    controls = policy(observations)
+    assert controls.shape == (10, 1)
+    # each fit reads its share of the observations through its own encoder
+    own = stacked(jnp.asarray(np.concatenate([enc.encode(take(encoders, 0), first),
+                                              enc.encode(take(encoders, 1), second)])))
+    np.testing.assert_allclose(controls, own, rtol=1e-5, atol=1e-6)
+    swapped = stacked(jnp.asarray(np.concatenate([enc.encode(take(encoders, 1), first),
+                                                  enc.encode(take(encoders, 0), second)])))
+    assert np.abs(np.asarray(swapped - own)).max() > 1e-3
+    assert np.ptp(np.asarray(controls[:5])) > 0  # different observations, different controls
+    # where the control is inside the bounds it answers to its own observation, through the
+    # encoder (a nonzero Jacobian), and to no other row's
+    row = int(np.argmin(np.abs(np.asarray(controls[:, 0]))))
+    assert abs(float(controls[row, 0])) < 1.9
+    jacobian = np.asarray(jax.jacobian(lambda o: policy(o)[row, 0])(observations))
+    assert np.all(np.isfinite(jacobian)) and np.abs(jacobian[row]).max() > 0
+    assert np.abs(np.delete(jacobian, row, axis=0)).max() == 0.0
+
+
+def test_the_range_latent_encodes_the_angle_on_a_small_budget():
+    config = dataclasses.replace(obs.default_encoder("range"), steps=1500)
+    task, expert, demos = _observed_pairs("range", n=200, fraction=0.1)
+    encoder = enc.fit_encoder(demos, seed=0, config=config)
+    observations, targets = task.probe_targets(expert)
+    r2 = enc.probe_r2(enc.encode(encoder, observations), targets)
+    # Reached 0.98 and 0.99 for cos and sin (the speed is read linearly far worse: the
+    # latent holds it as a difference of codes, phi'(theta) theta_dot dt).
+    assert r2[0] > 0.9 and r2[1] > 0.9
+
+
+def test_probe_r2_known_answers():
+    rng = np.random.default_rng(0)
+    z = rng.normal(size=(400, 3))
+    exact = z @ np.array([[1.0], [2.0], [-1.0]]) + 3.0
+    assert enc.probe_r2(z, exact)[0] == pytest.approx(1.0)
+    assert abs(enc.probe_r2(z, rng.normal(size=(400, 1)))[0]) < 0.1
+    with pytest.raises(mixioc.MixiocError, match="needs at least"):
+        enc.probe_r2(z[:6], exact[:6])
+
+
+@pytest.mark.parametrize("bad, message", [
+    (np.zeros((4, 2 * 31 * 31)), r"shape \(n, 2048\)"),      # a 31 x 31 image
+    (np.zeros((4, 3 * 32 * 32)), r"2 frames of \(32, 32\)"),  # a stack of three
+    (np.zeros((0, 2 * 32 * 32)), "no observations"),
+    (np.full((4, 2 * 32 * 32), np.nan), "NaN"),
+])
+def test_bad_observations_are_refused_in_one_line(bad, message):
+    config = obs.default_encoder("pixels")
+    with pytest.raises(mixioc.MixiocError, match=message) as error:
+        enc.check_observations(bad, config)
+    assert "\n" not in str(error.value)
+
+
+def test_bad_encoder_settings_are_refused():
+    for change in [dict(pool=3), dict(frames=0), dict(hidden=(32, 16)),
+                   dict(frame_shape=(6,), pool=2), dict(learning_rate=0.0)]:
+        with pytest.raises(mixioc.MixiocError):
+            dataclasses.replace(enc.EncoderConfig(), **change).validate()
+    with pytest.raises(mixioc.MixiocError, match="unknown sensor"):
+        obs.ObservedPendulumTask(sensor="sonar")
+
+
+def test_observed_tasks_pair_with_the_state_task():
+    learned = mixioc.get_task("pendulum-learned")
+    for name in ("pendulum-pixels", "pendulum-range"):
+        task = mixioc.get_task(name)
+        assert task.draws() == learned.draws()  # `mixioc compare` pairs them seed by seed
+        assert task.state_dim == task.encoder_config.latent_dim and task.periods == ()
+        assert task.protocol()["dynamics_fractions"] == ()
+
+
+@pytest.mark.parametrize("name", ["pendulum-range", "pendulum-pixels"])
+def test_reproduce_an_observed_task(name, tmp_path, capsys):
+    from mixioc.cli import main
+
+    out = tmp_path / "sweep"
+    status = main(["reproduce", name, "--out", str(out), "--n-pairs", "30", "--seeds", "0,1",
+                   "--methods", "iocfdmq,bc", "--suboptimal-fractions", "0.1", "--episodes",
+                   "3", "--max-steps", "50", "--no-progress"])
+    assert status == 0
+    import csv
+
+    with (out / "results.csv").open(newline="") as stream:
+        rows = list(csv.DictReader(stream))
+    assert sorted(r["method"] for r in rows) == ["bc", "bc", "iocfdmq", "iocfdmq"]
+    for row in rows:
+        for column in ("average_return", "policy_error") + obs.probe_columns():
+            assert math.isfinite(float(row[column]))
+    assert (out / f"returns_{name}.png").is_file() and "probe" in (out / "table.md").read_text()
