@@ -9,14 +9,20 @@ rest at its held-out expert states):
 - a linear probe's R^2 from z to cos theta, sin theta and theta_dot (`probe_r2`), and the
   same probe with the products of z's entries added (the speed sits in the latent as a
   difference of codes, phi'(theta) theta_dot dt, which only such a probe can read);
-- the learned latent G_nu against the latent's true one-step G, d E(o(x_{t+1})) / d u_t by
-  the chain rule through the simulator's step, the renderer and the encoder (the relative
-  RMS of the Frobenius error);
+- the learned latent G_nu against the latent's true one-step G, d E(o(x_{t+1})) / d u_t at
+  u_t = 0 (inside the torque clip, as the state's `step_control_matrix`) by the chain rule
+  through the simulator's step, the renderer and the encoder (the relative RMS of the
+  Frobenius error);
 - the dynamic network's one-step error in z, relative to the size of z's increments;
 - beside them, the state task's dynamic network on the same pairs: its G against the
   simulator's one-step G (what `pendulum-learned` reports).
 
-    .venv/bin/python benchmarks/encoder_latent.py [--n-pairs 400] [--pools 2,4,8]
+for the encoder as the tasks fit it and as a plain autoencoder (`prediction_weight` 0), and
+the IOCfDMQ and IOCfOD fits' normalised score on 50 validation episodes (the search's split;
+the recorded pendulum settings; IOCfOD's encoder and dynamics learn from its optimal pairs
+alone, as in a sweep).
+
+    .venv/bin/python benchmarks/encoder_latent.py [--n-pairs 400] [--seed 1000] [--pools 2,4,8]
 """
 
 from __future__ import annotations
@@ -31,6 +37,8 @@ import numpy as np
 
 import mixioc
 from mixioc.core import encoder as enc
+from mixioc.core.trees import stack
+from mixioc.experiments import engine
 from mixioc.tasks import observations as obs
 from mixioc.tasks import pendulum
 
@@ -62,7 +70,8 @@ def measure(task, expert, n_pairs, config, seed=0, fraction=0.1) -> dict:
     def next_latent(state, control):
         return encoder(obs.observe(task.sensor, pendulum.step(state, control), task.size))
 
-    true_g = np.asarray(jax.vmap(jax.jacobian(next_latent, argnums=1))(states, controls))
+    true_g = np.asarray(jax.vmap(jax.jacobian(next_latent, argnums=1))(
+        states, jnp.zeros_like(controls)))
     latents = jax.vmap(encoder)(obs.observe(task.sensor, states, task.size))
     learned_g = np.asarray(jax.vmap(dynamics.control_matrix)(latents))
     following = jax.vmap(next_latent)(states, controls)
@@ -70,12 +79,29 @@ def measure(task, expert, n_pairs, config, seed=0, fraction=0.1) -> dict:
     one_step = float(jnp.sqrt(jnp.mean((predicted - following) ** 2)
                               / jnp.mean((following - latents) ** 2)))
 
+    scores = {}
+    references = task.references(expert, 50, split="validation")
+    hyper = dict(engine.recorded_hyper(task))
+    for method in ("iocfdmq", "iocfod"):
+        pairs = demos if method == "iocfdmq" else demos.optimal_only()
+        own = encoder if method == "iocfdmq" else enc.fit_encoder(pairs, seed=seed,
+                                                                   config=config)
+        system = mixioc.fit_dynamics(enc.encoded(own, pairs), seed=seed).as_system(
+            task.control_cost, task.tau, task.control_bounds, dt=task.dt)
+        model = mixioc.fit(system, enc.encoded(own, pairs), method=method, seed=seed,
+                           **dict(hyper.get(method, ())))
+        policy = enc.EncodedPolicy(stack([own]), model.policy_fn())
+        returns = task.evaluate(expert, [policy], 50, split="validation")[0]
+        scores[method] = (returns.mean() - references["random"]["mean"]) / (
+            references["expert"]["mean"] - references["random"]["mean"])
+
     state_dynamics = mixioc.fit_dynamics(state_demos, seed=seed, periods=task_periods())
     state_g = np.asarray(jax.vmap(state_dynamics.control_matrix)(states))
     simulator_g = np.asarray(pendulum.step_control_matrix(states))
     return dict(linear=enc.probe_r2(z, targets), quadratic=quadratic_probe(z, targets),
                 g_error=relative_g_error(learned_g, true_g), one_step=one_step,
-                state_g_error=relative_g_error(state_g, simulator_g), seconds=seconds)
+                state_g_error=relative_g_error(state_g, simulator_g), seconds=seconds,
+                **scores)
 
 
 def task_periods():
@@ -85,24 +111,37 @@ def task_periods():
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n-pairs", type=int, default=400)
+    parser.add_argument("--seed", type=int, default=1000,
+                        help="demonstration seed (default: the search's, disjoint from tests)")
     parser.add_argument("--pools", default="2,4,8", help="image poolings to compare")
+    parser.add_argument("--sensors", default="range,pixels", help="which sensors to measure")
     args = parser.parse_args()
     expert = pendulum.solve_expert()
-    rows = [("range", obs.PENDULUM_RANGE, obs.default_encoder("range"))]
-    for pool in (int(p) for p in args.pools.split(",")):
-        config = dataclasses.replace(obs.default_encoder("pixels"), pool=pool)
-        rows.append((f"pixels, pool {pool}", obs.PENDULUM_PIXELS, config))
-    print(f"seed 0, N = {args.n_pairs}, 90/10 mix; probes and errors at the held-out expert "
-          "and flipped states\n")
-    print("| sensor | linear probe cos / sin / speed | with products: cos / sin / speed | "
-          "latent G error | latent one-step error | state G error (same pairs) | seconds |")
-    print("|---|---|---|---|---|---|---|")
+    rows = []
+    for weight in (obs.default_encoder("range").prediction_weight, 0.0):
+        if "range" in args.sensors.split(","):
+            rows.append((f"range, prediction {weight:g}", obs.PENDULUM_RANGE,
+                         dataclasses.replace(obs.default_encoder("range"),
+                                             prediction_weight=weight)))
+        pools = args.pools.split(",") if "pixels" in args.sensors.split(",") else []
+        for pool in (int(p) for p in pools):
+            config = dataclasses.replace(obs.default_encoder("pixels"), pool=pool,
+                                         prediction_weight=weight)
+            rows.append((f"pixels, pool {pool}, prediction {weight:g}", obs.PENDULUM_PIXELS,
+                         config))
+    print(f"seed {args.seed}, N = {args.n_pairs}, 90/10 mix; probes at the held-out expert and "
+          "flipped states, G and one-step errors at the held-out expert states, scores on 50 "
+          "validation episodes\n")
+    print("| encoder | linear probe cos / sin / speed | with products: cos / sin / speed | "
+          "latent G error | latent one-step error | state G error (same pairs) | IOCfDMQ 90/10 "
+          "| IOCfOD | seconds |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for label, task, config in rows:
-        m = measure(task, expert, args.n_pairs, config)
+        m = measure(task, expert, args.n_pairs, config, seed=args.seed)
         fmt = lambda r: " / ".join(f"{v:.2f}" for v in r)  # noqa: E731
         print(f"| {label} | {fmt(m['linear'])} | {fmt(m['quadratic'])} | {m['g_error']:.2f} | "
-              f"{m['one_step']:.2f} | {m['state_g_error']:.3f} | {m['seconds']:.0f} |",
-              flush=True)
+              f"{m['one_step']:.2f} | {m['state_g_error']:.3f} | {m['iocfdmq']:.2f} | "
+              f"{m['iocfod']:.2f} | {m['seconds']:.0f} |", flush=True)
 
 
 if __name__ == "__main__":

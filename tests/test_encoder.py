@@ -58,12 +58,17 @@ def test_encoder_shapes_and_gradients_through_every_part():
     config = obs.default_encoder("pixels")
     task, _, demos = _observed_pairs("pixels", n=40)
     assert demos.states.shape == (40, config.observation_dim) == (40, 2 * 32 * 32)
-    frames = jnp.asarray(enc.training_frames(demos, config))
+    data = enc.encoder_data(demos, config)
+    assert data.frames.shape == (40, 2, 32 * 32) and data.next_frames.shape == (40, 32 * 32)
+    frames = enc.training_frames(data)
     assert frames.shape == (120, 32 * 32)  # each pair's two frames and its next frame
     networks = enc._networks(jax.random.key(0), config)
     shift, scale = enc._standardiser(np.asarray(frames), config)
     inputs = (enc.pool_frames(frames, config) - shift) / scale
-    assert inputs.shape == (120, 16 * 16)
+    assert inputs.shape == (120, 4 * 4)  # pooled 8 x 8
+    pooled = np.asarray(enc.pool_frames(frames, config))
+    assert pooled[0, 5] == pytest.approx(float(frames[0].reshape(32, 32)[8:16, 8:16].mean()),
+                                         rel=1e-5)  # row 1, column 1 of the 4 x 4 thumbnail
 
     def reconstruction(nets):
         encoder, decoder = nets
@@ -88,24 +93,38 @@ def test_encoder_shapes_and_gradients_through_every_part():
     np.testing.assert_allclose(z[:, 3:], codes[:, 0] - codes[:, 1], rtol=1e-5, atol=1e-6)
 
 
-def test_the_autoencoder_fit_learns_and_ignores_padding():
+def test_the_encoder_fit_learns_and_ignores_padding():
     config = dataclasses.replace(obs.default_encoder("range"), steps=400)
-    _, _, demos = _observed_pairs("range", n=20)
-    frames = jnp.asarray(enc.training_frames(demos, config))  # 60 frames: one whole batch
-    shift, scale = enc._standardiser(np.asarray(frames), config)
-    train = enc.make_train(config)
-    _, untrained = enc.make_train(dataclasses.replace(config, steps=1))(
-        jax.random.key(0), frames, jnp.ones(60), shift, scale)
-    encoder, trained = train(jax.random.key(0), frames, jnp.ones(60), shift, scale)
+    _, _, demos = _observed_pairs("range", n=60, fraction=0.2)
+    data = enc.encoder_data(demos, config)  # 60 pairs: one whole batch
+    shift, scale = enc._standardiser(enc.training_frames(data), config)
+    train = enc.make_train(config, 1)
+    _, untrained = enc.make_train(dataclasses.replace(config, steps=1), 1)(
+        jax.random.key(0), data, shift, scale)
+    encoder, trained = train(jax.random.key(0), data, shift, scale)
     assert float(trained) < 0.2 * float(untrained)  # reached 0.03 of it
     # rows of weight 0 (a stack's padding) change nothing
-    padded = jnp.concatenate([frames, 100.0 * jnp.ones((20, frames.shape[1]))])
-    weights = jnp.concatenate([jnp.ones(60), jnp.zeros(20)])
-    encoder_padded, loss_padded = train(jax.random.key(0), padded, weights, shift, scale)
+    padded = enc.EncoderData(*(jnp.concatenate([a, 100.0 * jnp.ones((20,) + a.shape[1:])])
+                               for a in data[:3]),
+                             jnp.concatenate([data.weights, jnp.zeros(20)]))
+    encoder_padded, loss_padded = train(jax.random.key(0), padded, shift, scale)
     assert float(loss_padded) == pytest.approx(float(trained), rel=1e-4)
     np.testing.assert_allclose(jax.vmap(encoder_padded)(jnp.asarray(demos.states)),
                                jax.vmap(encoder)(jnp.asarray(demos.states)), rtol=1e-3,
                                atol=1e-4)
+
+
+def test_the_prediction_term_enters_the_loss():
+    config = dataclasses.replace(obs.default_encoder("range"), steps=1, learning_rate=1e-12,
+                                 code_penalty=0.0)
+    _, _, demos = _observed_pairs("range", n=60, fraction=0.2)
+    data = enc.encoder_data(demos, config)
+    shift, scale = enc._standardiser(enc.training_frames(data), config)
+    only_prediction = enc.make_train(dataclasses.replace(config, prediction_weight=1.0), 1)
+    without = enc.make_train(dataclasses.replace(config, prediction_weight=0.0), 1)
+    _, with_loss = only_prediction(jax.random.key(0), data, shift, scale)
+    _, without_loss = without(jax.random.key(0), data, shift, scale)
+    assert float(with_loss) > float(without_loss)  # the term is there and positive
 
 
 def test_a_fitted_policy_runs_on_observations_and_depends_on_them():

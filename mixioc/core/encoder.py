@@ -12,21 +12,29 @@ codes,
 a position and finite-difference velocities in the code's coordinates, as a stack of
 frames carries them. Images are average-pooled by `pool` before phi.
 
-How it is trained, and why this way. phi is fit as an autoencoder on every frame of the
-training set (a decoder, dropped afterwards, rebuilds each standardised frame from its code),
-with a small penalty on the code's size; then it is frozen, and the dynamic network and V are
-fit on z as on any state. The reconstruction is what keeps the latent from collapsing (a code
-that loses the angle cannot rebuild the frame), and the penalty fixes its scale, which
-reconstruction alone leaves free. Freezing phi before the dynamics are learned is what keeps it
-from drifting: the dynamic network's NLL, trained jointly, rewards shrinking z (a small
-latent is easy to predict), and a latent that moves while V is fit changes what grad V means.
-Sharing phi across frames makes the differences a velocity of one coordinate system.
+How it is trained, and why this way. phi is fit on the training pairs with a decoder
+that rebuilds each standardised frame from its code (the reconstruction), a small
+control-affine head that predicts the next frame's code from z_t and u_t (the prediction,
+relative to the size of the codes' increments), and a small penalty on the code's size. Then
+the decoder and the head are dropped, phi is frozen, and the paper's dynamic network and V are
+fit on z as on any state.
+- The reconstruction keeps the latent from collapsing: a code that loses the angle cannot
+  rebuild the frame. The penalty fixes its scale, which reconstruction alone leaves free.
+- The prediction shapes phi so that its codes move along the dynamics smoothly and
+  control-affinely. Without it the control's effect on z, a second difference of codes, is
+  lost in the codes' own jitter, and the dynamic network cannot learn G from z (RESULTS,
+  section 9). It is measured relative to the increments, so shrinking z cannot lower it.
+- Freezing phi before the paper's dynamic network is fit keeps the latent from drifting: that
+  network's NLL, trained jointly, rewards shrinking z (a small latent is easy to predict),
+  and a latent that moves while V is fit changes what grad V means.
+- Sharing phi across frames makes the differences a velocity of one coordinate system.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -61,6 +69,9 @@ class EncoderConfig:
     """Frames per step (a smaller set is used whole)."""
     code_penalty: float = 1e-3
     """Weight of the mean squared code, which fixes the latent's scale."""
+    prediction_weight: float = 0.3
+    """Weight of the next frame's code predicted by a control-affine step in z (0: a plain
+    autoencoder)."""
 
     def __post_init__(self):
         # Lists from a user become tuples: the config is a static (hashed) part of a model.
@@ -82,8 +93,10 @@ class EncoderConfig:
         if not self.hidden or any(int(h) < 1 for h in self.hidden) or len(set(self.hidden)) != 1:
             raise MixiocError(f"hidden must be positive widths of one size, got {self.hidden}")
         if not (np.isfinite(self.learning_rate) and self.learning_rate > 0
-                and np.isfinite(self.code_penalty) and self.code_penalty >= 0):
-            raise MixiocError("learning_rate must be positive and code_penalty non-negative")
+                and np.isfinite(self.code_penalty) and self.code_penalty >= 0
+                and np.isfinite(self.prediction_weight) and self.prediction_weight >= 0):
+            raise MixiocError("learning_rate must be positive, code_penalty and "
+                              "prediction_weight non-negative")
 
     @property
     def frame_dim(self) -> int:
@@ -165,18 +178,40 @@ def check_observations(observations, config: EncoderConfig, what: str = "observa
     return array.astype(np.float32)
 
 
-def training_frames(demos: Demonstrations, config: EncoderConfig) -> np.ndarray:
-    """Every frame the demonstrations show, (m, frame_dim): each observation's frames and the
-    newest frame of each next observation."""
+class EncoderData(NamedTuple):
+    """One training set, a row per pair: its observation's frames (n, frames, frame_dim), the
+    newest frame of its next observation (n, frame_dim), the executed control over its RMS
+    (n, d_u), and a weight (n,) (0 for padding)."""
+
+    frames: jax.Array
+    next_frames: jax.Array
+    controls: jax.Array
+    weights: jax.Array
+
+
+def encoder_data(demos: Demonstrations, config: EncoderConfig) -> EncoderData:
+    """The rows of `demos` (states: observations (n, d_o), with next observations) as the
+    encoder's fit reads them."""
     observations = check_observations(demos.states, config)
-    frames = [observations.reshape(-1, config.frame_dim)]
-    if demos.next_states is not None:
-        frames.append(check_observations(demos.next_states, config, "next observations")
-                      [:, :config.frame_dim])
-    return np.concatenate(frames)
+    if demos.next_states is None:
+        raise MixiocError("the encoder learns from next observations too (next_states)")
+    following = check_observations(demos.next_states, config, "next observations")
+    executed = demos.controls if demos.executed_controls is None else demos.executed_controls
+    rms = np.sqrt(np.mean(np.asarray(executed, np.float64) ** 2, axis=0))
+    return EncoderData(
+        jnp.asarray(observations.reshape(len(observations), config.frames, config.frame_dim)),
+        jnp.asarray(following[:, :config.frame_dim]),
+        jnp.asarray(executed / np.maximum(rms, 1e-6), jnp.float32),
+        jnp.ones(len(observations), jnp.float32))
 
 
-def _standardiser(frames: np.ndarray, config: EncoderConfig) -> tuple[jax.Array, jax.Array]:
+def training_frames(data: EncoderData) -> jax.Array:
+    """Every frame a training set shows, (m, frame_dim): each observation's frames and the
+    newest frame of each next observation."""
+    return jnp.concatenate([data.frames.reshape(-1, data.frames.shape[-1]), data.next_frames])
+
+
+def _standardiser(frames, config: EncoderConfig) -> tuple[jax.Array, jax.Array]:
     pooled = np.asarray(pool_frames(jnp.asarray(frames), config), np.float64)
     mean, spread = pooled.mean(0), pooled.std(0)
     # Pixels that hardly vary (a canvas' corners) are not blown up to unit spread.
@@ -184,42 +219,81 @@ def _standardiser(frames: np.ndarray, config: EncoderConfig) -> tuple[jax.Array,
     return jnp.asarray(mean, jnp.float32), jnp.asarray(np.maximum(spread, floor), jnp.float32)
 
 
-def make_train(config: EncoderConfig):
-    """train(key, frames, weights, shift, scale) -> (Encoder, final loss): the autoencoder's
-    fit on frames (m, frame_dim) with a weight per row (0 for padding); pure, vmap-able."""
+def _weighted_mean(values, weights):
+    return jnp.sum(weights * values) / jnp.maximum(jnp.sum(weights), 1e-12)
+
+
+def make_train(config: EncoderConfig, control_dim: int):
+    """train(key, data, shift, scale) -> (Encoder, final loss): the encoder's fit on one
+    `EncoderData`; pure, vmap-able over stacked sets.
+
+    The loss per pair is the reconstruction of each of its frames (standardised, pooled),
+    plus `prediction_weight` times the prediction of the next frame's code by a
+    control-affine step in z,
+        phi(o_{t+1}) ~ phi(o_t) + (phi(o_t) - phi(o_{t-1})) + a(z_t) + B(z_t) u_t,
+    relative to the size of the codes' increments (so that shrinking the codes cannot lower
+    it), plus `code_penalty` times the mean squared code. The head (a, B) is dropped after the
+    fit; the paper's dynamic network is fit on the frozen z afterwards.
+    """
     config.validate()
     optimiser = optax.adam(optax.cosine_decay_schedule(config.learning_rate, config.steps,
                                                        alpha=0.05))
+    k = config.frame_latent
 
-    def train(key, frames, weights, shift, scale):
-        init_key, sample_key = jax.random.split(key)
-        networks = _networks(init_key, config)
-        params, static = eqx.partition(networks, eqx.is_inexact_array)
-        inputs = (pool_frames(frames, config) - shift) / scale
-        count = jnp.sum(weights > 0)
-        whole = frames.shape[0] <= config.batch_size
+    def train(key, data: EncoderData, shift, scale):
+        init_key, head_key, sample_key = jax.random.split(key, 3)
+        head = eqx.nn.MLP(config.latent_dim, k + k * control_dim, 64, 2, activation=jnp.tanh,
+                          key=head_key)
+        params, static = eqx.partition((*_networks(init_key, config), head),
+                                       eqx.is_inexact_array)
+        count = jnp.sum(data.weights > 0)
+        whole = data.weights.shape[0] <= config.batch_size
 
-        def loss_fn(p, rows, w):
-            encoder, decoder = eqx.combine(p, static)
-            codes = jax.vmap(encoder)(rows)
-            miss = jnp.mean((jax.vmap(decoder)(codes) - rows) ** 2, axis=1)
-            per_row = miss + config.code_penalty * jnp.mean(codes ** 2, axis=1)
-            return jnp.sum(w * per_row) / jnp.maximum(jnp.sum(w), 1e-12)
+        def standardised(frames):
+            return (pool_frames(frames, config) - shift) / scale
+
+        def loss_fn(p, batch: EncoderData):
+            encoder, decoder, head = eqx.combine(p, static)
+            rows = batch.weights.shape[0]
+            inputs = standardised(batch.frames.reshape(-1, config.frame_dim)).reshape(
+                rows, config.frames, -1)
+            following = standardised(batch.next_frames)
+            codes = jax.vmap(jax.vmap(encoder))(inputs)          # (rows, frames, k)
+            next_code = jax.vmap(encoder)(following)             # (rows, k)
+            rebuilt = jax.vmap(jax.vmap(decoder))(codes)
+            miss = (jnp.mean((rebuilt - inputs) ** 2, axis=(1, 2)) * config.frames
+                    + jnp.mean((jax.vmap(decoder)(next_code) - following) ** 2, axis=1)) / (
+                config.frames + 1)
+            penalty = jnp.mean(codes ** 2, axis=(1, 2))
+            loss = _weighted_mean(miss + config.code_penalty * penalty, batch.weights)
+            if config.prediction_weight > 0:
+                z = jnp.concatenate([codes[:, 0], (codes[:, :-1] - codes[:, 1:]).reshape(
+                    rows, -1)], axis=1)
+                out = jax.vmap(head)(z)
+                velocity = codes[:, 0] - codes[:, 1] if config.frames > 1 else 0.0
+                step = out[:, :k] + jnp.einsum("rkd,rd->rk", out[:, k:].reshape(
+                    rows, k, control_dim), batch.controls)
+                predicted = codes[:, 0] + velocity + step
+                size = jax.lax.stop_gradient(_weighted_mean(
+                    jnp.sum((next_code - codes[:, 0]) ** 2, axis=1), batch.weights))
+                error = jnp.sum((next_code - predicted) ** 2, axis=1) / (size + 1e-12)
+                loss = loss + config.prediction_weight * _weighted_mean(error, batch.weights)
+            return loss
 
         def step(carry, step_key):
             params, opt_state = carry
             if whole:
-                rows, w = inputs, weights
+                batch = data
             else:  # padding rows are last: draw among the first `count`
                 index = jax.random.randint(step_key, (config.batch_size,), 0, count)
-                rows, w = inputs[index], weights[index]
-            loss, grads = jax.value_and_grad(loss_fn)(params, rows, w)
+                batch = jax.tree_util.tree_map(lambda a: a[index], data)
+            loss, grads = jax.value_and_grad(loss_fn)(params, batch)
             updates, opt_state = optimiser.update(grads, opt_state, params)
             return (optax.apply_updates(params, updates), opt_state), loss
 
         (params, _), losses = jax.lax.scan(step, (params, optimiser.init(params)),
                                            jax.random.split(sample_key, config.steps))
-        encoder, _ = eqx.combine(params, static)
+        encoder = eqx.combine(params, static)[0]
         return Encoder(encoder, shift, scale, config), jnp.mean(
             losses[-max(1, config.steps // 20):])
 
@@ -229,31 +303,32 @@ def make_train(config: EncoderConfig):
 _TRAIN_CACHE: dict = {}
 
 
-def _compiled(config: EncoderConfig):
-    if config not in _TRAIN_CACHE:
-        _TRAIN_CACHE[config] = eqx.filter_jit(eqx.filter_vmap(make_train(config)))
-    return _TRAIN_CACHE[config]
+def _compiled(config: EncoderConfig, control_dim: int):
+    if (config, control_dim) not in _TRAIN_CACHE:
+        _TRAIN_CACHE[config, control_dim] = eqx.filter_jit(eqx.filter_vmap(
+            make_train(config, control_dim)))
+    return _TRAIN_CACHE[config, control_dim]
 
 
 def fit_encoders(sets: list[Demonstrations], seeds: list[int], config: EncoderConfig
                  ) -> Encoder:
-    """One encoder per set of demonstrations (their states are observations), each fit on
-    its set's frames alone; sets of one size run as one vmapped program. Returns them stacked
-    on a leading axis in the order given (`mixioc.core.trees.take` picks one)."""
+    """One encoder per set of demonstrations (their states are observations, with next
+    observations), each fit on its own set alone; sets of one size run as one vmapped
+    program. Returns them stacked on a leading axis in the order given
+    (`mixioc.core.trees.take` picks one)."""
     config.validate()
     if not sets or len(sets) != len(seeds):
         raise MixiocError("fit_encoders needs one seed per set, and a set")
-    frames = [training_frames(d, config) for d in sets]
+    data = [encoder_data(d, config) for d in sets]
     by_length: dict[int, list[int]] = {}
-    for i, f in enumerate(frames):
-        by_length.setdefault(len(f), []).append(i)
+    for i, d in enumerate(sets):
+        by_length.setdefault(d.n, []).append(i)
     fitted: dict[int, Encoder] = {}
     for members in by_length.values():
-        standardisers = [_standardiser(frames[i], config) for i in members]
-        encoders, losses = _compiled(config)(
+        standardisers = [_standardiser(training_frames(data[i]), config) for i in members]
+        encoders, losses = _compiled(config, sets[0].control_dim)(
             jnp.stack([jax.random.key(seeds[i]) for i in members]),
-            jnp.stack([frames[i] for i in members]),
-            jnp.ones((len(members), len(frames[members[0]])), jnp.float32),
+            stack([data[i] for i in members]),
             jnp.stack([s[0] for s in standardisers]), jnp.stack([s[1] for s in standardisers]))
         if not np.all(np.isfinite(np.asarray(losses))):
             raise MixiocError("an encoder's fit diverged (non-finite loss); lower learning_rate")

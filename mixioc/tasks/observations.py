@@ -125,11 +125,13 @@ def true_state_features(states) -> np.ndarray:
 
 
 def default_encoder(sensor: str, size: int = 32) -> EncoderConfig:
-    """The encoder of a sensor's task: images pooled 2 x 2 to 16 x 16, range readings as
-    they are; three numbers per frame code."""
+    """The encoder of a sensor's task: images pooled 8 x 8 (32 x 32 to 4 x 4), range readings
+    as they are; three numbers per frame code. The pooling was chosen on validation data
+    (`benchmarks/encoder_latent.py`, seed 1000): of 2, 4 and 8, 8 gave the best probe and the
+    best IOCfDMQ score."""
     observation_dim(sensor, size)
     if sensor == "pixels":
-        return EncoderConfig(frame_shape=(size, size), frames=FRAMES, pool=2)
+        return EncoderConfig(frame_shape=(size, size), frames=FRAMES, pool=8)
     return EncoderConfig(frame_shape=(len(RANGE_SENSORS),), frames=FRAMES, pool=1)
 
 
@@ -159,7 +161,7 @@ class ObservedPendulumTask(PendulumTask):
     sensor: str = "pixels"
     """'pixels' (size x size images) or 'range' (six range readings)."""
     size: int = 32
-    """Image side in pixels (pixels only)."""
+    """Image side in pixels (pixels only; a multiple of the encoder's pooling, 8)."""
     learned_dynamics: bool = True
 
     def __post_init__(self):
