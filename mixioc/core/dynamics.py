@@ -32,6 +32,7 @@ import optax
 from mixioc.core.data import Demonstrations
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_npz, read_npz
+from mixioc.core.minibatch import minibatch_descent
 from mixioc.core.system import AbstractSystem, system_fields
 from mixioc.core.trees import stack, take
 
@@ -337,28 +338,13 @@ def make_train(state_dim: int, control_dim: int, config: DynamicsConfig, periods
         init_key, sample_key = jax.random.split(key)
         model = _initial(init_key, state_dim, control_dim, config.hidden, normaliser, periods)
         params, static = eqx.partition(model.net, eqx.is_inexact_array)
-        opt_state = optimiser.init(params)
-        rows = data.states.shape[0]
-        count = jnp.sum(data.weights > 0)
-        whole = rows <= config.batch_size
 
         def loss_fn(p, batch):
             return eqx.tree_at(lambda m: m.net, model, eqx.combine(p, static)
                                ).negative_log_likelihood(batch)
 
-        def step(carry, step_key):
-            params, opt_state = carry
-            if whole:
-                batch = data
-            else:  # padding rows are last: draw among the first `count`
-                index = jax.random.randint(step_key, (config.batch_size,), 0, count)
-                batch = jax.tree_util.tree_map(lambda a: a[index], data)
-            loss, grads = jax.value_and_grad(loss_fn)(params, batch)
-            updates, opt_state = optimiser.update(grads, opt_state, params)
-            return (optax.apply_updates(params, updates), opt_state), loss
-
-        keys = jax.random.split(sample_key, config.steps)
-        (params, _), losses = jax.lax.scan(step, (params, opt_state), keys)
+        params, losses = minibatch_descent(loss_fn, params, optimiser, data, config.batch_size,
+                                           sample_key, config.steps)
         final = eqx.tree_at(lambda m: m.net, model, eqx.combine(params, static))
         return final, jnp.mean(losses[-max(1, config.steps // 20):])
 

@@ -44,6 +44,7 @@ import optax
 
 from mixioc.core.data import Demonstrations
 from mixioc.core.errors import MixiocError
+from mixioc.core.minibatch import minibatch_descent
 from mixioc.core.trees import stack, take
 
 
@@ -246,9 +247,6 @@ def make_train(config: EncoderConfig, control_dim: int):
                           key=head_key)
         params, static = eqx.partition((*_networks(init_key, config), head),
                                        eqx.is_inexact_array)
-        count = jnp.sum(data.weights > 0)
-        whole = data.weights.shape[0] <= config.batch_size
-
         def standardised(frames):
             return (pool_frames(frames, config) - shift) / scale
 
@@ -280,19 +278,8 @@ def make_train(config: EncoderConfig, control_dim: int):
                 loss = loss + config.prediction_weight * _weighted_mean(error, batch.weights)
             return loss
 
-        def step(carry, step_key):
-            params, opt_state = carry
-            if whole:
-                batch = data
-            else:  # padding rows are last: draw among the first `count`
-                index = jax.random.randint(step_key, (config.batch_size,), 0, count)
-                batch = jax.tree_util.tree_map(lambda a: a[index], data)
-            loss, grads = jax.value_and_grad(loss_fn)(params, batch)
-            updates, opt_state = optimiser.update(grads, opt_state, params)
-            return (optax.apply_updates(params, updates), opt_state), loss
-
-        (params, _), losses = jax.lax.scan(step, (params, optimiser.init(params)),
-                                           jax.random.split(sample_key, config.steps))
+        params, losses = minibatch_descent(loss_fn, params, optimiser, data, config.batch_size,
+                                           sample_key, config.steps)
         encoder = eqx.combine(params, static)[0]
         return Encoder(encoder, shift, scale, config), jnp.mean(
             losses[-max(1, config.steps // 20):])
