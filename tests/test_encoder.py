@@ -200,6 +200,13 @@ def test_bad_encoder_settings_are_refused():
             dataclasses.replace(enc.EncoderConfig(), **change).validate()
     with pytest.raises(mixioc.MixiocError, match="unknown sensor"):
         obs.ObservedPendulumTask(sensor="sonar")
+    with pytest.raises(mixioc.MixiocError, match="must divide"):
+        obs.ObservedPendulumTask(sensor="pixels", size=36)  # not a multiple of the pooling 8
+    with pytest.raises(mixioc.MixiocError, match=r"shape \(\.\.\., 2\)"):
+        obs.observe("range", np.zeros((4, 3)))
+    with pytest.raises(mixioc.MixiocError, match="next_states"):
+        enc.fit_encoder(dataclasses.replace(_observed_pairs("range", n=10)[2], next_states=None),
+                        config=obs.default_encoder("range"))
 
 
 def test_observed_tasks_pair_with_the_state_task():

@@ -306,8 +306,11 @@ def _encoded(task: Task, cells: list[Cell], drawn: dict):
         index.append(list(sets).index(key))
     stacked = fit_encoders(list(sets.values()), [key[2] for key in sets], task.encoder_config)
     encoders = [take(stacked, i) for i in range(len(sets))]
-    return ([encoded(encoders[i], d) for i, d in zip(index, demos, strict=True)],
-            [encoders[i] for i in index])
+    latent: dict = {}  # a search repeats a cell at every grid point: encode its pairs once
+    for i, d in zip(index, demos, strict=True):
+        if i not in latent:
+            latent[i] = encoded(encoders[i], d)
+    return [latent[i] for i in index], [encoders[i] for i in index]
 
 
 def fit_block(config: SweepConfig, data, cells: list[Cell], configs: list[FitConfig]):
@@ -375,7 +378,7 @@ def run_block(config: SweepConfig, data, cells: list[Cell], split: str = "test",
     if probe is not None:
         scores = probe_scores(policies, *probe)
         names = [m for m in config.task.metrics if m.startswith("probe_")]
-        metrics.update({name: scores[:, i] for i, name in enumerate(names)})
+        metrics.update({name: column for name, column in zip(names, scores.T, strict=True)})
     # fit_block groups the cells by trainer; give the results back in the cells' order.
     rows = np.argsort(order)
     return BlockResult(list(cells), returns[rows], seconds[rows],

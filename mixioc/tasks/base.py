@@ -160,8 +160,8 @@ class Task(abc.ABC):
 
     def probe_targets(self, data) -> tuple[np.ndarray, np.ndarray] | None:
         """Observations no fit trains on and what each shows of the true state (n, k), for a
-        linear probe of each encoder's latent (`metrics` 'probe_...'); None if the task has
-        none."""
+        linear probe of each encoder's latent: target j is the j-th of the task's `metrics`
+        that start with 'probe_'. None if the task has none."""
         return None
 
     def check_pairs(self, data, needs) -> None:  # noqa: B027 - a hook most tasks keep empty

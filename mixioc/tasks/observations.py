@@ -104,6 +104,8 @@ def observation_dim(sensor: str, size: int = 32) -> int:
 def observe(sensor: str, states, size: int = 32) -> jax.Array:
     """The sensor's observations of states (..., 2)."""
     observation_dim(sensor, size)
+    if jnp.shape(states)[-1:] != (2,):
+        raise MixiocError(f"pendulum states must have shape (..., 2), got {jnp.shape(states)}")
     return render(states, size) if sensor == "pixels" else range_readings(states)
 
 
@@ -167,6 +169,7 @@ class ObservedPendulumTask(PendulumTask):
     def __post_init__(self):
         super().__post_init__()
         observation_dim(self.sensor, self.size)
+        self.encoder_config.validate()  # e.g. an image side the pooling does not divide
         if not self.learned_dynamics:
             raise MixiocError("an observed task learns its dynamics (learned_dynamics=True)")
 
