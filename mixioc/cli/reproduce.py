@@ -7,6 +7,8 @@ from pathlib import Path
 
 from mixioc.cli.common import (
     HelpFormatter,
+    add_executor_arguments,
+    executor_of,
     fraction,
     joined,
     list_of,
@@ -65,6 +67,7 @@ def add_parser(commands) -> None:
     parser.add_argument("--hyperparameters", metavar="FILE",
                         help="the choices of your own `mixioc search` (default: the package's "
                              "recorded ones)")
+    add_executor_arguments(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(run=run, resumable=True)
 
@@ -93,7 +96,8 @@ def run(args) -> int:
     if args.max_steps is not None:
         config = dataclasses.replace(config, fit=config.fit.replace(max_steps=args.max_steps))
     out = Path(args.out) if args.out is not None else default_out(args, config.task)
-    summary = run_sweep(config, out, progress=not args.no_progress)
+    with executor_of(args) as executor:
+        summary = run_sweep(config, out, progress=not args.no_progress, executor=executor)
     print(markdown_table(summary))
     outputs = config.task.outputs
     names = [outputs["returns"], outputs["returns_figure"], "table.md"]

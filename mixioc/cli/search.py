@@ -3,7 +3,13 @@ episodes, recorded in a file the user names."""
 
 from __future__ import annotations
 
-from mixioc.cli.common import HelpFormatter, list_of, task_of
+from mixioc.cli.common import (
+    HelpFormatter,
+    add_executor_arguments,
+    executor_of,
+    list_of,
+    task_of,
+)
 from mixioc.core.methods import get_method
 from mixioc.experiments.engine import default_config, run_search
 
@@ -30,6 +36,7 @@ def add_parser(commands) -> None:
     parser.add_argument("--methods", type=list_of(str, "methods"), metavar="M,...",
                         help="search only these methods (a method that builds on another's "
                              "choice takes the recorded one when that is not searched)")
+    add_executor_arguments(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(run=run, resumable=False)
 
@@ -45,9 +52,10 @@ def run(args) -> int:
             get_method(method)
         config = default_config(task, ablation=args.ablation,
                                 hyperparameters=args.hyperparameters, methods=args.methods)
-    result = run_search(task, args.out, ablation=args.ablation,
-                        progress=not args.no_progress, hyperparameters=args.hyperparameters,
-                        config=config, command=command)
+    with executor_of(args) as executor:
+        result = run_search(task, args.out, ablation=args.ablation,
+                            progress=not args.no_progress, hyperparameters=args.hyperparameters,
+                            config=config, command=command, executor=executor)
     for method, chosen in result["chosen"].items():
         print(f"{method}: " + ", ".join(f"{k}={v:g}" for k, v in chosen.items()))
     print(f"search took {result['seconds']:.0f} s; recorded in {args.out}")

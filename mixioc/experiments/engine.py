@@ -14,10 +14,11 @@ network, and also get the dynamics' prediction error on held-out pairs (the pape
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
@@ -35,6 +36,7 @@ from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_text, default_cache_dir
 from mixioc.core.methods import METHODS, get_method
 from mixioc.core.trees import stack, take
+from mixioc.experiments.executors import LocalExecutor
 from mixioc.experiments.paired import (
     FAILING_SCORE,
     bootstrap_ci,
@@ -385,15 +387,6 @@ def run_block(config: SweepConfig, data, cells: list[Cell], split: str = "test",
                        {name: values[rows] for name, values in metrics.items()})
 
 
-class LocalExecutor:
-    """Runs blocks one after another in this process (each block is already one vmapped
-    program per trainer, which keeps both cores busy)."""
-
-    def map(self, function: Callable, blocks: Iterable) -> Iterable:
-        for block in blocks:
-            yield block, function(block)
-
-
 # --- the sweep -------------------------------------------------------------------------------
 
 def _share(fraction) -> float:
@@ -485,9 +478,11 @@ def run_dynamics(config: SweepConfig, data, out: Path, progress: bool = True) ->
 
 
 def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
-              executor: LocalExecutor | None = None) -> dict:
+              executor=None) -> dict:
     """Run (or resume) the sweep into `out_dir`: the results table, the dynamics table (tasks
-    that learn their dynamics), summary.json, table.md and the figures. Returns the summary."""
+    that learn their dynamics), summary.json, table.md and the figures. Returns the summary.
+    `executor` runs the blocks (default `LocalExecutor`; `RayExecutor` for a cluster): the
+    table is the same either way."""
     config.validate()
     task = config.task
     out = Path(out_dir)
@@ -508,7 +503,7 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
     bar = tqdm(total=len(config.cells()), initial=len(config.cells()) - sum(map(len, blocks)),
                disable=not progress, desc=f"{task.name} sweep", unit="fit")
     for block, result in (executor or LocalExecutor()).map(
-            lambda cells: run_block(config, data, cells), blocks):
+            functools.partial(run_block, config, data), blocks):
         bar.set_postfix_str(f"N={block[0].n_pairs}")
         table.add(_rows(result, refs, spread))
         bar.update(len(block))
@@ -710,7 +705,7 @@ def search_order(methods) -> list[str]:
 
 def search(config: SweepConfig, protocol: SearchConfig | None = None, work=None,
            progress: bool = True, record: Callable | None = None, fixed: dict | None = None,
-           prior: dict | None = None) -> dict:
+           prior: dict | None = None, executor=None) -> dict:
     """Choose each method's hyper-parameters by the mean return on validation episodes.
 
     Every grid point of a method (`Method.search_grid`, on top of its `search_base`'s choice)
@@ -718,7 +713,8 @@ def search(config: SweepConfig, protocol: SearchConfig | None = None, work=None,
     validation episodes; test episodes are never used. `fixed` settings (an ablation's)
     apply under every grid point and are not recorded as choices. `prior` ({method:
     settings}) stands in for choices this search does not make. `record(partial_result)`, if
-    given, is called after each method. Returns {"chosen": {method: settings}, "table":
+    given, is called after each method. `executor` runs each method's blocks (one per N;
+    default `LocalExecutor`). Returns {"chosen": {method: settings}, "table":
     [...]}.
     """
     protocol = protocol or default_search(config.task)
@@ -739,18 +735,23 @@ def search(config: SweepConfig, protocol: SearchConfig | None = None, work=None,
                      if method.uses_suboptimal else (0.0,))
         points = [{**base, **point} for point in method.grid()]
         scores = np.zeros(len(points))
-        for n in protocol.n_pairs:
-            cells = [Cell(name, f, n, s) for _ in points for f in fractions
-                     for s in protocol.seeds]
-            configs = [config.fit.replace(**{**point, **dict(fixed or {})})
-                       for point in points for _ in fractions for _ in protocol.seeds]
-            result = run_block(config, data, cells, "validation", protocol.episodes, configs)
+        configs = [config.fit.replace(**{**point, **dict(fixed or {})})
+                   for point in points for _ in fractions for _ in protocol.seeds]
+        blocks = [[Cell(name, f, n, s) for _ in points for f in fractions
+                   for s in protocol.seeds] for n in protocol.n_pairs]
+        results = {}
+        for block, result in (executor or LocalExecutor()).map(
+                functools.partial(_validation_block, config, data, protocol.episodes, configs),
+                blocks):
+            results[block[0].n_pairs] = result
+            bar.update(len(points))
+        for n in protocol.n_pairs:  # in the protocol's order, whatever order they came in
+            result = results[n]
             per_point = result.returns.mean(axis=1).reshape(len(points), -1).mean(axis=1)
             scores += per_point / len(protocol.n_pairs)
             for point, value in zip(points, per_point, strict=True):
                 table.append({"method": name, "n_pairs": n, **point,
                               "validation_return": float(value)})
-            bar.update(len(points))
         chosen[name] = points[int(np.argmax(scores))]
         if record is not None:
             record({"chosen": dict(chosen), "table": list(table)})
@@ -758,9 +759,16 @@ def search(config: SweepConfig, protocol: SearchConfig | None = None, work=None,
     return {"chosen": chosen, "table": table}
 
 
+def _validation_block(config: SweepConfig, data, episodes: int, configs: list[FitConfig],
+                      cells: list[Cell]) -> BlockResult:
+    """One N of a method's search: every grid point's fits, on validation episodes."""
+    return run_block(config, data, cells, "validation", episodes, configs)
+
+
 def run_search(task, path, quick: bool = False, ablation: str | None = None,
                progress: bool = True, hyperparameters=None, protocol: SearchConfig | None = None,
-               config: SweepConfig | None = None, command: str | None = None) -> dict:
+               config: SweepConfig | None = None, command: str | None = None,
+               executor=None) -> dict:
     """Run `search` and record its choices, whole table and cost in the JSON file `path`
     (never the package's record) under the task's name (and ablation), merged with what the
     file holds. With an `ablation`, only its methods are searched, with its settings fixed.
@@ -805,7 +813,7 @@ def run_search(task, path, quick: bool = False, ablation: str | None = None,
         recorded[key] = _merged_search(before, result)
         atomic_write_text(path, json.dumps(recorded, indent=1) + "\n")
 
-    result = search(config, protocol, work, progress, record, fixed, prior)
+    result = search(config, protocol, work, progress, record, fixed, prior, executor)
     record(result)
     return result
 
