@@ -236,3 +236,102 @@ def test_reproduce_an_observed_task(name, tmp_path, capsys):
         for column in ("average_return", "policy_error") + obs.probe_columns():
             assert math.isfinite(float(row[column]))
     assert (out / f"returns_{name}.png").is_file() and "probe" in (out / "table.md").read_text()
+
+
+def test_fit_with_an_encoder_saves_a_model_that_reads_observations(tmp_path, capsys):
+    from mixioc.cli import main
+
+    task, expert, demos = _observed_pairs("range", n=150, fraction=0.1)
+    path = tmp_path / "range.npz"
+    demos.save(path)
+    model_path = tmp_path / "model.npz"
+    quick = ["--set", "max_steps=200", "--encoder-set", "steps=200"]
+    assert main(["fit", str(path), "--env", "pendulum-range", "--out", str(model_path),
+                 *quick]) == 0
+    assert "in the latent of an encoder learned from them" in capsys.readouterr().out
+    model = mixioc.load(model_path)
+    assert model.encoder.config == dataclasses.replace(task.encoder_config, steps=200)
+    observations = demos.states[:7]
+    latent = model.encode(observations)
+    assert latent.shape == (7, task.encoder_config.latent_dim)
+    np.testing.assert_array_equal(latent, enc.encode(model.encoder, observations))
+    # The policy of observations, numpy and JAX, is V's closed form at their latent.
+    controls = model.policy(observations)
+    np.testing.assert_allclose(np.asarray(model.policy_fn()(jnp.asarray(observations))),
+                               controls, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(model._latent_policy()(jnp.asarray(latent))),
+                               controls, rtol=1e-5, atol=1e-6)
+    assert model.value(observations).shape == (7,) and model.policy(observations[0]).shape == (1,)
+    # Saved again and read back: the same controls, bit for bit.
+    model.save(tmp_path / "again.npz")
+    np.testing.assert_array_equal(mixioc.load(tmp_path / "again.npz").policy(observations),
+                                  controls)
+    # ... and it runs on the task, which renders its observations as it goes.
+    assert main(["evaluate", str(model_path), "--episodes", "2"]) == 0
+    assert "normalised score" in capsys.readouterr().out
+    # A frame's shape given for a task that knows none: the same layout, so the same fit.
+    other = tmp_path / "shape.npz"
+    assert main(["fit", str(path), "--env", "pendulum-learned", "--encoder", "6", "--out",
+                 str(other), *quick]) == 0
+    assert mixioc.load(other).encoder.config == model.encoder.config
+    with pytest.raises(mixioc.MixiocError, match=r"must have shape \(n, 12\)"):
+        model.policy(np.zeros((3, 5)))
+
+
+def test_fit_with_an_encoder_refuses_bad_input_in_one_line(tmp_path, capsys):
+    from mixioc.cli import main
+
+    task, expert, demos = _observed_pairs("range", n=40)
+    path = tmp_path / "range.npz"
+    demos.save(path)
+    dataclasses.replace(demos, next_states=None).save(tmp_path / "no-next.npz")
+    out = ["--out", str(tmp_path / "m.npz")]
+    cases = [
+        ([str(path), "--env", "pendulum-range", "--encoder", "32x32"],
+         "must have shape (n, 2048)"),
+        ([str(path), "--env", "pendulum-learned"], "pendulum-learned has d_x = 2"),
+        ([str(path), "--env", "pendulum-learned", "--encoder"], "has none; give a frame"),
+        ([str(path), "--env", "pendulum-learned", "--encoder", "six"], "HxW or D"),
+        ([str(path), "--env", "pendulum-range", "--encoder-set", "nope=1"],
+         "unknown setting 'nope' in --encoder-set"),
+        ([str(path), "--env", "pendulum-range", "--encoder-set", "pool=4"], "pool 4 must"),
+        ([str(path), "--system", "pendulum", "--encoder", "6"], "--encoder is for --env"),
+        ([str(tmp_path / "no-next.npz"), "--env", "pendulum-range"], "need next states"),
+    ]
+    for argv, message in cases:
+        assert main(["fit", *argv, *out]) == 2, argv
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1, (argv, err)
+    assert not (tmp_path / "m.npz").exists()
+
+
+def test_a_model_of_observations_is_checked_on_load_and_on_its_task(tmp_path, capsys):
+    from mixioc.cli import main
+
+    task, expert, demos = _observed_pairs("range", n=60)
+    path = tmp_path / "range.npz"
+    demos.save(path)
+    model_path = tmp_path / "model.npz"
+    assert main(["fit", str(path), "--env", "pendulum-range", "--out", str(model_path),
+                 "--set", "max_steps=20", "--encoder-set", "steps=20"]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", str(model_path), "--env", "pendulum-pixels"]) == 2
+    assert "was fitted for pendulum-range" in capsys.readouterr().err
+    with np.load(model_path) as stored:
+        arrays = dict(stored)
+    arrays["encoder_leaf_0"] = np.full_like(arrays["encoder_leaf_0"], np.nan)
+    np.savez(tmp_path / "broken.npz", **arrays)
+    with pytest.raises(mixioc.MixiocError, match="encoder array 0"):
+        mixioc.load(tmp_path / "broken.npz")
+    # A model of states on an observed task.
+    state_model = tmp_path / "states.npz"
+    learned = pendulum.PendulumTask(learned_dynamics=True)
+    learned.demonstrations(expert, 0.0, 40, 0).save(tmp_path / "state.npz")
+    assert main(["fit", str(tmp_path / "state.npz"), "--env", "pendulum-learned", "--out",
+                 str(state_model), "--set", "max_steps=20"]) == 0
+    capsys.readouterr()
+    model = mixioc.load(state_model)
+    from mixioc.cli.evaluate import _check_observations
+
+    with pytest.raises(mixioc.MixiocError, match="reads states, and pendulum-range gives"):
+        _check_observations(state_model, model, task)

@@ -117,19 +117,22 @@ def _parse_value(name: str, field_type, text: str):
     raise MixiocError(f"--set cannot parse values of {name} ({field_type})")
 
 
-def parse_settings(assignments: list[str] | None) -> dict:
+def parse_settings(assignments: list[str] | None, settings_type=FitConfig,
+                   option: str = "--set") -> dict:
     """`["max_steps=200", "hidden=32,32"]` -> `{"max_steps": 200, "hidden": (32, 32)}`, each
-    value parsed by the type of the `FitConfig` field of that name."""
-    types = typing.get_type_hints(FitConfig)
-    fields = [f.name for f in dataclasses.fields(FitConfig)]
+    value parsed by the type of the field of that name of `settings_type` (a dataclass:
+    `FitConfig` for --set, `EncoderConfig` for --encoder-set)."""
+    types = typing.get_type_hints(settings_type)
+    fields = [f.name for f in dataclasses.fields(settings_type)]
     settings = {}
     for assignment in assignments or []:
         name, equals, text = assignment.partition("=")
         name = name.strip()
         if not equals:
-            raise MixiocError(f"--set expects NAME=VALUE, got {assignment!r}")
+            raise MixiocError(f"{option} expects NAME=VALUE, got {assignment!r}")
         if name not in fields:
-            raise MixiocError(f"unknown fit setting {name!r} in --set; choose from "
+            what = "fit setting" if settings_type is FitConfig else "setting"
+            raise MixiocError(f"unknown {what} {name!r} in {option}; choose from "
                               f"{', '.join(fields)}")
         settings[name] = _parse_value(name, types[name], text.strip())
     return settings

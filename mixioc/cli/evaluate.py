@@ -48,6 +48,24 @@ def _names(*names) -> set[str]:
     return {n.rpartition(":")[2] for n in names if n} | {n for n in names if n}
 
 
+def _check_observations(path, model, task) -> None:
+    """A model with an encoder reads the observations that its task gives, of its layout; a
+    model of states reads states."""
+    own = getattr(task, "encoder_config", None)
+    if model.encoder is None:
+        if own is not None:
+            raise MixiocError(f"{path} reads states, and {task.name} gives observations of "
+                              f"{own.observation_dim} numbers; fit it with --encoder")
+        return
+    mine = model.encoder.config
+    layout = (mine.frames, tuple(mine.frame_shape))
+    if own is None or (own.frames, tuple(own.frame_shape)) != layout:
+        gives = "states" if own is None else (f"{own.frames} frames of "
+                                              f"{tuple(own.frame_shape)}")
+        raise MixiocError(f"{path} reads observations of {mine.frames} frames of "
+                          f"{tuple(mine.frame_shape)}, and {task.name} gives {gives}")
+
+
 def run(args) -> int:
     model = load(args.model)
     fitted_for = _fitted_for(model)
@@ -67,6 +85,7 @@ def run(args) -> int:
             tasks = ", ".join(TASKS)
             raise MixiocError(f"{args.model} was fit on {fitted_for!r}, which no task simulates "
                               f"(tasks: {tasks}); give --env") from None
+    _check_observations(args.model, model, task)
     if (model.system.state_dim, model.system.control_dim) != (task.state_dim, task.control_dim):
         raise MixiocError(f"{args.model} has d_x = {model.system.state_dim}, d_u = "
                           f"{model.system.control_dim}; {task.name} has d_x = {task.state_dim}, "

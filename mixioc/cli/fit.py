@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 
 from mixioc.cli.common import (
@@ -9,6 +10,7 @@ from mixioc.cli.common import (
     control_cost,
     list_of,
     parse_settings,
+    positive_int,
     seed,
     task_of,
 )
@@ -16,6 +18,7 @@ from mixioc.core.builtin import SYSTEMS
 from mixioc.core.config import FitConfig
 from mixioc.core.data import Demonstrations
 from mixioc.core.dynamics import DynamicsConfig, LearnedSystem, fit_dynamics
+from mixioc.core.encoder import EncoderConfig, check_observations, encoded, fit_encoder
 from mixioc.core.errors import MixiocError
 from mixioc.core.fit import fit
 from mixioc.core.methods import METHODS, get_method
@@ -33,7 +36,9 @@ def add_parser(commands) -> None:
                     "the dynamic network learned from the files' transitions (the model file\n"
                     "keeps it). The fit starts from the task's sweep settings for the method,\n"
                     "so its numbers match the sweep's; --set changes any FitConfig field, e.g.\n"
-                    "--set max_steps=2000 --set hidden=32,32.")
+                    "--set max_steps=2000 --set hidden=32,32. Observations (images, range\n"
+                    "readings) go through --encoder: an encoder is learned from the files'\n"
+                    "frames and next frames, and the dynamics and V are fit in its latent.")
     parser.add_argument("demos", metavar="FILE", nargs="+",
                         help="demonstration files (npz), or with --minari one dataset id")
     parser.add_argument("--minari", action="store_true",
@@ -62,6 +67,17 @@ def add_parser(commands) -> None:
                              "in the first demonstration file, as the sweep uses, else 0)")
     parser.add_argument("--set", action="append", metavar="NAME=VALUE",
                         help="override a FitConfig field; repeatable; tuples comma-separated")
+    parser.add_argument("--encoder", nargs="?", const="task", metavar="SHAPE",
+                        help="with --env: the states are observations of --frames frames each, "
+                             "newest first, every frame flattened: SHAPE is a frame's HxW "
+                             "(an image, e.g. 32x32) or its D (a vector of readings). Alone: "
+                             "the task's own layout (pendulum-pixels, pendulum-range, which "
+                             "imply it)")
+    parser.add_argument("--frames", type=positive_int, metavar="K",
+                        help="with --encoder SHAPE: frames per observation (default 2)")
+    parser.add_argument("--encoder-set", action="append", metavar="NAME=VALUE",
+                        help="override an EncoderConfig field (pool, steps, frame_latent, "
+                             "prediction_weight, ...); repeatable")
     parser.add_argument("--progress", action="store_true", help="show the fit's progress")
     parser.set_defaults(run=run)
 
@@ -99,20 +115,53 @@ def _builtin_task(name: str):
                  if t.system() is not None and t.system().name == name), None)
 
 
-def _system_for(task, demos: Demonstrations, method, cost_text: str | None, seed: int):
+def _system_for(task, demos: Demonstrations, method, cost_text: str | None, seed: int,
+                latent: bool = False):
     """The task's known model; else, for a method that reads G, the dynamic network learned
-    from every transition of the files; else (behaviour cloning) R, tau and the bounds."""
-    known = task.system()
+    from every transition of the files; else (behaviour cloning) R, tau and the bounds. In
+    an encoder's `latent` no model is known and no coordinate is periodic."""
+    known = None if latent else task.system()
     if known is not None:
         if cost_text is not None:
             raise MixiocError(f"--control-cost: {task.name} has a known model with its own R")
         return known
     cost = control_cost(cost_text, task.control_dim, task.control_cost)
+    periods = () if latent else task.periods
     if not method.trainer.reads_dynamics:
-        return NominalSystem(task.state_dim, cost, task.tau, task.control_bounds,
-                             name=task.name, periods=task.periods)
-    dynamics = fit_dynamics(demos, seed=seed, config=DynamicsConfig(), periods=task.periods)
+        return NominalSystem(demos.state_dim, cost, task.tau, task.control_bounds,
+                             name=task.name, periods=periods)
+    dynamics = fit_dynamics(demos, seed=seed, config=DynamicsConfig(), periods=periods)
     return dynamics.as_system(cost, task.tau, task.control_bounds, dt=task.dt, name=task.name)
+
+
+def _encoder_config(args, task) -> EncoderConfig | None:
+    """The observations' layout and the encoder's settings that --encoder, --frames and
+    --encoder-set give, on top of the task's own (an observed task implies its encoder)."""
+    own = getattr(task, "encoder_config", None)
+    if args.encoder in (None, "task"):
+        if args.encoder == "task" and own is None:
+            raise MixiocError(f"--encoder alone takes the task's layout, and {task.name} has "
+                              "none; give a frame's shape, e.g. --encoder 32x32 or --encoder 6")
+        if own is None:
+            if args.frames is not None or args.encoder_set:
+                raise MixiocError("--frames and --encoder-set need --encoder")
+            return None
+        if args.frames is not None:
+            raise MixiocError(f"--frames: {task.name} has its own ({own.frames})")
+        config = own
+    else:
+        try:
+            shape = tuple(int(part) for part in args.encoder.lower().split("x"))
+        except ValueError:
+            raise MixiocError(f"--encoder: a frame's shape is HxW or D, got "
+                              f"{args.encoder!r}") from None
+        config = EncoderConfig(frame_shape=shape, frames=args.frames or 2,
+                               pool=own.pool if own is not None and own.frame_shape == shape
+                               else 1)
+    config = dataclasses.replace(config, **parse_settings(args.encoder_set, EncoderConfig,
+                                                          "--encoder-set"))
+    config.validate()
+    return config
 
 
 def run(args) -> int:
@@ -129,8 +178,18 @@ def run(args) -> int:
         if made_on in SYSTEMS and made_on != args.system:
             print(f"mixioc: warning: {args.demos[0]} was made on {made_on}, fitting on "
                   f"{args.system}", file=sys.stderr)
+        if args.encoder is not None or args.encoder_set or args.frames is not None:
+            raise MixiocError("--encoder is for --env (a built-in system's states are given)")
+        encoder_config = None
     else:
         task = task_of(args.env)
+        encoder_config = _encoder_config(args, task)
+    if args.env is not None and encoder_config is not None:
+        check_observations(demos.states, encoder_config, "the files' states (observations)")
+        if demos.control_dim != task.control_dim:
+            raise MixiocError(f"the demonstrations have d_u = {demos.control_dim}; "
+                              f"{task.name} has d_u = {task.control_dim}")
+    elif args.env is not None:
         if (demos.state_dim, demos.control_dim) != (task.state_dim, task.control_dim):
             raise MixiocError(f"the demonstrations have d_x = {demos.state_dim}, d_u = "
                               f"{demos.control_dim}; {task.name} has d_x = {task.state_dim}, "
@@ -140,12 +199,21 @@ def run(args) -> int:
     recorded = demos.metadata.get("seed")
     fit_seed = args.seed if args.seed is not None else (
         recorded if isinstance(recorded, int) else 0)
+    encoder = None
     if args.system is not None:
         system = SYSTEMS[args.system]()
     else:
-        system = _system_for(task, demos, method, args.control_cost, fit_seed)
+        if encoder_config is not None:
+            if demos.next_states is None:
+                raise MixiocError("--encoder learns from frames and the next frames: the files "
+                                  "need next states (record them with transitions)")
+            encoder = fit_encoder(demos, seed=fit_seed, config=encoder_config)
+            demos = encoded(encoder, demos)
+        system = _system_for(task, demos, method, args.control_cost, fit_seed,
+                             latent=encoder is not None)
     model = fit(system, demos, method.name, seed=fit_seed, config=config,
                 progress=args.progress)
+    model.encoder = encoder
     if args.env is not None:
         model.metadata["task"] = task.name
         if getattr(task, "env_id", None):
@@ -154,6 +222,8 @@ def run(args) -> int:
     info = model.info
     loss = f", loss {info['loss']:.4g}" if "loss" in info else ""
     learned = " with dynamics learned from the files" if isinstance(system, LearnedSystem) else ""
+    if encoder is not None:
+        learned = f", in the latent of an encoder learned from them{learned}"
     print(f"fit {method.name} on {demos.n} pairs ({args.system or task.name}{learned}, seed "
           f"{fit_seed}): {info['steps']} steps{loss}, {info['fit_seconds']:.1f} s; wrote "
           f"{args.out}")

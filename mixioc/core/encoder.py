@@ -145,6 +145,14 @@ class Encoder(eqx.Module):
         return jnp.concatenate([codes[0], (codes[:-1] - codes[1:]).ravel()])
 
 
+def encoder_skeleton(config: EncoderConfig) -> Encoder:
+    """An encoder of `config`'s shapes with placeholder arrays, for a file's arrays to fill."""
+    config.validate()
+    frame_encoder, _ = _networks(jax.random.key(0), config)
+    return Encoder(frame_encoder, jnp.zeros(config.input_dim), jnp.ones(config.input_dim),
+                   config)
+
+
 def pool_frames(frames: jax.Array, config: EncoderConfig) -> jax.Array:
     """Frames (m, frame_dim) average-pooled by `config.pool`: (m, input_dim)."""
     if config.pool == 1:

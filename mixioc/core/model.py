@@ -13,15 +13,24 @@ from mixioc.core import policy as closed_form
 from mixioc.core.builtin import SYSTEMS
 from mixioc.core.config import FitConfig
 from mixioc.core.dynamics import DynamicsModel, LearnedSystem
+from mixioc.core.encoder import (
+    EncodedPolicy,
+    Encoder,
+    EncoderConfig,
+    check_observations,
+    encode,
+    encoder_skeleton,
+)
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_npz, read_npz
 from mixioc.core.system import AbstractSystem, NominalSystem
+from mixioc.core.trees import stack
 from mixioc.core.value import InputMap, KernelValue, MLPPolicy, MLPValue
 
 FORMAT_NAME = "mixioc-model"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 """Version 2 added learned systems (the dynamic network in the file), the loss history and
-free-form metadata; version 1 files still load."""
+free-form metadata, version 3 an encoder of observations; older files still load."""
 
 
 class ModelPolicy(eqx.Module):
@@ -69,10 +78,14 @@ class FittedModel:
             each an array of shape (chunks,); None for a closed-form fit.
         metadata: free-form JSON facts: the box the training states span (`state_low`,
             `state_high`), the environment it was fitted for (`env_id`), ...
+        encoder: for a fit on observations (images, range readings), the `Encoder` from an
+            observation to the latent z that the system and V live in, or None. With one,
+            `policy`, `value` and `reward` take observations (n, d_o), and `policy_fn()`
+            maps observations to controls.
     """
 
     def __init__(self, method, system, value_model, cloned_policy, config, info,
-                 history=None, metadata=None):
+                 history=None, metadata=None, encoder: Encoder | None = None):
         self.method = method
         self.system = system
         self.value_model = value_model
@@ -82,6 +95,19 @@ class FittedModel:
         self.history = None if history is None else {k: np.asarray(v) for k, v in
                                                       history.items()}
         self.metadata = dict(metadata or {})
+        self.encoder = encoder
+
+    @property
+    def encoder(self) -> Encoder | None:
+        return self._encoder
+
+    @encoder.setter
+    def encoder(self, encoder: Encoder | None) -> None:
+        """Attach the encoder whose latent the model was fit in (or None)."""
+        if encoder is not None and encoder.config.latent_dim != self.system.state_dim:
+            raise MixiocError(f"the encoder's latent has {encoder.config.latent_dim} numbers, "
+                              f"the system's state {self.system.state_dim}")
+        self._encoder = encoder
 
     def __repr__(self) -> str:
         return (f"FittedModel(method={self.method!r}, system={self.system.name!r}, "
@@ -95,10 +121,15 @@ class FittedModel:
                     and self.system.bounded)
 
     def _states(self, states) -> jax.Array:
+        """States (n, d_x) (or one, (d_x,)) as a JAX array, and whether one was given; with
+        an encoder, observations (n, d_o) encoded to z."""
         array = np.asarray(states, dtype=np.float32)
         single = array.ndim == 1
         if single:
             array = array[None]
+        if self.encoder is not None:
+            array = check_observations(array, self.encoder.config)
+            return jnp.asarray(encode(self.encoder, array)), single
         if array.ndim != 2 or array.shape[1] != self.system.state_dim:
             raise MixiocError(f"states must have shape (n, {self.system.state_dim}), "
                               f"got {np.shape(states)}")
@@ -110,16 +141,27 @@ class FittedModel:
         if self.value_model is None:
             raise MixiocError(f"a {self.method} model has no value function, so no {what}")
 
+    def _latent_policy(self) -> ModelPolicy:
+        return ModelPolicy(self.system, self.value_model, self.cloned_policy, self.squashed)
+
     def policy_fn(self):
         """The policy as a JAX function of a batch of states (n, d_x) -> (n, d_u), for
-        compiled rollouts."""
-        return ModelPolicy(self.system, self.value_model, self.cloned_policy, self.squashed)
+        compiled rollouts; with an encoder, of observations (n, d_o)."""
+        if self.encoder is None:
+            return self._latent_policy()
+        return EncodedPolicy(stack([self.encoder]), self._latent_policy())
+
+    def encode(self, observations) -> np.ndarray:
+        """z of observations (n, d_o), for a model with an encoder: (n, d_z)."""
+        if self.encoder is None:
+            raise MixiocError("this model has no encoder; its states are given directly")
+        return encode(self.encoder, observations)
 
     def policy(self, states) -> np.ndarray:
         """Controls, shape (n, d_u): clip(R^-1 G^T grad V) (eq. 5; squashed instead of clipped
         for a `squashed` fit), or the cloned policy."""
         array, single = self._states(states)
-        out = np.asarray(_batched_policy(self.policy_fn(), array))
+        out = np.asarray(_batched_policy(self._latent_policy(), array))
         return out[0] if single else out
 
     def value(self, states) -> np.ndarray:
@@ -155,6 +197,8 @@ class FittedModel:
             "network": _describe_network(network),
             "metadata": self.metadata,
             "history": sorted(self.history) if self.history is not None else None,
+            "encoder": None if self.encoder is None else dataclasses.asdict(
+                self.encoder.config),
         }
         arrays = {f"leaf_{i}": np.asarray(leaf) for i, leaf in enumerate(leaves)}
         if isinstance(self.system, LearnedSystem):
@@ -162,6 +206,9 @@ class FittedModel:
                            for i, a in enumerate(self.system.dynamics.arrays())})
         for name, values in (self.history or {}).items():
             arrays[f"history_{name}"] = values
+        if self.encoder is not None:
+            arrays.update({f"encoder_leaf_{i}": np.asarray(a) for i, a in enumerate(
+                jax.tree_util.tree_leaves(eqx.filter(self.encoder, eqx.is_array)))})
         atomic_write_npz(path, header, arrays)
 
 
@@ -270,7 +317,9 @@ def load(path, system: AbstractSystem | None = None) -> FittedModel:
                                    periods=saved.get("periods"))
         except KeyError as missing:
             raise MixiocError(f"model file {path}: its system lacks {missing}") from None
-    arrays = {k: v for k, v in arrays.items() if not k.startswith("dynamics_leaf_")}
+    encoder = _encoder(header.get("encoder"), arrays, path)
+    arrays = {k: v for k, v in arrays.items()
+              if not k.startswith(("dynamics_leaf_", "encoder_leaf_"))}
     if system is None:
         if saved.get("name") not in SYSTEMS:
             raise MixiocError(f"model file {path} was fit on a user-defined system "
@@ -297,7 +346,29 @@ def load(path, system: AbstractSystem | None = None) -> FittedModel:
         loaded.append(jnp.asarray(array, leaf.dtype))
     network = eqx.combine(jax.tree_util.tree_unflatten(treedef, loaded), static)
     value, cloned = (None, network) if description["kind"] == "mlp-policy" else (network, None)
-    return FittedModel(method, system, value, cloned, config, info, history, metadata)
+    return FittedModel(method, system, value, cloned, config, info, history, metadata,
+                       encoder)
+
+
+def _encoder(described, arrays: dict, path) -> Encoder | None:
+    """The file's encoder, or None for a model of states."""
+    if described is None:
+        return None
+    try:
+        skeleton = encoder_skeleton(EncoderConfig(**described))
+    except (TypeError, ValueError, MixiocError) as error:
+        raise MixiocError(f"model file {path} describes an encoder mixioc cannot build "
+                          f"({error})") from None
+    dynamic, static = eqx.partition(skeleton, eqx.is_array)
+    leaves, treedef = jax.tree_util.tree_flatten(dynamic)
+    loaded = []
+    for i, leaf in enumerate(leaves):
+        array = arrays.get(f"encoder_leaf_{i}")
+        if array is None or array.shape != leaf.shape or not np.all(np.isfinite(array)):
+            raise MixiocError(f"model file {path}: encoder array {i} is missing, has the "
+                              "wrong shape or is not finite")
+        loaded.append(jnp.asarray(array, leaf.dtype))
+    return eqx.combine(jax.tree_util.tree_unflatten(treedef, loaded), static)
 
 
 def _check_same_system(system: AbstractSystem, saved: dict, path) -> None:
