@@ -119,7 +119,7 @@ def on_paper(runs: list[Path], search: Path | None, nodes=(1, 10, 100)) -> None:
         per_n = block_seconds(run)
         blocks = list(per_n.values())
         every += blocks
-        if run.name == "pendulum" or shares is None and "pendulum" in run.name:
+        if run.name == "pendulum":  # the search's N are split as this sweep's
             shares = per_n
         print(f"| {run.name} | {len(blocks)} | {sum(blocks):.0f} | {max(blocks):.0f} | "
               + " | ".join(f"{makespan(blocks, k):.0f}" for k in nodes) + " |")
@@ -132,9 +132,10 @@ def on_paper(runs: list[Path], search: Path | None, nodes=(1, 10, 100)) -> None:
     protocol_n = record["protocol"]["n_pairs"]
     methods = len(record["chosen"])
     total = 10 * float(record["seconds"])  # 20 seeds instead of 2
-    if shares is None:
-        raise SystemExit("--search needs a pendulum sweep among --runs for its N shares")
-    weights = [shares.get(n, 0.0) for n in protocol_n]
+    if shares is None or any(n not in shares for n in protocol_n):
+        raise SystemExit(f"--search needs a sweep folder named pendulum among --runs, with "
+                         f"N = {protocol_n}, for its shares")
+    weights = [shares[n] for n in protocol_n]
     per_method = [total / methods * w / sum(weights) for w in weights]
     print(f"\n20-seed search ({search}: {record['seconds']:.0f} s for 2 seeds, {methods} "
           f"methods one after another, each one block per N = {protocol_n}):")

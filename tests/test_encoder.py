@@ -254,7 +254,8 @@ def test_fit_with_an_encoder_saves_a_model_that_reads_observations(tmp_path, cap
     observations = demos.states[:7]
     latent = model.encode(observations)
     assert latent.shape == (7, task.encoder_config.latent_dim)
-    np.testing.assert_array_equal(latent, enc.encode(model.encoder, observations))
+    assert np.all(np.std(latent, axis=0) > 0)  # observations of other states, other codes
+    np.testing.assert_allclose(model.encode(observations[3]), latent[3], rtol=1e-5, atol=1e-6)
     # The policy of observations, numpy and JAX, is V's closed form at their latent.
     controls = model.policy(observations)
     np.testing.assert_allclose(np.asarray(model.policy_fn()(jnp.asarray(observations))),
@@ -269,7 +270,7 @@ def test_fit_with_an_encoder_saves_a_model_that_reads_observations(tmp_path, cap
     # ... and it runs on the task, which renders its observations as it goes.
     assert main(["evaluate", str(model_path), "--episodes", "2"]) == 0
     assert "normalised score" in capsys.readouterr().out
-    # A frame's shape given for a task that knows none: the same layout, so the same fit.
+    # A frame's shape given for a task that knows none: the same layout and settings.
     other = tmp_path / "shape.npz"
     assert main(["fit", str(path), "--env", "pendulum-learned", "--encoder", "6", "--out",
                  str(other), *quick]) == 0
@@ -290,7 +291,9 @@ def test_fit_with_an_encoder_refuses_bad_input_in_one_line(tmp_path, capsys):
         ([str(path), "--env", "pendulum-range", "--encoder", "32x32"],
          "must have shape (n, 2048)"),
         ([str(path), "--env", "pendulum-learned"], "pendulum-learned has d_x = 2"),
-        ([str(path), "--env", "pendulum-learned", "--encoder"], "has none; give a frame"),
+        ([str(path), "--env", "pendulum-learned", "--frames", "3"], "need --encoder"),
+        ([str(path), "--env", "pendulum-range", "--encoder-set", "frames=3"],
+         "the layout is given by --encoder"),
         ([str(path), "--env", "pendulum-learned", "--encoder", "six"], "HxW or D"),
         ([str(path), "--env", "pendulum-range", "--encoder-set", "nope=1"],
          "unknown setting 'nope' in --encoder-set"),
@@ -317,6 +320,15 @@ def test_a_model_of_observations_is_checked_on_load_and_on_its_task(tmp_path, ca
     capsys.readouterr()
     assert main(["evaluate", str(model_path), "--env", "pendulum-pixels"]) == 2
     assert "was fitted for pendulum-range" in capsys.readouterr().err
+    from mixioc.cli.evaluate import _check_observations
+
+    model = mixioc.load(model_path)
+    with pytest.raises(mixioc.MixiocError, match=r"2 frames of \(6,\), and pendulum-pixels "
+                                                 r"gives 2 frames of \(32, 32\)"):
+        _check_observations(model_path, model, obs.PENDULUM_PIXELS)
+    with pytest.raises(mixioc.MixiocError, match="and pendulum-learned gives states"):
+        _check_observations(model_path, model, pendulum.PendulumTask(learned_dynamics=True))
+    _check_observations(model_path, model, task)  # its own task: accepted
     with np.load(model_path) as stored:
         arrays = dict(stored)
     arrays["encoder_leaf_0"] = np.full_like(arrays["encoder_leaf_0"], np.nan)
@@ -331,7 +343,5 @@ def test_a_model_of_observations_is_checked_on_load_and_on_its_task(tmp_path, ca
                  str(state_model), "--set", "max_steps=20"]) == 0
     capsys.readouterr()
     model = mixioc.load(state_model)
-    from mixioc.cli.evaluate import _check_observations
-
     with pytest.raises(mixioc.MixiocError, match="reads states, and pendulum-range gives"):
         _check_observations(state_model, model, task)

@@ -215,22 +215,46 @@ def test_failing_blocks_are_reported_with_their_cells_after_the_others(cluster, 
         done = [r for _, r in RayExecutor(address=cluster.address, retries=1).map(
             dies_at_50, blocks)]
     [(cells, error)] = failure.value.failures
-    print(error)
     assert cells == blocks[2] and ("died" in error.lower() or "crash" in error.lower())
 
 
+def test_reproduce_runs_on_the_cluster_from_the_command_line(cluster, compiled, tmp_path,
+                                                             capsys):
+    from mixioc.cli import main
+
+    out = tmp_path / "sweep"
+    assert main(["reproduce", "pendulum", "--n-pairs", "30,40", "--seeds", "0", "--methods",
+                 "iocfdmq", "--suboptimal-fractions", "0.1", "--episodes", "2", "--max-steps",
+                 "50", "--no-progress", "--out", str(out), "--executor", "ray", "--address",
+                 cluster.address]) == 0
+    rows = _rows(out / "results.csv")
+    assert [(r["method"], r["n_pairs"]) for r in rows] == [("iocfdmq", "30"), ("iocfdmq", "40")]
+    assert str(out / "table.md") in capsys.readouterr().out
+    # Connected to one cluster, an executor asked for another is refused, not redirected.
+    with RayExecutor(address=cluster.address):
+        with pytest.raises(mixioc.MixiocError, match="already connected"):
+            list(RayExecutor(address="127.0.0.1:9").map(len, [[1]]))
+
+
 def test_bad_executor_settings_are_refused_in_one_line(monkeypatch, capsys):
-    for bad in ({"workers": 0}, {"retries": -1}, {"cpus_per_block": 0}):
+    if ray.is_initialized():
+        ray.shutdown()
+    for bad in ({"workers": 0}, {"retries": -1}, {"cpus_per_block": 0},
+                {"address": "nowhere"}):
         with pytest.raises(mixioc.MixiocError):
             RayExecutor(**bad)
     with pytest.raises(mixioc.MixiocError, match="no Ray cluster answers at 127.0.0.1:9"):
         list(RayExecutor(address="127.0.0.1:9").map(len, [[1]]))
-    with pytest.raises(mixioc.MixiocError, match="expected auto or HOST:PORT"):
-        list(RayExecutor(address="nowhere").map(len, [[1]]))
     from mixioc.cli import main
 
-    assert main(["reproduce", "pendulum", "--quick", "--workers", "2"]) == 2
-    assert "--address and --workers are for --executor ray" in capsys.readouterr().err
+    for argv, message in (
+            (["--workers", "2"], "--address and --workers are for --executor ray"),
+            (["--executor", "ray", "--address", "127.0.0.1:9"], "no Ray cluster answers"),
+            (["--executor", "ray", "--address", "nowhere"], "expected auto, HOST:PORT")):
+        assert main(["reproduce", "pendulum", "--quick", "--out", "unused", *argv]) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1, err
+    assert not Path("unused").exists()
     monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
     with pytest.raises(mixioc.MixiocError, match=r"pip install -e '\.\[ray\]'"):
         list(RayExecutor().map(len, [[1]]))

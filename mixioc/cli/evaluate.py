@@ -86,7 +86,11 @@ def run(args) -> int:
             raise MixiocError(f"{args.model} was fit on {fitted_for!r}, which no task simulates "
                               f"(tasks: {tasks}); give --env") from None
     _check_observations(args.model, model, task)
-    if (model.system.state_dim, model.system.control_dim) != (task.state_dim, task.control_dim):
+    if model.encoder is not None and model.system.control_dim != task.control_dim:
+        raise MixiocError(f"{args.model} has d_u = {model.system.control_dim}; {task.name} "
+                          f"has d_u = {task.control_dim}")
+    if model.encoder is None and (model.system.state_dim, model.system.control_dim) != (
+            task.state_dim, task.control_dim):
         raise MixiocError(f"{args.model} has d_x = {model.system.state_dim}, d_u = "
                           f"{model.system.control_dim}; {task.name} has d_x = {task.state_dim}, "
                           f"d_u = {task.control_dim}")

@@ -67,14 +67,14 @@ def add_parser(commands) -> None:
                              "in the first demonstration file, as the sweep uses, else 0)")
     parser.add_argument("--set", action="append", metavar="NAME=VALUE",
                         help="override a FitConfig field; repeatable; tuples comma-separated")
-    parser.add_argument("--encoder", nargs="?", const="task", metavar="SHAPE",
+    parser.add_argument("--encoder", metavar="SHAPE",
                         help="with --env: the states are observations of --frames frames each, "
                              "newest first, every frame flattened: SHAPE is a frame's HxW "
-                             "(an image, e.g. 32x32) or its D (a vector of readings). Alone: "
-                             "the task's own layout (pendulum-pixels, pendulum-range, which "
-                             "imply it)")
+                             "(an image, e.g. 32x32; pooled 2 x 2 where the sides are even) "
+                             "or its D (a vector of readings). pendulum-pixels and "
+                             "pendulum-range imply their own")
     parser.add_argument("--frames", type=positive_int, metavar="K",
-                        help="with --encoder SHAPE: frames per observation (default 2)")
+                        help="with --encoder: frames per observation (default 2)")
     parser.add_argument("--encoder-set", action="append", metavar="NAME=VALUE",
                         help="override an EncoderConfig field (pool, steps, frame_latent, "
                              "prediction_weight, ...); repeatable")
@@ -135,31 +135,28 @@ def _system_for(task, demos: Demonstrations, method, cost_text: str | None, seed
 
 
 def _encoder_config(args, task) -> EncoderConfig | None:
-    """The observations' layout and the encoder's settings that --encoder, --frames and
-    --encoder-set give, on top of the task's own (an observed task implies its encoder)."""
-    own = getattr(task, "encoder_config", None)
-    if args.encoder in (None, "task"):
-        if args.encoder == "task" and own is None:
-            raise MixiocError(f"--encoder alone takes the task's layout, and {task.name} has "
-                              "none; give a frame's shape, e.g. --encoder 32x32 or --encoder 6")
-        if own is None:
-            if args.frames is not None or args.encoder_set:
-                raise MixiocError("--frames and --encoder-set need --encoder")
-            return None
-        if args.frames is not None:
-            raise MixiocError(f"--frames: {task.name} has its own ({own.frames})")
-        config = own
-    else:
+    """The observations' layout (--encoder, --frames, or an observed task's own) and the
+    encoder's settings (--encoder-set on top)."""
+    config = getattr(task, "encoder_config", None)
+    if args.encoder is not None:
         try:
             shape = tuple(int(part) for part in args.encoder.lower().split("x"))
         except ValueError:
             raise MixiocError(f"--encoder: a frame's shape is HxW or D, got "
                               f"{args.encoder!r}") from None
+        even = len(shape) == 2 and all(side % 2 == 0 for side in shape)
         config = EncoderConfig(frame_shape=shape, frames=args.frames or 2,
-                               pool=own.pool if own is not None and own.frame_shape == shape
-                               else 1)
-    config = dataclasses.replace(config, **parse_settings(args.encoder_set, EncoderConfig,
-                                                          "--encoder-set"))
+                               pool=2 if even else 1)
+    elif args.frames is not None or (config is None and args.encoder_set):
+        raise MixiocError("--frames and --encoder-set need --encoder (or an observed task)")
+    if config is None:
+        return None
+    settings = parse_settings(args.encoder_set, EncoderConfig, "--encoder-set")
+    layout = {"frame_shape", "frames"} & set(settings)
+    if layout:
+        raise MixiocError(f"--encoder-set {', '.join(sorted(layout))}: the layout is given by "
+                          "--encoder and --frames")
+    config = dataclasses.replace(config, **settings)
     config.validate()
     return config
 

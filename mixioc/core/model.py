@@ -152,10 +152,11 @@ class FittedModel:
         return EncodedPolicy(stack([self.encoder]), self._latent_policy())
 
     def encode(self, observations) -> np.ndarray:
-        """z of observations (n, d_o), for a model with an encoder: (n, d_z)."""
+        """z of observations (n, d_o) (or one, (d_o,)), for a model with an encoder: (n, d_z)."""
         if self.encoder is None:
             raise MixiocError("this model has no encoder; its states are given directly")
-        return encode(self.encoder, observations)
+        latent, single = self._states(observations)
+        return np.asarray(latent[0] if single else latent)
 
     def policy(self, states) -> np.ndarray:
         """Controls, shape (n, d_u): clip(R^-1 G^T grad V) (eq. 5; squashed instead of clipped

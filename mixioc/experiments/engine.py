@@ -13,6 +13,7 @@ network, and also get the dynamics' prediction error on held-out pairs (the pape
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -36,7 +37,7 @@ from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_text, default_cache_dir
 from mixioc.core.methods import METHODS, get_method
 from mixioc.core.trees import stack, take
-from mixioc.experiments.executors import LocalExecutor
+from mixioc.experiments.executors import Executor, LocalExecutor
 from mixioc.experiments.paired import (
     FAILING_SCORE,
     bootstrap_ci,
@@ -478,7 +479,7 @@ def run_dynamics(config: SweepConfig, data, out: Path, progress: bool = True) ->
 
 
 def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
-              executor=None) -> dict:
+              executor: Executor | None = None) -> dict:
     """Run (or resume) the sweep into `out_dir`: the results table, the dynamics table (tasks
     that learn their dynamics), summary.json, table.md and the figures. Returns the summary.
     `executor` runs the blocks (default `LocalExecutor`; `RayExecutor` for a cluster): the
@@ -502,11 +503,13 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
             blocks.append(pending)
     bar = tqdm(total=len(config.cells()), initial=len(config.cells()) - sum(map(len, blocks)),
                disable=not progress, desc=f"{task.name} sweep", unit="fit")
-    for block, result in (executor or LocalExecutor()).map(
-            functools.partial(run_block, config, data), blocks):
-        bar.set_postfix_str(f"N={block[0].n_pairs}")
-        table.add(_rows(result, refs, spread))
-        bar.update(len(block))
+    results = (executor or LocalExecutor()).map(functools.partial(run_block, config, data),
+                                                blocks)
+    with contextlib.closing(results):  # an error here stops the executor's work at once
+        for block, result in results:
+            bar.set_postfix_str(f"N={block[0].n_pairs}")
+            table.add(_rows(result, refs, spread))
+            bar.update(len(block))
     bar.close()
     summary = summarise(table.rows, refs, config, dynamics_rows)
     if "policy_error" in task.metrics:
@@ -705,7 +708,7 @@ def search_order(methods) -> list[str]:
 
 def search(config: SweepConfig, protocol: SearchConfig | None = None, work=None,
            progress: bool = True, record: Callable | None = None, fixed: dict | None = None,
-           prior: dict | None = None, executor=None) -> dict:
+           prior: dict | None = None, executor: Executor | None = None) -> dict:
     """Choose each method's hyper-parameters by the mean return on validation episodes.
 
     Every grid point of a method (`Method.search_grid`, on top of its `search_base`'s choice)
@@ -740,11 +743,13 @@ def search(config: SweepConfig, protocol: SearchConfig | None = None, work=None,
         blocks = [[Cell(name, f, n, s) for _ in points for f in fractions
                    for s in protocol.seeds] for n in protocol.n_pairs]
         results = {}
-        for block, result in (executor or LocalExecutor()).map(
-                functools.partial(_validation_block, config, data, protocol.episodes, configs),
-                blocks):
-            results[block[0].n_pairs] = result
-            bar.update(len(points))
+        mapped = (executor or LocalExecutor()).map(
+            functools.partial(_validation_block, config, data, protocol.episodes, configs),
+            blocks)
+        with contextlib.closing(mapped):
+            for block, result in mapped:
+                results[block[0].n_pairs] = result
+                bar.update(len(points))
         for n in protocol.n_pairs:  # in the protocol's order, whatever order they came in
             result = results[n]
             per_point = result.returns.mean(axis=1).reshape(len(points), -1).mean(axis=1)
@@ -768,7 +773,7 @@ def _validation_block(config: SweepConfig, data, episodes: int, configs: list[Fi
 def run_search(task, path, quick: bool = False, ablation: str | None = None,
                progress: bool = True, hyperparameters=None, protocol: SearchConfig | None = None,
                config: SweepConfig | None = None, command: str | None = None,
-               executor=None) -> dict:
+               executor: Executor | None = None) -> dict:
     """Run `search` and record its choices, whole table and cost in the JSON file `path`
     (never the package's record) under the task's name (and ablation), merged with what the
     file holds. With an `ablation`, only its methods are searched, with its settings fixed.

@@ -15,15 +15,30 @@ import os
 import socket
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from typing import Protocol
 
 from mixioc.core.errors import MixiocError
 
-__all__ = ["BlockFailure", "LocalExecutor", "RayExecutor", "describe_cells"]
+__all__ = ["BlockFailure", "Executor", "LocalExecutor", "RayExecutor", "describe_cells"]
+
+
+class Executor(Protocol):
+    """What runs a sweep's blocks: `map(function, blocks)` yields (block, function(block))
+    for every block, in any order."""
+
+    def map(self, function: Callable, blocks: Iterable) -> Iterator: ...
+
+
+def _cpus() -> int:
+    """The CPUs this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
 
 
 class LocalExecutor:
     """Runs blocks one after another in this process (each block is already one vmapped
-    program per trainer, which keeps both cores busy)."""
+    program per trainer, which keeps the machine's cores busy)."""
 
     def map(self, function: Callable, blocks: Iterable) -> Iterator:
         for block in blocks:
@@ -62,13 +77,14 @@ def _run_remote(function: Callable, block, cache: dict):
 
 
 def _blas_threads() -> dict:
-    """The driver's BLAS thread count, for the workers: Ray sets a worker's OMP_NUM_THREADS to
-    its task's CPUs, and LAPACK's solves (the kernel baseline's) round differently with
-    another thread count, which would make a table depend on where its blocks ran."""
-    count = (os.environ.get("OPENBLAS_NUM_THREADS") or os.environ.get("OMP_NUM_THREADS")
-             or str(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-                    else os.cpu_count() or 1))
-    return {"OMP_NUM_THREADS": count, "OPENBLAS_NUM_THREADS": count}
+    """The driver's BLAS thread settings, for the workers: Ray sets a worker's
+    OMP_NUM_THREADS to its task's CPUs, and LAPACK's solves (the kernel baseline's) round
+    differently with another thread count, which would make a table depend on where its
+    blocks ran. Each variable as the driver has it; unset ones as OpenBLAS reads them then
+    (this machine's CPUs)."""
+    default = os.environ.get("OMP_NUM_THREADS") or str(_cpus())
+    return {"OMP_NUM_THREADS": default,
+            "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS") or default}
 
 
 def _ray():
@@ -80,16 +96,26 @@ def _ray():
     return ray
 
 
+def _host_port(address: str | None) -> tuple[str, int] | None:
+    """A HOST:PORT address as its parts; None for no address, auto or a URL (ray://...)."""
+    if address is None or address == "auto" or "://" in address:
+        return None
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise MixiocError(f"--address: expected auto, HOST:PORT or ray://HOST:PORT, got "
+                          f"{address!r}")
+    return host, int(port)
+
+
 def _reachable(address: str | None, timeout: float = 5.0) -> None:
     """Refuse a HOST:PORT that nothing listens on at once (ray.init would retry for
     minutes)."""
-    if address is None or address == "auto" or "://" in address:
+    parts = _host_port(address)
+    if parts is None:
         return
-    host, _, port = address.rpartition(":")
-    if not host or not port.isdigit():
-        raise MixiocError(f"--address: expected auto or HOST:PORT, got {address!r}")
+    host, port = parts
     try:
-        socket.create_connection((host, int(port)), timeout=timeout).close()
+        socket.create_connection((host, port), timeout=timeout).close()
     except OSError as error:
         raise MixiocError(f"no Ray cluster answers at {address} ({error}); start one with "
                           "`ray start --head` or leave --address out for a local one") from None
@@ -128,6 +154,7 @@ class RayExecutor:
             raise MixiocError(f"retries must be a non-negative integer, not {retries!r}")
         if not cpus_per_block > 0:
             raise MixiocError(f"cpus_per_block must be positive, not {cpus_per_block!r}")
+        _host_port(address)  # a malformed address is refused here, not when the run starts
         self.address = address
         self.workers = workers
         self.retries = retries
@@ -147,13 +174,21 @@ class RayExecutor:
     @contextlib.contextmanager
     def _connected(self):
         ray = _ray()
-        if self._session is not None or ray.is_initialized():
-            yield ray  # within `with`, or a caller's own ray.init(): leave it running
+        if self._session is not None:
+            yield ray  # within `with`: one connection for every map
+            return
+        if ray.is_initialized():  # a caller's own ray.init(): use it and leave it running
+            parts = _host_port(self.address)
+            current = ray.get_runtime_context().gcs_address
+            if parts is not None and current.rpartition(":")[2] != str(parts[1]):
+                raise MixiocError(f"Ray is already connected to {current}, not "
+                                  f"{self.address}; leave --address out to use it")
+            yield ray
             return
         _reachable(self.address)
         settings = {"include_dashboard": False, "logging_level": "WARNING"}
         if self.address is None:
-            settings["num_cpus"] = self.workers or os.cpu_count() or 1
+            settings["num_cpus"] = self.workers or _cpus()
         with warnings.catch_warnings():
             # Ray starts its processes with fork + exec at once, which JAX's warning about
             # fork in a threaded process does not apply to.
@@ -185,7 +220,7 @@ class RayExecutor:
                               runtime_env={"env_vars": _blas_threads()})(_run_remote)
             width = self.workers or max(1, int(ray.cluster_resources().get("CPU", 1)
                                                // self.cpus_per_block))
-            shared = ray.put(function)  # the config and the task's data travel once
+            shared = ray.put(function)  # the config and the task's data: once per map
             waiting = list(enumerate(blocks))[::-1]
             running: dict = {}
             try:
@@ -202,7 +237,8 @@ class RayExecutor:
                         continue
                     yield blocks[index], result
             finally:
-                for ref in running:  # interrupted: stop what is still running
-                    ray.cancel(ref, force=True)
+                if running and ray.is_initialized():  # interrupted: stop what still runs
+                    for ref in running:
+                        ray.cancel(ref, force=True)
         if failures:
             raise BlockFailure(failures)
