@@ -277,6 +277,28 @@ def test_fit_with_an_encoder_saves_a_model_that_reads_observations(tmp_path, cap
     assert mixioc.load(other).encoder.config == model.encoder.config
     with pytest.raises(mixioc.MixiocError, match=r"must have shape \(n, 12\)"):
         model.policy(np.zeros((3, 5)))
+    # evaluate runs a model only on a task that gives its observations.
+    from mixioc.cli.evaluate import _check_observations
+
+    _check_observations(model_path, model, task)
+    with pytest.raises(mixioc.MixiocError, match=r"2 frames of \(6,\), and pendulum-pixels "
+                                                 r"gives 2 frames of \(32, 32\)"):
+        _check_observations(model_path, model, obs.PENDULUM_PIXELS)
+    with pytest.raises(mixioc.MixiocError, match="and pendulum-learned gives states"):
+        _check_observations(model_path, model, pendulum.PendulumTask(learned_dynamics=True))
+    assert main(["evaluate", str(model_path), "--env", "pendulum-pixels"]) == 2
+    assert "was fitted for pendulum-range" in capsys.readouterr().err
+    states_only = mixioc.load(model_path)
+    states_only.encoder = None  # a model of (latent) states
+    with pytest.raises(mixioc.MixiocError, match="reads states, and pendulum-range gives"):
+        _check_observations(model_path, states_only, task)
+    # A corrupt encoder array is refused when the file is read.
+    with np.load(model_path) as stored:
+        arrays = dict(stored)
+    arrays["encoder_leaf_0"] = np.full_like(arrays["encoder_leaf_0"], np.nan)
+    np.savez(tmp_path / "broken.npz", **arrays)
+    with pytest.raises(mixioc.MixiocError, match="encoder array 0"):
+        mixioc.load(tmp_path / "broken.npz")
 
 
 def test_fit_with_an_encoder_refuses_bad_input_in_one_line(tmp_path, capsys):
@@ -306,42 +328,3 @@ def test_fit_with_an_encoder_refuses_bad_input_in_one_line(tmp_path, capsys):
         err = capsys.readouterr().err
         assert message in err and err.count("\n") == 1, (argv, err)
     assert not (tmp_path / "m.npz").exists()
-
-
-def test_a_model_of_observations_is_checked_on_load_and_on_its_task(tmp_path, capsys):
-    from mixioc.cli import main
-
-    task, expert, demos = _observed_pairs("range", n=60)
-    path = tmp_path / "range.npz"
-    demos.save(path)
-    model_path = tmp_path / "model.npz"
-    assert main(["fit", str(path), "--env", "pendulum-range", "--out", str(model_path),
-                 "--set", "max_steps=20", "--encoder-set", "steps=20"]) == 0
-    capsys.readouterr()
-    assert main(["evaluate", str(model_path), "--env", "pendulum-pixels"]) == 2
-    assert "was fitted for pendulum-range" in capsys.readouterr().err
-    from mixioc.cli.evaluate import _check_observations
-
-    model = mixioc.load(model_path)
-    with pytest.raises(mixioc.MixiocError, match=r"2 frames of \(6,\), and pendulum-pixels "
-                                                 r"gives 2 frames of \(32, 32\)"):
-        _check_observations(model_path, model, obs.PENDULUM_PIXELS)
-    with pytest.raises(mixioc.MixiocError, match="and pendulum-learned gives states"):
-        _check_observations(model_path, model, pendulum.PendulumTask(learned_dynamics=True))
-    _check_observations(model_path, model, task)  # its own task: accepted
-    with np.load(model_path) as stored:
-        arrays = dict(stored)
-    arrays["encoder_leaf_0"] = np.full_like(arrays["encoder_leaf_0"], np.nan)
-    np.savez(tmp_path / "broken.npz", **arrays)
-    with pytest.raises(mixioc.MixiocError, match="encoder array 0"):
-        mixioc.load(tmp_path / "broken.npz")
-    # A model of states on an observed task.
-    state_model = tmp_path / "states.npz"
-    learned = pendulum.PendulumTask(learned_dynamics=True)
-    learned.demonstrations(expert, 0.0, 40, 0).save(tmp_path / "state.npz")
-    assert main(["fit", str(tmp_path / "state.npz"), "--env", "pendulum-learned", "--out",
-                 str(state_model), "--set", "max_steps=20"]) == 0
-    capsys.readouterr()
-    model = mixioc.load(state_model)
-    with pytest.raises(mixioc.MixiocError, match="reads states, and pendulum-range gives"):
-        _check_observations(state_model, model, task)

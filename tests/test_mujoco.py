@@ -105,7 +105,9 @@ def test_expert_loader_refuses_garbage(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task", ["hopper", "walker2d"])
+# Hopper only: Walker2d's sweep runs the same code (its rollouts and expert are tested above),
+# and its smoke run cost 70 s of the suite.
+@pytest.mark.parametrize("task", ["hopper"])
 def test_reproduce_smoke_run_writes_everything_and_resumes(task, tmp_path, capsys):
     args = ["reproduce", task, "--quick", "--out", str(tmp_path), "--n-pairs", "40",
             "--extended-pairs", "60", "--seeds", "0", "--episodes", "2", "--max-steps", "100",

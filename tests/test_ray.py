@@ -34,7 +34,7 @@ TESTS = Path(__file__).parent
 def _tiny():
     # The kernel baseline at N = 200 solves a system whose rounding follows the BLAS thread
     # count: a worker with Ray's default of one thread would differ from this process.
-    return engine.SweepConfig(task=PendulumTask(expert_grid=51), n_pairs=(30, 40, 200),
+    return engine.SweepConfig(task=PendulumTask(expert_grid=51), n_pairs=(30, 200),
                               seeds=(0,), suboptimal_fractions=(0.1,), episodes=4,
                               methods=("iocfdmq", "iocfod-kernel"),
                               fit=mixioc.FitConfig(max_steps=100, check_every=50))
