@@ -93,6 +93,9 @@ def test_fit_refuses_bad_input(lq_problem, lq_demos):
         mixioc.fit(system, lq_demos, learning_rat=1.0)
     with pytest.raises(MixiocError, match="margin must be positive"):
         mixioc.fit(system, lq_demos, margin=-1.0)
+    for flag in ("squashed", "saturated", "periodic_features"):
+        with pytest.raises(MixiocError, match=f"{flag} must be True or False, got 'false'"):
+            mixioc.fit(system, lq_demos, **{flag: "false"})
 
 
 def test_fit_trains_only_the_network_not_its_normalisers(lq_problem, lq_demos):

@@ -115,6 +115,11 @@ class FitConfig:
 
     def validate(self) -> None:
         """Refuse settings no fit can use, with one line naming the field."""
+        for field in dataclasses.fields(self):  # "false" or 0 would pass as a truth value
+            if field.type in (bool, "bool") and not isinstance(getattr(self, field.name),
+                                                              bool | np.bool_):
+                raise MixiocError(f"{field.name} must be True or False, got "
+                                  f"{getattr(self, field.name)!r}")
         positive = ["learning_rate", "margin", "kernel_width", "max_steps", "check_every",
                     "patience", "output_gain"]
         for name in positive:
