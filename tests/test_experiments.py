@@ -291,6 +291,9 @@ def test_ablations_run_only_their_methods_with_only_their_settings_changed():
             expected = base.fit.replace(**settings).replace(**changed)
             assert config.fit_config(method) == expected, (name, method)
         assert config.digest() != base.digest()
+        # Its name goes into captions and figure titles, not into the digest.
+        assert config.label == f"ablation {name}"
+        assert dataclasses.replace(config, label="").digest() == config.digest()
     with pytest.raises(mixioc.MixiocError, match="unknown ablation"):
         engine.default_config("pendulum", ablation="no-such-thing")
     with pytest.raises(mixioc.MixiocError, match="unknown ablation"):

@@ -104,6 +104,9 @@ class SweepConfig:
     """(method, baseline) pairs whose paired differences over seeds the summary reports (each
     mix of the method against the baseline on the same draw); pairs with a method the sweep
     does not run are skipped."""
+    label: str = ""
+    """Words after the task's title in captions and figure titles (an ablation's name, for
+    one); they change no result, so the digest leaves them out."""
 
     def all_pairs(self) -> tuple[int, ...]:
         """Every N of the returns: `n_pairs` and `extended_pairs`, sorted."""
@@ -129,7 +132,9 @@ class SweepConfig:
     def digest(self) -> str:
         """A short hash of every setting (and of the task's expert), which a sweep folder
         records and checks before it resumes."""
-        text = json.dumps(dataclasses.asdict(self), sort_keys=True, default=str)
+        settings = dataclasses.asdict(self)
+        settings.pop("label")  # words only: a folder resumes under another label
+        text = json.dumps(settings, sort_keys=True, default=str)
         text += json.dumps([type(self.task).__name__, self.task.fingerprint()])
         return hashlib.sha256(text.encode()).hexdigest()[:12]
 
@@ -236,7 +241,8 @@ def default_config(task, quick: bool = False, ablation: str | None = None,
             base = dict(own.get(method, settings.get(method, ())))
             settings[method] = tuple(sorted({**base, **changed}.items()))
         config = dataclasses.replace(config, methods=methods,
-                                     hyper=tuple(sorted(settings.items())))
+                                     hyper=tuple(sorted(settings.items())),
+                                     label=f"ablation {ablation}")
     return dataclasses.replace(config, **changes)
 
 
@@ -601,7 +607,8 @@ def summarise(rows: list[dict], refs: dict, config: SweepConfig,
               for line in paired_differences(rows, method, baseline)]
     dynamics_paired = [line for test in ("optimal", "suboptimal")
                        for line in paired_dynamics(dynamics_rows or [], test)]
-    return {"task": config.task.name, "title": config.task.title, "references": refs,
+    title = config.task.title + (f" ({config.label})" if config.label else "")
+    return {"task": config.task.name, "title": title, "references": refs,
             "lines": lines, "dynamics": dynamics_lines, "metrics": list(metrics),
             "episodes": config.episodes, "seeds": list(config.seeds), "paired": paired,
             "paired_dynamics": dynamics_paired, "failing_score": FAILING_SCORE}
