@@ -107,6 +107,12 @@ def test_fit_trains_only_the_network_not_its_normalisers(lq_problem, lq_demos):
     assert float(model.value_model.output_scale) == np.float32(ready.output_scale)
     np.testing.assert_array_equal(model.value_model.input_map.shift, input_map.shift)
     np.testing.assert_array_equal(model.value_model.input_map.scale, input_map.scale)
+    # The policy error is the RMS over pairs and control dimensions, in control units.
+    states = np.random.default_rng(5).normal(size=(40, 3))
+    off = mixioc.Demonstrations(states, model.policy(states) + np.array([0.3, 0.4]),
+                                np.ones(40, bool))
+    assert mixioc.policy_error(model, off) == pytest.approx(np.sqrt((0.09 + 0.16) / 2),
+                                                            rel=1e-5)
 
 
 def test_bad_network_settings_refused(lq_problem, lq_demos):

@@ -443,8 +443,9 @@ def fit_many(system: AbstractSystem, demos: Demonstrations, method="iocfdmq",
 
 
 def policy_error(model: FittedModel, demos: Demonstrations) -> float:
-    """RMS of u - policy(x) over the optimal pairs of `demos`, in control units: the held-out
+    """RMS of u - policy(x) over the optimal pairs of `demos` and the control's dimensions,
+    in control units (the sweeps' `policy_error` column is the same): the held-out
     criterion for choosing hyper-parameters from data alone."""
     optimal = demos.optimal_only()
     predicted = model.policy(optimal.states)
-    return float(np.sqrt(np.mean(np.sum((optimal.controls - predicted) ** 2, axis=-1))))
+    return float(np.sqrt(np.mean((optimal.controls - predicted) ** 2)))
