@@ -270,11 +270,18 @@ def test_fit_with_an_encoder_saves_a_model_that_reads_observations(tmp_path, cap
     # ... and it runs on the task, which renders its observations as it goes.
     assert main(["evaluate", str(model_path), "--episodes", "2"]) == 0
     assert "normalised score" in capsys.readouterr().out
-    # A frame's shape given for a task that knows none: the same layout and settings.
-    other = tmp_path / "shape.npz"
-    assert main(["fit", str(path), "--env", "pendulum-learned", "--encoder", "6", "--out",
-                 str(other), *quick]) == 0
-    assert mixioc.load(other).encoder.config == model.encoder.config
+    # A frame's shape given for a task that knows none: the range task's own layout.
+    from mixioc.cli import build_parser
+    from mixioc.cli.fit import _encoder_config
+
+    args = build_parser().parse_args(["fit", str(path), "--env", "pendulum-learned",
+                                      "--encoder", "6", "--out", "x.npz"])
+    assert _encoder_config(args, pendulum.PendulumTask(learned_dynamics=True)) == (
+        task.encoder_config)
+    args = build_parser().parse_args(["fit", str(path), "--env", "x", "--encoder", "32x32",
+                                      "--frames", "3", "--out", "x.npz"])
+    assert _encoder_config(args, pendulum.PendulumTask()) == enc.EncoderConfig(
+        frame_shape=(32, 32), frames=3, pool=2)
     with pytest.raises(mixioc.MixiocError, match=r"must have shape \(n, 12\)"):
         model.policy(np.zeros((3, 5)))
     # evaluate runs a model only on a task that gives its observations.

@@ -135,8 +135,9 @@ engine.run_sweep(config, sys.argv[1], progress=False)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("which,results", [("pendulum", "results.csv"),
-                                           ("balance", "returns.csv")])
+# The pendulum's kill and resume is tested under the Ray executor (tests/test_ray.py), whose
+# driver writes the same results table; here a task without a model, with its dynamics table.
+@pytest.mark.parametrize("which,results", [("balance", "returns.csv")])
 def test_sweep_killed_mid_way_resumes_to_the_same_table(tmp_path, which, results):
     env = dict(os.environ, MIXIOC_CACHE=str(tmp_path / "cache"))
     argv = [sys.executable, "-c", _CHILD]
