@@ -34,7 +34,7 @@ from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_npz, read_npz
 from mixioc.core.minibatch import minibatch_descent
 from mixioc.core.system import AbstractSystem, system_fields
-from mixioc.core.trees import stack, take
+from mixioc.core.trees import stack, stacked_by_size
 
 MIN_LOG_VARIANCE = -8.0
 MAX_LOG_VARIANCE = 2.0
@@ -411,20 +411,16 @@ def fit_dynamics_many(sets: list[Demonstrations], seeds: list[int],
     d_x, d_u = sets[0].state_dim, sets[0].control_dim
     periods = check_periods(periods, d_x)
     train = compiled_train(d_x, d_u, config, periods)
-    by_length: dict[int, list[int]] = {}
-    for i, demos in enumerate(sets):
-        by_length.setdefault(demos.n, []).append(i)
-    fitted: dict[int, DynamicsModel] = {}
-    for members in by_length.values():
+
+    def fit_group(members):
         data, normalisers = stack_transitions([sets[i] for i in members], periods)
         keys = jnp.stack([jax.random.key(seeds[i]) for i in members])
         models, losses = eqx.filter_vmap(train)(keys, data, normalisers)
         if not np.all(np.isfinite(np.asarray(losses))):
             raise MixiocError("a dynamics fit diverged (non-finite loss); lower learning_rate")
-        fitted.update({i: take(models, j) for j, i in enumerate(members)})
-    if len(by_length) == 1:
         return models
-    return stack([fitted[i] for i in range(len(sets))])
+
+    return stacked_by_size([d.n for d in sets], fit_group)
 
 
 def prediction_error(model: DynamicsModel, states, controls, next_states) -> np.ndarray:

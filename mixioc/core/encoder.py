@@ -45,7 +45,7 @@ import optax
 from mixioc.core.data import Demonstrations
 from mixioc.core.errors import MixiocError
 from mixioc.core.minibatch import minibatch_descent
-from mixioc.core.trees import stack, take
+from mixioc.core.trees import stack, stacked_by_size, take
 
 
 @dataclasses.dataclass(frozen=True)
@@ -315,11 +315,8 @@ def fit_encoders(sets: list[Demonstrations], seeds: list[int], config: EncoderCo
     if not sets or len(sets) != len(seeds):
         raise MixiocError("fit_encoders needs one seed per set, and a set")
     data = [encoder_data(d, config) for d in sets]
-    by_length: dict[int, list[int]] = {}
-    for i, d in enumerate(sets):
-        by_length.setdefault(d.n, []).append(i)
-    fitted: dict[int, Encoder] = {}
-    for members in by_length.values():
+
+    def fit_group(members):
         standardisers = [_standardiser(training_frames(data[i]), config) for i in members]
         encoders, losses = _compiled(config, sets[0].control_dim)(
             jnp.stack([jax.random.key(seeds[i]) for i in members]),
@@ -327,11 +324,9 @@ def fit_encoders(sets: list[Demonstrations], seeds: list[int], config: EncoderCo
             jnp.stack([s[0] for s in standardisers]), jnp.stack([s[1] for s in standardisers]))
         if not np.all(np.isfinite(np.asarray(losses))):
             raise MixiocError("an encoder's fit diverged (non-finite loss); lower learning_rate")
-        fitted.update({i: take(encoders, j) for j, i in enumerate(members)})
-    if len(by_length) == 1:
         return encoders
-    return stack([fitted[i] for i in range(len(sets))])
 
+    return stacked_by_size([d.n for d in sets], fit_group)
 
 def fit_encoder(demos: Demonstrations, seed: int = 0, config: EncoderConfig | None = None,
                 **overrides) -> Encoder:
