@@ -147,8 +147,10 @@ def _encoder_config(args, task) -> EncoderConfig | None:
         even = len(shape) == 2 and all(side % 2 == 0 for side in shape)
         config = EncoderConfig(frame_shape=shape, frames=args.frames or 2,
                                pool=2 if even else 1)
-    elif args.frames is not None or (config is None and args.encoder_set):
-        raise MixiocError("--frames and --encoder-set need --encoder (or an observed task)")
+    elif args.frames is not None:
+        raise MixiocError("--frames needs --encoder SHAPE")
+    elif config is None and args.encoder_set:
+        raise MixiocError(f"--encoder-set needs --encoder SHAPE ({task.name} has no encoder)")
     if config is None:
         return None
     settings = parse_settings(args.encoder_set, EncoderConfig, "--encoder-set")
