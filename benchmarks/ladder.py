@@ -9,6 +9,8 @@ for an ablation's rung (IOC only) its base task's folders. The rungs and their c
     mixioc reproduce inverted-pendulum --out runs/ladder/inverted-pendulum
     ...
     mixioc reproduce hopper-coverage --ablation squashed --out runs/ladder/hopper-coverage-squashed
+    mixioc reproduce walker2d-coverage --ablation squashed --out runs/ladder/...-squashed
+    mixioc reproduce walker2d-coverage --methods bc,bc-tuned --out runs/ladder/...-bc-tuned
     (benchmarks/ladder.sh runs them all, timed into runs/ladder/times.tsv)
 
     .venv/bin/python benchmarks/ladder.py [runs/ladder]
@@ -23,8 +25,9 @@ from pathlib import Path
 
 RUNGS = ("pendulum-learned", "inverted-pendulum", "inverted-double-pendulum",
          "inverted-pendulum-coverage", "inverted-double-pendulum-coverage", "hopper-coverage",
-         "hopper-coverage-squashed")
-BASE_OF = {"hopper-coverage-squashed": "hopper-coverage"}
+         "hopper-coverage-squashed", "walker2d-coverage-squashed")
+BASE_OF = {"hopper-coverage-squashed": "hopper-coverage",
+           "walker2d-coverage-squashed": "walker2d-coverage"}
 """An ablation's rung: the folder its other methods come from (the same draws)."""
 
 

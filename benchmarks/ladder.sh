@@ -22,4 +22,7 @@ run inverted-pendulum-coverage inverted-pendulum-coverage
 run inverted-double-pendulum-coverage inverted-double-pendulum-coverage
 run hopper-coverage hopper-coverage
 run hopper-coverage-squashed hopper-coverage --ablation squashed
+# Walker2d: the squashed form only (Hopper's better one), and BC and the tuned BC on its draws.
+run walker2d-coverage-squashed walker2d-coverage --ablation squashed
+run walker2d-coverage-bc-tuned walker2d-coverage --methods bc,bc-tuned
 .venv/bin/python benchmarks/ladder.py "$out"

@@ -71,6 +71,9 @@ def main() -> None:
     truth_test = mujoco.simulator_control_matrix(task, test.states, test.controls)
     print(f"simulator G at {train.n + test.n} states: {time.perf_counter() - started:.0f} s")
     dynamics = fit_dynamics(train, config=config.dynamics, periods=task.periods)
+    g_error = engine.control_matrix_error(dynamics, truth_test, test.states)
+    print(f"learned G at the held-out expert states: {g_error:.3f} off the simulator's "
+          "(RMS of ||G_nu - G||_F relative to ||G||_F, as the dynamics tables)")
     system = dynamics.as_system(task.control_cost, task.tau, task.control_bounds, dt=task.dt)
     sample = np.random.default_rng(0).choice(train.n, TRAINING_SAMPLE, replace=False)
     sources = {
@@ -103,7 +106,8 @@ def main() -> None:
         print(_line(rows[-1]), flush=True)
     print()
     print(f"{task.name}: {train.n} optimal pairs of seed 0, {test.n} held-out expert pairs; "
-          f"the expert's controls' RMS is {_rms(test.controls):.3f}")
+          f"the expert's controls' RMS is {_rms(test.controls):.3f}; the learned G is "
+          f"{g_error:.3f} off the simulator's there")
     print("| method | width | steps | G | policy | training error | held-out error | fit s |")
     print("|---|---|---|---|---|---|---|---|")
     for row in rows:
