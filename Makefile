@@ -14,8 +14,12 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/mixioc reproduce pendulum --quick --out runs/pendulum-quick
 
+# Two pytest-xdist workers: much of a test's time is single-threaded (compiling, stepping
+# episodes), so two share the two cores well. The Ray tests stay on one worker (loadgroup).
+TEST_WORKERS ?= 2
+
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest -q
+	$(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check mixioc tests benchmarks

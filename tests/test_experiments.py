@@ -108,28 +108,22 @@ def test_methods_of_one_mix_and_seed_share_their_data(monkeypatch):
 
 
 _CHILD = """
-import dataclasses, os, sys
+import os, sys
 import jax
 sys.path.insert(0, sys.argv[2])
-# The three runs of one test share their compiled programs, as the CLI's runs do.
+# The three runs of one test share every compiled program, even the small ones.
 jax.config.update("jax_compilation_cache_dir", os.environ["MIXIOC_CACHE"] + "/jax")
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
 import envs, mixioc
-from mixioc.experiments import engine, paired
-from mixioc.tasks import GymTask, PendulumTask
-fit = mixioc.FitConfig(max_steps=100, check_every=50)
-if sys.argv[3] == "pendulum":
-    config = engine.SweepConfig(task=PendulumTask(expert_grid=51), n_pairs=(30, 40, 50),
-                                seeds=(0,), suboptimal_fractions=(0.1,), episodes=4,
-                                methods=("iocfdmq", "iocfod", "bc"), fit=fit)
-else:
-    task = GymTask(env_id=envs.ENV_ID, expert=sys.argv[2] + "/envs.py:expert",
-                   expert_episodes=2, fall_episodes=40, test_pairs=20)
-    config = engine.SweepConfig(task=task, n_pairs=(40, 50, 60), seeds=(0,),
-                                suboptimal_fractions=(0.2,), episodes=3,
-                                methods=("iocfdmq", "iocfod", "bc"), fit=fit,
-                                dynamics_fractions=(0.0, 0.2),
-                                dynamics=mixioc.DynamicsConfig(steps=100))
+from mixioc.experiments import engine
+from mixioc.tasks import GymTask
+task = GymTask(env_id=envs.ENV_ID, expert=sys.argv[2] + "/envs.py:expert", expert_episodes=2,
+               fall_episodes=40, test_pairs=20)
+config = engine.SweepConfig(task=task, n_pairs=(40, 60), seeds=(0,), suboptimal_fractions=(0.2,),
+                            episodes=3, methods=("iocfdmq", "iocfod", "bc"),
+                            fit=mixioc.FitConfig(max_steps=100, check_every=50),
+                            dynamics_fractions=(0.0, 0.2),
+                            dynamics=mixioc.DynamicsConfig(steps=100))
 engine.run_sweep(config, sys.argv[1], progress=False)
 """
 
@@ -137,39 +131,38 @@ engine.run_sweep(config, sys.argv[1], progress=False)
 @pytest.mark.slow
 # The pendulum's kill and resume is tested under the Ray executor (tests/test_ray.py), whose
 # driver writes the same results table; here a task without a model, with its dynamics table.
-@pytest.mark.parametrize("which,results", [("balance", "returns.csv")])
-def test_sweep_killed_mid_way_resumes_to_the_same_table(tmp_path, which, results):
+def test_sweep_killed_mid_way_resumes_to_the_same_table(tmp_path):
     env = dict(os.environ, MIXIOC_CACHE=str(tmp_path / "cache"))
     argv = [sys.executable, "-c", _CHILD]
     killed = tmp_path / "killed"
-    process = subprocess.Popen(argv + [str(killed), str(TESTS), which], env=env)
+    process = subprocess.Popen(argv + [str(killed), str(TESTS)], env=env)
     deadline = time.time() + 180
     while time.time() < deadline and process.poll() is None:
-        if (killed / results).exists() and len(_rows(killed / results)) >= 1:
+        if (killed / "returns.csv").exists() and len(_rows(killed / "returns.csv")) >= 1:
             break
         time.sleep(0.05)
     process.send_signal(signal.SIGKILL)
     process.wait()
-    partial = _rows(killed / results)
-    assert 0 < len(partial) < 9, len(partial)  # killed after a block, before all three
-    subprocess.run(argv + [str(killed), str(TESTS), which], env=env, check=True)
+    partial = _rows(killed / "returns.csv")
+    assert 0 < len(partial) < 6, len(partial)  # killed after the first block, before the second
+    subprocess.run(argv + [str(killed), str(TESTS)], env=env, check=True)
     whole = tmp_path / "whole"
-    subprocess.run(argv + [str(whole), str(TESTS), which], env=env, check=True)
-    resumed, uninterrupted = _rows(killed / results), _rows(whole / results)
-    assert len(resumed) == 9
+    subprocess.run(argv + [str(whole), str(TESTS)], env=env, check=True)
+    resumed, uninterrupted = _rows(killed / "returns.csv"), _rows(whole / "returns.csv")
+    assert len(resumed) == 6
     # Same seed, same machine: every measured figure is bit-identical; only wall time differs.
     assert _without_timing(resumed) == _without_timing(uninterrupted)
     assert not list(killed.glob(".*.tmp"))
-    if which == "balance":  # a task without a model: its dynamics learned and measured too
-        assert list(resumed[0]) == list(engine.BASE_COLUMNS) + ["policy_error", "fit_seconds"]
-        assert all(np.isfinite(float(r["policy_error"])) for r in resumed)
-        dynamics = _rows(whole / "dynamics.csv")
-        assert len(dynamics) == 3 * 2 and _rows(killed / "dynamics.csv") == dynamics
-        assert all(0 < float(r["error_optimal"]) < 1 for r in dynamics)
-        for name in ("fig2a_mixioc-test-Balance-v0.png", "fig2b_mixioc-test-Balance-v0.png"):
-            assert (whole / name).stat().st_size > 0
-        refs = json.loads((whole / "summary.json").read_text())["references"]
-        assert refs["expert"]["mean"] > 90 > refs["random"]["mean"]  # 100 steps up vs falls
+    # A task without a model: its dynamics are learned and measured too.
+    assert list(resumed[0]) == list(engine.BASE_COLUMNS) + ["policy_error", "fit_seconds"]
+    assert all(np.isfinite(float(r["policy_error"])) for r in resumed)
+    dynamics = _rows(whole / "dynamics.csv")
+    assert len(dynamics) == 2 * 2 and _rows(killed / "dynamics.csv") == dynamics
+    assert all(0 < float(r["error_optimal"]) < 1 for r in dynamics)
+    for name in ("fig2a_mixioc-test-Balance-v0.png", "fig2b_mixioc-test-Balance-v0.png"):
+        assert (whole / name).stat().st_size > 0
+    refs = json.loads((whole / "summary.json").read_text())["references"]
+    assert refs["expert"]["mean"] > 90 > refs["random"]["mean"]  # 100 steps up vs falls
 
 
 def test_a_search_of_some_methods_builds_on_the_recorded_choices(tmp_path, monkeypatch):

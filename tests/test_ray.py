@@ -26,7 +26,9 @@ from mixioc.tasks import PendulumTask
 ray = pytest.importorskip("ray")
 from ray.cluster_utils import Cluster  # noqa: E402
 
-pytestmark = pytest.mark.slow
+# One worker of a parallel run (`make test`: pytest-xdist, --dist loadgroup) holds every test
+# here, so two clusters never start side by side.
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("ray")]
 
 TESTS = Path(__file__).parent
 
