@@ -59,6 +59,8 @@ def main() -> None:
                         help="where the pools are made or reused (a sweep's folder of the same "
                              "task reuses its pools; default the cache folder)")
     args = parser.parse_args()
+    if args.hyperparameters is not None:
+        engine.check_record(args.task, args.hyperparameters)
     config = engine.default_config(args.task, hyperparameters=args.hyperparameters)
     task = config.task
     work = Path(args.work) if args.work else default_cache_dir() / "bench" / task.slug

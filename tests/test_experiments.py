@@ -321,6 +321,26 @@ def test_a_variant_reads_its_own_search_before_the_one_it_takes_settings_from(tm
         "iocfod").learning_rate == 0.01
 
 
+def test_a_record_without_the_tasks_choices_is_refused(tmp_path, capsys):
+    from mixioc.cli import main
+
+    path = tmp_path / "chosen.json"
+    path.write_text(json.dumps({"walker2d-coverage/squashed": {"chosen": {
+        "iocfod": {"learning_rate": 0.003}}}}))
+    out = tmp_path / "sweep"
+    # Without the ablation the file holds nothing for the task: every method would silently
+    # run on FitConfig's defaults.
+    for argv in (["reproduce", "walker2d-coverage"], ["search", "walker2d-coverage"],
+                 ["reproduce", "hopper-coverage", "--ablation", "squashed"]):
+        assert main([*argv, "--hyperparameters", str(path), "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "holds no choices for" in err
+        assert not out.exists()
+    engine.check_record("walker2d-coverage", path, "squashed")  # its ablation's are there
+    path.write_text(json.dumps({"walker2d": {"chosen": {"bc": {"learning_rate": 0.01}}}}))
+    engine.check_record("walker2d-coverage", path)  # the task it takes its settings from
+
+
 def test_bootstrap_interval_brackets_the_mean_and_handles_few_seeds():
     low, high = paired.bootstrap_ci([0.1, 0.5, 0.9, 0.3, 0.7])
     assert low < 0.5 < high and 0.1 <= low and high <= 0.9

@@ -18,7 +18,12 @@ from mixioc.cli.common import (
 )
 from mixioc.core.errors import MixiocError
 from mixioc.core.methods import get_method
-from mixioc.experiments.engine import default_config, markdown_table, run_sweep
+from mixioc.experiments.engine import (
+    check_record,
+    default_config,
+    markdown_table,
+    run_sweep,
+)
 from mixioc.tasks import PENDULUM
 
 
@@ -91,6 +96,8 @@ def run(args) -> int:
     changes = {"n_pairs": args.n_pairs, "seeds": args.seeds, "methods": args.methods,
                "suboptimal_fractions": args.suboptimal_fractions, "episodes": args.episodes,
                "extended_pairs": args.extended_pairs}
+    if args.hyperparameters is not None:
+        check_record(task, args.hyperparameters, args.ablation)
     config = default_config(task, args.quick, args.ablation, args.hyperparameters,
                             **{k: v for k, v in changes.items() if v is not None})
     if args.max_steps is not None:

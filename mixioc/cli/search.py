@@ -11,7 +11,7 @@ from mixioc.cli.common import (
     task_of,
 )
 from mixioc.core.methods import get_method
-from mixioc.experiments.engine import default_config, run_search
+from mixioc.experiments.engine import check_record, default_config, run_search
 
 
 def add_parser(commands) -> None:
@@ -46,6 +46,8 @@ def run(args) -> int:
     command = (f"mixioc search {args.task}" + (" --unbounded" if args.unbounded else "")
                + (f" --ablation {args.ablation}" if args.ablation else "")
                + (f" --methods {','.join(args.methods)}" if args.methods else ""))
+    if args.hyperparameters is not None:
+        check_record(task, args.hyperparameters, args.ablation)
     config = None
     if args.methods:
         for method in args.methods:

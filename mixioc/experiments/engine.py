@@ -197,6 +197,21 @@ def recorded_hyper(task, ablation: str | None = None, path=None) -> tuple:
     return tuple(sorted((base | own).items()))
 
 
+def check_record(task, path, ablation: str | None = None) -> None:
+    """Refuse a hyper-parameter file that holds no choices for `task`: none under its name or
+    the one it takes its settings from (`Task.hyperparameter_key`), with or without
+    `ablation`. Read as it stands, it would leave every method on FitConfig's defaults."""
+    task = get_task(task)
+    names = dict.fromkeys((task.name, task.hyperparameter_key))
+    variants = dict.fromkeys((None, ablation))
+    if any(chosen_hyper(name, variant, path) for name in names for variant in variants):
+        return
+    keys = [name + (f"/{variant}" if variant else "") for name in names for variant in variants]
+    raise MixiocError(f"{path} holds no choices for {task.name} (looked for "
+                      f"{', '.join(keys)}); without them every method would run on the "
+                      "defaults")
+
+
 def _inherited(hyper: tuple) -> tuple:
     """The recorded choices, with a method that has none of its own starting from those of
     the method its search builds on (`Method.search_base`), as its search would."""
