@@ -6,8 +6,9 @@ compiling them would change a result's bits.
 and each op is compiled once per new shape. A sweep meets a new shape at every N, so each
 block pays those compiles again. This times `control_columns` for a learned Hopper-shaped
 system (d_x 11, d_u 3) at new batch sizes, eagerly and under `eqx.filter_jit`, and prints
-the largest difference between the two. A difference means that compiling them would move
-every fit's last digits, and no recorded table would be reproduced bit for bit.
+the largest difference between the two. Where there is one (at some sizes), compiling
+`control_columns` would move the fits' last digits, and no recorded table would be
+reproduced bit for bit. The first row's eager call also carries one-off warm-up.
 
     .venv/bin/python benchmarks/eager_columns.py
 """

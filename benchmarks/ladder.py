@@ -9,8 +9,10 @@ for an ablation's rung (IOC only) its base task's folders. The rungs and their c
     mixioc reproduce inverted-pendulum --out runs/ladder/inverted-pendulum
     ...
     mixioc reproduce hopper-coverage --ablation squashed --out runs/ladder/hopper-coverage-squashed
-    mixioc reproduce walker2d-coverage --ablation squashed --out runs/ladder/...-squashed
-    mixioc reproduce walker2d-coverage --methods bc,bc-tuned --out runs/ladder/...-bc-tuned
+    mixioc reproduce walker2d-coverage --ablation squashed
+        (--out runs/ladder/walker2d-coverage-squashed)
+    mixioc reproduce walker2d-coverage --methods bc,bc-tuned
+        (--out runs/ladder/walker2d-coverage-bc-tuned)
     (benchmarks/ladder.sh runs them all, timed into runs/ladder/times.tsv)
 
     .venv/bin/python benchmarks/ladder.py [runs/ladder]
