@@ -24,7 +24,9 @@ from pathlib import Path
 import numpy as np
 
 import mixioc
+from mixioc.cli.common import positive_int
 from mixioc.core.dynamics import fit_dynamics
+from mixioc.core.errors import MixiocError
 from mixioc.core.io import default_cache_dir
 from mixioc.experiments import engine
 from mixioc.tasks import gym
@@ -42,7 +44,7 @@ def main() -> None:
                         help="where the pools are made or reused (a sweep's folder of the same "
                              "task reuses its pools and its references; default the cache "
                              "folder)")
-    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--episodes", type=positive_int, default=100)
     args = parser.parse_args()
     squashed = engine.default_config(args.task, ablation="squashed")
     plain = engine.default_config(args.task)
@@ -79,4 +81,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except MixiocError as error:  # an unknown task, a damaged pool file: one line
+        raise SystemExit(f"long_fits: {error}") from None

@@ -39,6 +39,7 @@ import numpy as np
 
 import mixioc
 from mixioc.core.dynamics import fit_dynamics
+from mixioc.core.errors import MixiocError
 from mixioc.core.fit import compiled_train, jit_train, prepare
 from mixioc.core.io import default_cache_dir
 from mixioc.core.policy import batched_raw_policy
@@ -159,4 +160,7 @@ def _line(row) -> str:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except MixiocError as error:  # a record without the task's choices, an unknown task
+        raise SystemExit(f"representability: {error}") from None

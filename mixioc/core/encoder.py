@@ -328,6 +328,7 @@ def fit_encoders(sets: list[Demonstrations], seeds: list[int], config: EncoderCo
 
     return stacked_by_size([d.n for d in sets], fit_group)
 
+
 def fit_encoder(demos: Demonstrations, seed: int = 0, config: EncoderConfig | None = None,
                 **overrides) -> Encoder:
     """Fit one encoder to the frames of `demos` (whose states are observations (n, d_o));
