@@ -18,7 +18,7 @@ import numpy as np
 from mixioc.core.config import FitConfig
 from mixioc.core.data import Demonstrations
 from mixioc.core.errors import MixiocError
-from mixioc.core.fit import compiled_train, prepare
+from mixioc.core.fit import compiled_train, prepare, refined_system
 from mixioc.core.methods import get_method
 from mixioc.core.model import ModelPolicy
 from mixioc.core.system import AbstractSystem
@@ -89,6 +89,7 @@ def fit_stack(system, demos: list[Demonstrations], methods: list, seeds: list[in
     ready = [prepare(s, d, m, c)
              for s, d, m, c in zip(systems, demos, methods, configs, strict=True)]
     keys = [jax.random.key(s) for s in seeds]
+    refined = None
     if not trainer.iterative:
         models = [trainer.solve(s, r.pairs, k, c, r.input_map, r.control_scale)
                   for s, r, k, c in zip(systems, ready, keys, configs, strict=True)]
@@ -103,11 +104,14 @@ def fit_stack(system, demos: list[Demonstrations], methods: list, seeds: list[in
             jnp.asarray([r.output_scale for r in ready], jnp.float32),
             stack([c.hyper() for c in configs]))
         stacked_models = result.model
+        refined = result.dynamics
         info = [{"steps": int(s), "loss": float(v)}
                 for s, v in zip(result.steps, result.loss, strict=True)]
     value, cloned = ((stacked_models, None) if trainer.produces == "value"
                      else (None, stacked_models))
-    shared = stack(systems) if per_fit else systems[0]
+    if refined is not None:  # a joint fit: each fit runs on its own refined network
+        per_fit = True
+    shared = refined_system(stack(systems), refined) if per_fit else systems[0]
     squashed = bool(configs[0].squashed and trainer.produces == "value"
                     and systems[0].bounded)
     stacked = StackedPolicy(shared, value, cloned, len(seeds), per_fit, squashed)

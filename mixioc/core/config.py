@@ -12,7 +12,7 @@ from mixioc.core.errors import MixiocError
 from mixioc.core.value import ACTIVATIONS
 
 HYPER_PARAMETERS = ("learning_rate", "lambda_minus", "margin", "lambda_value", "output_gain",
-                    "weight_decay", "keep_best")
+                    "weight_decay", "keep_best", "dynamics_weight")
 """The fields of FitConfig that a compiled fit takes as traced inputs (and so can vmap over)."""
 
 
@@ -86,6 +86,14 @@ class FitConfig:
     """Trainers that hold out pairs (tuned behaviour cloning): 1 returns the step with the
     lowest held-out loss, 0 the last step. A number, so that a search can vmap over it."""
 
+    joint_dynamics: bool = False
+    """On a learned system (`LearnedSystem`), fit the value network and refine the dynamic
+    network together, by L_IOC + dynamics_weight (NLL - its floor) (`mixioc.core.joint`);
+    False (the paper's) fits V on the dynamic network's G as it was learned."""
+    dynamics_weight: float = 0.1
+    """beta, the weight of the dynamics NLL in a joint fit: large keeps the separately
+    learned G, 0 leaves G to the policy loss alone."""
+
     def __post_init__(self):
         # A box given as lists (or read back from JSON) becomes tuples, so that configs stay
         # hashable; anything that does not convert is left for validate() to refuse.
@@ -126,9 +134,11 @@ class FitConfig:
             if not getattr(self, name) > 0:
                 raise MixiocError(f"{name} must be positive, got {getattr(self, name)}")
         for name in ["lambda_minus", "lambda_value", "kernel_ridge", "tolerance", "loss_floor",
-                     "weight_decay"]:
+                     "weight_decay", "dynamics_weight"]:
             if not getattr(self, name) >= 0:
                 raise MixiocError(f"{name} must be non-negative, got {getattr(self, name)}")
+        if not np.isfinite(self.dynamics_weight):
+            raise MixiocError(f"dynamics_weight must be finite, got {self.dynamics_weight}")
         if self.keep_best not in (0.0, 1.0):
             raise MixiocError(f"keep_best must be 0 or 1, got {self.keep_best}")
         if not 0 <= self.tolerance < 1:

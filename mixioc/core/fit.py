@@ -25,6 +25,7 @@ from tqdm.auto import tqdm
 from mixioc.core.config import HYPER_PARAMETERS, FitConfig
 from mixioc.core.data import Demonstrations, check_against_system
 from mixioc.core.errors import MixiocError
+from mixioc.core.joint import check_joint, joint_batch, joint_loss, joint_parts
 from mixioc.core.losses import Batch
 from mixioc.core.methods import METHODS, Method, get_method
 from mixioc.core.model import FittedModel
@@ -35,7 +36,7 @@ from mixioc.core.value import InputMap, box_input_map, make_input_map
 
 __all__ = ["HYPER_PARAMETERS", "METHODS", "FitConfig", "Prepared", "TrainResult",
            "compiled_train", "cosine_schedule", "data_scales", "fit", "fit_many", "jit_train",
-           "make_batch", "make_train", "policy_error", "prepare"]
+           "make_batch", "make_train", "policy_error", "prepare", "refined_system"]
 
 
 # --- scales and batches ------------------------------------------------------------------------
@@ -79,14 +80,19 @@ def data_scales(system: AbstractSystem, states: np.ndarray, controls: np.ndarray
 
 
 def make_batch(system: AbstractSystem, pairs: Demonstrations, method,
-               control_scale: float) -> Batch:
+               control_scale: float, joint: bool = False) -> Batch:
     """The pairs, their per-pair weights (D+ and D-) as `method` sees them, and, for methods
     that read G, G(x)^T at each pair (so the compiled fit reads G from the batch, not from the
-    system)."""
+    system); with `joint` (a value method on a learned system), each pair's transition and
+    the system's dynamic network instead (`mixioc.core.joint`)."""
     method = get_method(method)
     positive, negative = method.weights(pairs)
     states = jnp.asarray(pairs.states.astype(np.float32))
     controls = jnp.asarray(pairs.controls.astype(np.float32))
+    if joint and method.trainer.reads_dynamics:
+        return joint_batch(system, Batch(states, controls, jnp.asarray(positive),
+                                         jnp.asarray(negative), jnp.float32(control_scale)),
+                           pairs)
     # Eager, not jitted: a learned system's G closes over its weights, and a jit would compile
     # once per system.
     columns = control_columns(system, states) if method.trainer.reads_dynamics else None
@@ -118,10 +124,14 @@ class TrainResult(NamedTuple):
     history: dict
     """Per chunk of `check_every` steps, the mean loss and each of its parts over the chunk's
     last quarter, shape (chunks,) each; NaN after the fit stopped."""
+    dynamics: eqx.Module | None = None
+    """A joint fit's refined dynamic network's arrays (`FitConfig.joint_dynamics`; the network
+    with None for its non-array fields, so that it vmaps; see `refined_system`), else None."""
 
 
 def _optimise(loss_fn, params, rebuild, hyper, config: FitConfig, progress, batch: Batch,
-              key, weight_decay: bool = False, early_stopping: bool = False):
+              key, weight_decay: bool = False, early_stopping: bool = False,
+              criterion: str | None = None):
     """Adam (AdamW with `weight_decay`) on `loss_fn(rebuild(params), batch, hyper) ->
     (loss, parts)` until converged or max_steps; with `config.batch_size`, each step sees
     that many pairs of `batch`, drawn with `key`.
@@ -132,7 +142,9 @@ def _optimise(loss_fn, params, rebuild, hyper, config: FitConfig, progress, batc
     'validation' part (the loss on held-out pairs) was lowest (early stopping with the whole
     budget as its patience), or with hyper-parameter `keep_best` 0 the last ones. A chunk
     whose loss turns non-finite is undone and ends the fit, so a diverging setting returns its
-    last finite model.
+    last finite model. `criterion` names a non-negative part of the loss that the stopping
+    test (and the returned final loss) reads instead of the total, for a total that may be
+    negative (a likelihood term).
     """
     total = config.max_steps
     decay = [optax.add_decayed_weights(hyper["weight_decay"])] if weight_decay else []
@@ -154,8 +166,7 @@ def _optimise(loss_fn, params, rebuild, hyper, config: FitConfig, progress, batc
         if sampled:
             index = jax.random.randint(jax.random.fold_in(key, count), (config.batch_size,), 0,
                                        rows)
-            seen = jax.tree_util.tree_map(
-                lambda a: a[index] if a.ndim and a.shape[0] == rows else a, batch)
+            seen = batch.rows(index)
         (loss, parts), grads = jax.value_and_grad(
             lambda p: loss_fn(rebuild(p), seen, hyper), has_aux=True)(params)
         updates, opt_state = optimiser.update(grads, opt_state, params)
@@ -166,8 +177,8 @@ def _optimise(loss_fn, params, rebuild, hyper, config: FitConfig, progress, batc
         (new_params, new_state, new_count), (losses, parts) = jax.lax.scan(
             step, (params, opt_state, count), None, length=length)
         tail = max(1, length // 4)
-        current = jnp.mean(losses[-tail:])
-        finite = jnp.isfinite(current)
+        current = jnp.mean((losses if criterion is None else parts[criterion])[-tail:])
+        finite = jnp.isfinite(current) & jnp.isfinite(jnp.mean(losses[-tail:]))
 
         def keep(new, old):
             return jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), new, old)
@@ -175,7 +186,8 @@ def _optimise(loss_fn, params, rebuild, hyper, config: FitConfig, progress, batc
         if progress is not None:
             jax.debug.callback(progress, new_count, current)
         index = count // config.check_every
-        means = {"loss": current, **{name: jnp.mean(v[-tail:]) for name, v in parts.items()}}
+        means = {"loss": jnp.mean(losses[-tail:]),
+                 **{name: jnp.mean(v[-tail:]) for name, v in parts.items()}}
         history = {name: history[name].at[index].set(means[name]) for name in history}
         improved = current < best * (1.0 - config.tolerance)  # losses are non-negative
         stale = jnp.where(improved, 0, stale + 1)
@@ -221,21 +233,34 @@ def make_train(system: AbstractSystem, config: FitConfig, method="iocfdmq",
         iterative = [name for name, m in METHODS.items() if m.trainer.iterative]
         raise MixiocError(f"method {get_method(method).name!r} is solved in closed form, not "
                           f"trained; the iterative methods are {', '.join(iterative)}")
+    joint = config.joint_dynamics and trainer.reads_dynamics
+    if joint:
+        check_joint(system)
 
     def train(key, batch: Batch, input_map: InputMap, output_scale, hyper) -> TrainResult:
-        if trainer.reads_dynamics and batch.columns is None:
+        if joint and batch.dynamics is None:
+            raise MixiocError("a joint fit's batch lacks its transitions and dynamic network; "
+                              "build it with make_batch(..., joint=True)")
+        if trainer.reads_dynamics and not joint and batch.columns is None:
             # The compiled fit is shared by systems with one training_signature: G must come
             # with the batch, never from the system this function was built with.
             raise MixiocError("the batch lacks G(x)^T (Batch.columns); build it with make_batch")
         model = trainer.initial(key, input_map, output_scale * hyper["output_gain"], system,
                                 config)
-        # Only the network trains: the input map and the output scale are fixed normalisers.
-        params, static = eqx.partition(model.net, eqx.is_inexact_array)
+        if joint:  # both networks train, from the batch's dynamic network
+            start = eqx.tree_at(lambda s: s.dynamics, system, batch.dynamics)
+            trainable, assemble = joint_parts(model, start)
+        else:  # only the network trains: the input map and output scale are fixed normalisers
+            trainable = model.net
+            assemble = lambda net: eqx.tree_at(lambda m: m.net, model, net)  # noqa: E731
+        params, static = eqx.partition(trainable, eqx.is_inexact_array)
 
         def rebuild(p):
-            return eqx.tree_at(lambda m: m.net, model, eqx.combine(p, static))
+            return assemble(eqx.combine(p, static))
 
         def loss_fn(candidate, seen, hyper):
+            if joint:
+                return joint_loss(trainer, *candidate, seen, hyper, config)
             return trainer.loss(candidate, system, seen, hyper, config)
 
         # The sampling key is folded from the seed's key, which initialises the model as it
@@ -243,7 +268,12 @@ def make_train(system: AbstractSystem, config: FitConfig, method="iocfdmq",
         params, steps, loss, history = _optimise(loss_fn, params, rebuild, hyper, config,
                                                  progress, batch,
                                                  jax.random.fold_in(key, 0x5EED),
-                                                 trainer.weight_decay, trainer.early_stopping)
+                                                 trainer.weight_decay, trainer.early_stopping,
+                                                 criterion="ioc" if joint else None)
+        if joint:
+            value, refined = rebuild(params)
+            return TrainResult(value, steps, loss, history,
+                               eqx.filter(refined.dynamics.net, eqx.is_inexact_array))
         return TrainResult(rebuild(params), steps, loss, history)
 
     return train
@@ -260,7 +290,9 @@ def compiled_train(system: AbstractSystem, config: FitConfig, method, progress: 
     there share it. Hyper-parameters are traced, so they are not keyed. With `progress`, the
     program reports each chunk to the bar that `fit(..., progress=True)` shows."""
     trainer = get_method(method).trainer
-    cache_key = (system.training_signature, config.static(), trainer, bool(progress))
+    # A joint fit reads G / dt from the network it refines, so dt is part of what it reads.
+    joint_dt = getattr(system, "dt", None) if config.joint_dynamics else None
+    cache_key = (system.training_signature, joint_dt, config.static(), trainer, bool(progress))
     if cache_key not in _TRAIN_CACHE:
         _TRAIN_CACHE[cache_key] = make_train(system, config.static(), method,
                                              _report_progress if progress else None)
@@ -333,10 +365,16 @@ def prepare(system: AbstractSystem, demos: Demonstrations, method,
     if method.labels and pairs.n_suboptimal and not config.suboptimal_in_normaliser:
         normalising = demos.optimal_only()
     reads_g = method.trainer.reads_dynamics
+    joint = config.joint_dynamics and reads_g
+    if joint and not method.trainer.iterative:
+        raise MixiocError(f"joint_dynamics trains the value network by gradient; "
+                          f"{method.name!r} is solved in closed form")
+    if joint:
+        check_joint(system)
     input_map, control_scale, value_scale = data_scales(
         system, normalising.states, normalising.controls, config.periodic_features,
         config.state_box, value=reads_g)
-    batch = make_batch(system, pairs, method, control_scale)
+    batch = make_batch(system, pairs, method, control_scale, joint)
     output_scale = value_scale if method.trainer.produces == "value" else control_scale
     return Prepared(pairs, batch, input_map, control_scale, output_scale)
 
@@ -378,8 +416,18 @@ def fit(system: AbstractSystem, demos: Demonstrations, method="iocfdmq", seed: i
             config.hyper()))
     info = {"steps": int(result.steps), "loss": float(result.loss),
             "fit_seconds": time.perf_counter() - started}
-    return _fitted(method, system, result.model, config, info, _history(result.history, config),
-                   metadata)
+    return _fitted(method, refined_system(system, result.dynamics), result.model, config, info,
+                   _history(result.history, config), metadata)
+
+
+def refined_system(system: AbstractSystem, arrays) -> AbstractSystem:
+    """The system a fit's policy runs on: `system`, or, after a joint fit, `system` with its
+    dynamic network's arrays replaced by the refined ones (`TrainResult.dynamics`; a stack
+    of systems takes a stack of them)."""
+    if arrays is None:
+        return system
+    _, static = eqx.partition(system.dynamics.net, eqx.is_inexact_array)
+    return eqx.tree_at(lambda s: s.dynamics.net, system, eqx.combine(arrays, static))
 
 
 def _history(history: dict, config: FitConfig) -> dict[str, np.ndarray]:
@@ -436,8 +484,8 @@ def fit_many(system: AbstractSystem, demos: Demonstrations, method="iocfdmq",
             one = take(take(results, s), g)
             chosen = config.replace(**{name: float(hyper[name][g]) for name in HYPER_PARAMETERS})
             info = {"steps": int(one.steps), "loss": float(one.loss), "fit_seconds": elapsed}
-            row.append(_fitted(method, system, one.model, chosen, info,
-                               _history(one.history, config), metadata))
+            row.append(_fitted(method, refined_system(system, one.dynamics), one.model, chosen,
+                               info, _history(one.history, config), metadata))
         models.append(row)
     return models
 

@@ -44,6 +44,10 @@ class Batch(eqx.Module):
     holds G(x_i)^T per pair, shape (n, d_u, d_x): the losses then take G from the data, not
     from the system, so one compiled fit serves many systems that share R and the bounds (the
     learned dynamics of `mixioc.core.dynamics`, one per data set).
+
+    A joint fit (`FitConfig.joint_dynamics`, `mixioc.core.joint`) has no `columns`, since G
+    moves with the dynamic network: it carries each pair's `transitions` (x_t, executed u_t,
+    x_{t+1}) and the `dynamics` network it starts from instead.
     """
 
     states: jax.Array
@@ -52,6 +56,16 @@ class Batch(eqx.Module):
     negative_weight: jax.Array
     control_scale: jax.Array
     columns: jax.Array | None = None
+    transitions: eqx.Module | None = None
+    dynamics: eqx.Module | None = None
+
+    def rows(self, index) -> Batch:
+        """The pairs at `index` (a mini-batch): every per-pair array indexed, the scale and
+        the starting dynamic network (parameters, not data) kept whole."""
+        pick = lambda tree: jax.tree_util.tree_map(lambda a: a[index], tree)  # noqa: E731
+        return Batch(pick(self.states), pick(self.controls), pick(self.positive_weight),
+                     pick(self.negative_weight), self.control_scale, pick(self.columns),
+                     pick(self.transitions), self.dynamics)
 
 
 def _bound_masks(controls, bounds):

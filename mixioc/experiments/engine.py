@@ -59,6 +59,11 @@ RECORDED = Path(__file__).with_name("hyperparameters.json")
 what `default_config` uses. `mixioc search` writes to a file the user names."""
 
 
+LATER_FIT_FIELDS = {"joint_dynamics": False, "dynamics_weight": 0.1}
+"""FitConfig fields added after sweeps were recorded, with their defaults: a digest leaves a
+field out while it is at its default, so the folders of those sweeps still resume."""
+
+
 class Cell(NamedTuple):
     """One fit of a sweep."""
 
@@ -134,6 +139,9 @@ class SweepConfig:
         records and checks before it resumes."""
         settings = dataclasses.asdict(self)
         settings.pop("label")  # words only: a folder resumes under another label
+        for name, default in LATER_FIT_FIELDS.items():
+            if settings["fit"].get(name) == default:
+                settings["fit"].pop(name)
         text = json.dumps(settings, sort_keys=True, default=str)
         text += json.dumps([type(self.task).__name__, self.task.fingerprint()])
         return hashlib.sha256(text.encode()).hexdigest()[:12]
@@ -249,8 +257,10 @@ def default_config(task, quick: bool = False, ablation: str | None = None,
             known = ", ".join(ablations) or "none"
             raise MixiocError(f"unknown ablation {ablation!r} for {task.name}; choose from "
                               f"{known}")
-        methods, changed = ablations[ablation]
-        own = dict(recorded_hyper(task, ablation, path=hyperparameters))
+        methods, changed, *based_on = ablations[ablation]
+        # An ablation built on another (joint on squashed) starts from that one's choices.
+        own = dict(recorded_hyper(task, based_on[0], path=hyperparameters)) if based_on else {}
+        own.update(recorded_hyper(task, ablation, path=hyperparameters))
         settings = dict(config.hyper)
         for method in methods:
             base = dict(own.get(method, settings.get(method, ())))

@@ -196,8 +196,9 @@ class Task(abc.ABC):
         """The task's default search, as `mixioc.experiments.engine.SearchConfig` fields."""
         return {}
 
-    def ablations(self) -> dict[str, tuple[tuple[str, ...], dict]]:
-        """Named variants: name -> (the methods rerun, the FitConfig settings changed)."""
+    def ablations(self) -> dict[str, tuple]:
+        """Named variants: name -> (the methods rerun, the FitConfig settings changed), or
+        (methods, settings, the ablation whose recorded choices it starts from)."""
         return {}
 
     @abc.abstractmethod

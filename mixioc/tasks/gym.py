@@ -854,6 +854,13 @@ class GymTask(Task):
         """IOCfDMQ and IOCfOD with one change each. `squashed`: the squashed policy
         m + b tanh((phi - m) / b) and its matching loss instead of the clip
         (`FitConfig.squashed`); an RL expert's actor squashes its actions the same way.
-        `wide`: a (256, 256) value network instead of the paper's (64, 64)."""
+        `wide`: a (256, 256) value network instead of the paper's (64, 64). `joint`: the
+        squashed form with V and the dynamic network fitted together
+        (`FitConfig.joint_dynamics`, `mixioc.core.joint`), the NLL's weight beta = 0.1
+        (chosen on validation episodes of search seed 1000 on Walker2d-coverage, from
+        0.01, 0.1 and 1: `benchmarks/joint_dynamics.py --validation`), on the squashed
+        ablation's choices."""
         return {"squashed": (("iocfdmq", "iocfod"), {"squashed": True}),
-                "wide": (("iocfdmq", "iocfod"), {"hidden": (256, 256)})}
+                "wide": (("iocfdmq", "iocfod"), {"hidden": (256, 256)}),
+                "joint": (("iocfdmq", "iocfod"), {"squashed": True, "joint_dynamics": True,
+                                                  "dynamics_weight": 0.1}, "squashed")}
