@@ -12,6 +12,7 @@ from jax.test_util import check_grads
 import mixioc
 from mixioc import MixiocError
 from mixioc.core import dynamics as dyn
+from mixioc.core.batched import fit_stack
 from mixioc.core.dynamics import MIN_LOG_VARIANCE
 from mixioc.core.fit import make_batch
 from mixioc.core.joint import joint_loss
@@ -124,6 +125,21 @@ def test_joint_fits_stack_save_and_load(lq_problem, tmp_path):
     loaded = mixioc.load(tmp_path / "joint.npz")
     np.testing.assert_array_equal(loaded.policy(states), one.policy(states))
     assert loaded.config.joint_dynamics and loaded.config.dynamics_weight == 0.1
+
+
+def test_a_stack_of_joint_fits_equals_the_single_fits(lq_problem):
+    """The sweeps' path (`fit_stack`): one program for fits on data sets with their own
+    learned systems, each refined on its own; the same as fitting each alone."""
+    sets = [_lq_transitions(lq_problem, 64, 0.3, seed=s) for s in (0, 1)]
+    systems = [_learned(lq_problem, d, steps=200) for d in sets]
+    config = mixioc.FitConfig(max_steps=200, joint_dynamics=True)
+    stacked, _ = fit_stack(systems, sets, ["iocfod", "iocfod"], [0, 1], [config, config])
+    states = np.random.default_rng(0).normal(size=(20, 3))
+    controls = np.asarray(stacked(jnp.asarray(np.tile(states, (2, 1)), jnp.float32)))
+    for i, (system, demos) in enumerate(zip(systems, sets, strict=True)):
+        alone = mixioc.fit(system, demos, "iocfod", seed=i, config=config)
+        np.testing.assert_allclose(controls[20 * i:20 * (i + 1)], alone.policy(states),
+                                   rtol=1e-4, atol=1e-4)
 
 
 def test_a_joint_fit_refuses_what_it_cannot_refine(lq_problem):

@@ -27,10 +27,13 @@ from mixioc.core.trees import stack
 _STACKED_RUNS: dict = {}
 
 
-def _stacked_run(train):
-    if train not in _STACKED_RUNS:
-        _STACKED_RUNS[train] = eqx.filter_jit(jax.vmap(train))
-    return _STACKED_RUNS[train]
+def _stacked_run(train, joint: bool = False):
+    """The vmapped, compiled train function; a joint fit's batches carry dynamic networks,
+    whose non-array fields (activations) `eqx.filter_vmap` passes through unmapped."""
+    if (train, joint) not in _STACKED_RUNS:
+        _STACKED_RUNS[train, joint] = eqx.filter_jit(
+            eqx.filter_vmap(train) if joint else jax.vmap(train))
+    return _STACKED_RUNS[train, joint]
 
 
 class StackedPolicy(eqx.Module):
@@ -99,7 +102,7 @@ def fit_stack(system, demos: list[Demonstrations], methods: list, seeds: list[in
         if len({r.batch.states.shape for r in ready}) != 1:
             raise MixiocError("every fit of one stack needs the same number of training pairs")
         train = compiled_train(systems[0], configs[0], methods[0])
-        result = _stacked_run(train)(
+        result = _stacked_run(train, ready[0].batch.dynamics is not None)(
             jnp.stack(keys), stack([r.batch for r in ready]), stack([r.input_map for r in ready]),
             jnp.asarray([r.output_scale for r in ready], jnp.float32),
             stack([c.hyper() for c in configs]))
