@@ -13,6 +13,9 @@ for an ablation's rung (IOC only) its base task's folders. The rungs and their c
         (--out runs/ladder/walker2d-coverage-squashed)
     mixioc reproduce walker2d-coverage --methods bc,bc-tuned
         (--out runs/ladder/walker2d-coverage-bc-tuned)
+    mixioc reproduce hopper-coverage --ablation joint --out runs/ladder/hopper-coverage-joint
+    mixioc reproduce walker2d-coverage --ablation joint
+        (--out runs/ladder/walker2d-coverage-joint)
     (benchmarks/ladder.sh runs them all, timed into runs/ladder/times.tsv)
 
     .venv/bin/python benchmarks/ladder.py [runs/ladder]
@@ -27,9 +30,12 @@ from pathlib import Path
 
 RUNGS = ("pendulum-learned", "inverted-pendulum", "inverted-double-pendulum",
          "inverted-pendulum-coverage", "inverted-double-pendulum-coverage", "hopper-coverage",
-         "hopper-coverage-squashed", "walker2d-coverage-squashed")
+         "hopper-coverage-squashed", "hopper-coverage-joint", "walker2d-coverage-squashed",
+         "walker2d-coverage-joint")
 BASE_OF = {"hopper-coverage-squashed": "hopper-coverage",
-           "walker2d-coverage-squashed": "walker2d-coverage"}
+           "hopper-coverage-joint": "hopper-coverage",
+           "walker2d-coverage-squashed": "walker2d-coverage",
+           "walker2d-coverage-joint": "walker2d-coverage"}
 """An ablation's rung: the folder its other methods come from (the same draws)."""
 
 

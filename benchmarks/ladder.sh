@@ -25,4 +25,7 @@ run hopper-coverage-squashed hopper-coverage --ablation squashed
 # Walker2d: the squashed form only (Hopper's better one), and BC and the tuned BC on its draws.
 run walker2d-coverage-squashed walker2d-coverage --ablation squashed
 run walker2d-coverage-bc-tuned walker2d-coverage --methods bc,bc-tuned
+# V and the dynamic network fitted together (squashed form, beta 0.1), on the same draws.
+run hopper-coverage-joint hopper-coverage --ablation joint
+run walker2d-coverage-joint walker2d-coverage --ablation joint
 .venv/bin/python benchmarks/ladder.py "$out"

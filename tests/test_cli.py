@@ -232,6 +232,7 @@ def test_fit_refuses_nan_in_a_demonstration_file(small_demos, existing_output, c
     ("--set", "no_such_field=1", ("unknown fit setting", "max_steps")),
     ("--set", "max_steps=many", ("max_steps",)),
     ("--set", "learning_rate=-1", ("learning_rate must be positive",)),
+    ("--set", "joint_dynamics=true", ("joint_dynamics", "given, not learned")),
 ])
 def test_fit_refuses_bad_options(small_demos, existing_output, capsys, option, value, words):
     argv = {"--system": "pendulum", "--method": "iocfdmq", option: value}

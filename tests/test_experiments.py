@@ -293,6 +293,10 @@ def test_ablations_run_only_their_methods_with_only_their_settings_changed():
     with pytest.raises(mixioc.MixiocError, match="unknown ablation"):
         engine.default_config("hopper", ablation="no-hinge")
     gym_base = engine.default_config("hopper")
+    # A later FitConfig field stays out of the digest at its default (recorded folders
+    # resume), and counts once it is changed.
+    assert dataclasses.replace(gym_base, fit=gym_base.fit.replace(
+        dynamics_weight=0.2)).digest() != gym_base.digest()
     for name, changed in (("squashed", {"squashed": True}), ("wide", {"hidden": (256, 256)})):
         config = engine.default_config("hopper", ablation=name)
         assert config.methods == ("iocfdmq", "iocfod")
@@ -310,6 +314,11 @@ def test_a_variant_reads_its_own_search_before_the_one_it_takes_settings_from(tm
                                      hyperparameters=path)
     assert squashed.fit_config("iocfod").margin == 0.5 and squashed.fit_config(
         "iocfod").squashed
+    # The joint ablation is built on the squashed one: it starts from that one's choices.
+    joint = engine.default_config("hopper-coverage", ablation="joint", hyperparameters=path)
+    assert joint.fit_config("iocfod") == squashed.fit_config("iocfod").replace(
+        joint_dynamics=True, dynamics_weight=0.1)
+    assert joint.digest() != squashed.digest()
     recorded = json.loads(path.read_text())
     recorded["hopper"]["chosen"]["bc"] = {"learning_rate": 0.02}
     recorded["hopper-coverage"] = {"chosen": {"iocfod": {"learning_rate": 0.001}}}
