@@ -29,7 +29,7 @@ from mixioc.core.builtin import PENDULUM_DT
 from mixioc.core.data import Demonstrations
 from mixioc.core.encoder import EncoderConfig
 from mixioc.core.errors import MixiocError
-from mixioc.tasks.pendulum import PendulumTask
+from mixioc.tasks.pendulum import JOINT_ABLATION, PendulumTask
 
 FRAMES = 2
 """Frames per observation: now and one step ago."""
@@ -239,7 +239,9 @@ class ObservedPendulumTask(PendulumTask):
         return {**super().protocol(quick), "dynamics_fractions": ()}
 
     def ablations(self) -> dict:
-        return {}
+        """`joint` only: V and the latent dynamic network fitted together (the encoder
+        stays as it was learned)."""
+        return dict(JOINT_ABLATION)
 
 
 PENDULUM_PIXELS = ObservedPendulumTask(sensor="pixels")

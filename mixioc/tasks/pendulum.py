@@ -519,7 +519,9 @@ class PendulumTask(Task):
         normalisation), the paper's unsaturated loss instead of the clipped-policy one,
         both methods normalised by the known state box instead of their data (does IOCfOD gain
         what the sub-optimal states give the normaliser without any sub-optimal pair?), and,
-        with bounded torque, both with the squashed policy and its matching loss."""
+        with bounded torque, both with the squashed policy and its matching loss; with F and
+        G learned, both with V and the dynamic network fitted together (`joint`, the NLL's
+        weight 0.1 as on the gymnasium tasks; `mixioc.core.joint`)."""
         return {
             "no-hinge": (("iocfdmq",), {"lambda_minus": 0.0}),
             "no-hinge-optimal-regulariser": (("iocfdmq",), {"lambda_minus": 0.0,
@@ -528,7 +530,13 @@ class PendulumTask(Task):
                                                            "suboptimal_in_normaliser": False}),
             "raw-loss": (("iocfdmq", "iocfod"), {"saturated": False}),
             "box-normaliser": (("iocfdmq", "iocfod"), {"state_box": STATE_BOX}),
-        } | ({"squashed": (("iocfdmq", "iocfod"), {"squashed": True})} if self.bounded else {})
+        } | ({"squashed": (("iocfdmq", "iocfod"), {"squashed": True})} if self.bounded else {}
+             ) | (JOINT_ABLATION if self.learned_dynamics else {})
+
+
+JOINT_ABLATION = {"joint": (("iocfdmq", "iocfod"), {"joint_dynamics": True,
+                                                    "dynamics_weight": 0.1})}
+"""V and the dynamic network fitted together, in the task's own policy form."""
 
 
 PENDULUM = PendulumTask(bounded=True)
