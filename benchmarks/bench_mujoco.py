@@ -2,14 +2,17 @@
 
 Prints wall time of: one dynamic-network fit on 10^4 Hopper transitions (compile included, then
 warm), 100 expert episodes of each task stepped side by side (and their env steps per second),
-and `mixioc reproduce TASK --quick` (each in a fresh process and folder, JAX compile cache
-cold). `--full` adds the full reproduction of each task (long: run it alone).
+by gymnasium's own step and by mixioc's (`mixioc.tasks.stepping`), each on one thread and on
+one per CPU, and `mixioc reproduce TASK --quick` (each in a fresh process
+and folder, JAX compile cache cold). `--full` adds the full reproduction of each task (long:
+run it alone); `--episodes` stops after the episodes.
 
-    .venv/bin/python benchmarks/bench_mujoco.py [--full]
+    .venv/bin/python benchmarks/bench_mujoco.py [--full | --episodes]
 """
 
 from __future__ import annotations
 
+import itertools
 import os
 import sys
 import tempfile
@@ -20,7 +23,7 @@ import numpy as np
 from bench_pendulum import MIXIOC, timed  # the sibling script: run from this folder's parent
 
 from mixioc.core.dynamics import fit_dynamics
-from mixioc.tasks import actors, get_task, gym
+from mixioc.tasks import actors, get_task, gym, stepping
 
 
 def main() -> None:
@@ -34,15 +37,30 @@ def main() -> None:
         jax.block_until_ready(fit_dynamics(pairs))
         rows.append((f"dynamic network fit, {pairs.n} Hopper transitions ({which})",
                      time.perf_counter() - started, ""))
+    threads = stepping.available_cpus()
+    steppers = {"gymnasium's step": stepping.GymStepper, "mixioc's": stepping.stepper_for}
     for task in ("hopper", "walker2d"):
         actor, _ = actors.load_expert(task)
-        started = time.perf_counter()
-        episodes = gym.run_episodes(get_task(task).env_id, gym.jax_policy(actor),
-                                    range(gym.TEST_SEED, 100))
-        seconds = time.perf_counter() - started
-        rows.append((f"{task}: 100 expert episodes side by side", seconds,
-                     f"{episodes.lengths.sum() / seconds:.0f} env steps/s"))
-    runs = [("quick", ["--quick"])] + ([("full", [])] if "--full" in sys.argv else [])
+        policy = gym.jax_policy(actor)
+        policy(np.zeros((100, get_task(task).state_dim)))  # compiled before the clock starts
+        first = None
+        # side by side in one run, so that the ratios are of one machine's spell
+        for (name, stepper), count in itertools.product(steppers.items(),
+                                                         sorted({1, threads})):
+            gym.stepper_for = stepper
+            started = time.perf_counter()
+            episodes = gym.run_episodes(get_task(task).env_id, policy,
+                                        range(gym.TEST_SEED, 100), threads=count)
+            seconds = time.perf_counter() - started
+            first = first or seconds
+            rows.append((f"{task}: 100 expert episodes, {name}, {count} thread(s)", seconds,
+                         f"{episodes.lengths.sum() / seconds:.0f} env steps/s, "
+                         f"{first / seconds:.2f}x the first"))
+        gym.stepper_for = stepping.stepper_for
+    if "--episodes" in sys.argv:
+        runs = []
+    else:
+        runs = [("quick", ["--quick"])] + ([("full", [])] if "--full" in sys.argv else [])
     with tempfile.TemporaryDirectory() as cache:
         env = dict(os.environ, MIXIOC_CACHE=cache)
         for name, flags in runs:

@@ -18,7 +18,8 @@ import pytest
 import mixioc
 from mixioc.core.methods import METHODS
 from mixioc.experiments import engine, paired
-from mixioc.tasks import PendulumTask
+from mixioc.experiments.executors import LocalExecutor
+from mixioc.tasks import GymTask, PendulumTask
 
 TESTS = Path(__file__).parent
 TINY_FIT = mixioc.FitConfig(max_steps=100, check_every=50)
@@ -116,6 +117,7 @@ jax.config.update("jax_compilation_cache_dir", os.environ["MIXIOC_CACHE"] + "/ja
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
 import envs, mixioc
 from mixioc.experiments import engine
+from mixioc.experiments.executors import LocalExecutor
 from mixioc.tasks import GymTask
 task = GymTask(env_id=envs.ENV_ID, expert=sys.argv[2] + "/envs.py:expert", expert_episodes=2,
                fall_episodes=40, test_pairs=20)
@@ -124,7 +126,8 @@ config = engine.SweepConfig(task=task, n_pairs=(40, 60), seeds=(0,), suboptimal_
                             fit=mixioc.FitConfig(max_steps=100, check_every=50),
                             dynamics_fractions=(0.0, 0.2),
                             dynamics=mixioc.DynamicsConfig(steps=100))
-engine.run_sweep(config, sys.argv[1], progress=False)
+# One block at a time, so that the kill falls between the two blocks.
+engine.run_sweep(config, sys.argv[1], progress=False, executor=LocalExecutor(1))
 """
 
 
@@ -163,6 +166,44 @@ def test_sweep_killed_mid_way_resumes_to_the_same_table(tmp_path):
         assert (whole / name).stat().st_size > 0
     refs = json.loads((whole / "summary.json").read_text())["references"]
     assert refs["expert"]["mean"] > 90 > refs["random"]["mean"]  # 100 steps up vs falls
+
+
+def test_blocks_on_threads_give_the_one_thread_table(tmp_path):
+    """Two blocks at a time on threads (the local default on two CPUs) write the table that
+    one at a time does, on a gymnasium task whose episodes are stepped in Python (so two
+    blocks sharing an environment would show)."""
+    import envs
+
+    task = GymTask(env_id=envs.ENV_ID, expert=f"{TESTS}/envs.py:expert", expert_episodes=2,
+                   fall_episodes=40, test_pairs=20)
+    config = engine.SweepConfig(task=task, n_pairs=(40, 60, 80), seeds=(0,),
+                                suboptimal_fractions=(0.2,), episodes=3,
+                                methods=("iocfdmq", "iocfod", "bc"), fit=TINY_FIT,
+                                dynamics_fractions=(0.0,),
+                                dynamics=mixioc.DynamicsConfig(steps=100))
+    tables = []
+    for workers in (1, 2):
+        engine.run_sweep(config, tmp_path / str(workers), progress=False,
+                         executor=LocalExecutor(workers))
+        tables.append(_without_timing(_rows(tmp_path / str(workers) / "returns.csv")))
+    assert len(tables[0]) == 9 and tables[0] == tables[1]
+
+
+def test_a_failing_block_on_threads_is_raised_after_the_others_are_handed_back():
+    def run(block):
+        if block == "bad":
+            raise ValueError("this block fails")
+        time.sleep(0.2)
+        return block.upper()
+
+    handed = []
+    with pytest.raises(ValueError, match="this block fails"):
+        for block, result in LocalExecutor(2).map(run, ["a", "bad", "b", "c"]):
+            handed.append((block, result))
+    # "a" ran beside the failure and is handed back; nothing starts after the failure.
+    assert ("a", "A") in handed and len(handed) <= 2
+    with pytest.raises(mixioc.MixiocError, match="workers must be a positive integer"):
+        LocalExecutor(0)
 
 
 def test_a_search_of_some_methods_builds_on_the_recorded_choices(tmp_path, monkeypatch):

@@ -11,7 +11,7 @@ from mixioc.cli import main
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import read_npz
 from mixioc.experiments import engine
-from mixioc.tasks import actors, get_task, gym, mujoco
+from mixioc.tasks import actors, get_task, gym, mujoco, stepping
 
 
 @pytest.mark.parametrize("task", ["hopper", "walker2d", "inverted-pendulum",
@@ -31,6 +31,32 @@ def test_batched_rollout_matches_gymnasium_step_by_step(task):
         assert terminated == episodes.terminated[i]
         assert total == pytest.approx(episodes.returns[i], rel=1e-12)
         assert not episodes.states[i, episodes.lengths[i]:].any()  # nothing after the end
+
+
+@pytest.mark.parametrize("task", ["hopper", "walker2d"])
+def test_locomotion_stepper_is_gymnasium_step_bit_for_bit(task):
+    """Hopper and Walker2d are stepped without gymnasium's `step` (`LocomotionStepper`): on
+    the expert's noisy episodes (long ones, some falling) every observation, reward sum and
+    fall equals gymnasium's own, exactly."""
+    env_id = get_task(task).env_id
+    assert isinstance(stepping.stepper_for(gym.environments(env_id, 2)),
+                      stepping.LocomotionStepper)
+    actor, _ = actors.load_expert(task)
+    seeds = [7, 8, 9]
+    episodes = gym.run_episodes(env_id, gym.jax_policy(actor), seeds, max_steps=300,
+                                record=True, action_noise=1.0, threads=2)
+    assert episodes.lengths.max() > 100 and episodes.terminated.any()
+    env = gymnasium.make(env_id)
+    for i, seed in enumerate(seeds):
+        observation, _ = env.reset(seed=seed)
+        total, terminated = 0.0, False
+        for t in range(episodes.lengths[i]):
+            np.testing.assert_array_equal(observation, episodes.states[i, t])
+            observation, reward, terminated, _, _ = env.step(episodes.controls[i, t])
+            np.testing.assert_array_equal(observation, episodes.next_states[i, t])
+            total += reward
+        assert terminated == episodes.terminated[i]
+        assert total == episodes.returns[i]
 
 
 def test_fall_segments_keep_exactly_the_last_five_pairs_of_falls():
@@ -58,6 +84,21 @@ def test_fall_segments_keep_exactly_the_last_five_pairs_of_falls():
     assert set(np.unique(kept.episode_ids)) == {s for s, t in zip(seeds, short.terminated,
                                                                   strict=True) if t}
     assert short.terminated.sum() < len(seeds)
+
+
+def test_threads_do_not_change_the_episodes():
+    """MuJoCo episodes are stepped on threads in slices; every array is the one thread's,
+    noise, falls and the time limit included. A thread count below one is refused."""
+    seeds = range(20, 37)  # an odd count: unequal slices
+    runs = [gym.run_episodes("Hopper-v5", None, seeds, max_steps=15, record=True,
+                             random_key=3, threads=t) for t in (1, 2, 3)]
+    assert runs[0].terminated.any() and not runs[0].terminated.all()
+    for other in runs[1:]:
+        for one, many in zip(runs[0], other, strict=True):
+            if one is not None:
+                np.testing.assert_array_equal(one, many)
+    with pytest.raises(MixiocError, match="threads must be at least 1"):
+        gym.run_episodes("Hopper-v5", None, seeds, threads=0)
 
 
 @pytest.mark.parametrize("task,threshold", [

@@ -250,7 +250,7 @@ def test_bad_executor_settings_are_refused_in_one_line(monkeypatch, capsys):
     from mixioc.cli import main
 
     for argv, message in (
-            (["--workers", "2"], "--address and --workers are for --executor ray"),
+            (["--address", "auto"], "--address is for --executor ray"),
             (["--executor", "ray", "--address", "127.0.0.1:9"], "no Ray cluster answers"),
             (["--executor", "ray", "--address", "nowhere"], "expected auto, HOST:PORT")):
         assert main(["reproduce", "pendulum", "--quick", "--out", "unused", *argv]) == 2

@@ -180,8 +180,9 @@ def add_executor_arguments(parser) -> None:
                              "--head` prints it; auto finds one on this machine); without it "
                              "a local cluster is started and stopped for the run")
     parser.add_argument("--workers", type=positive_int, metavar="K",
-                        help="with --executor ray: at most K blocks at a time (default: one "
-                             "per CPU of the cluster)")
+                        help="at most K blocks at a time (default: one per CPU of this "
+                             "machine, or of the Ray cluster); the table is the same for "
+                             "any K")
 
 
 def executor_of(args):
@@ -189,7 +190,7 @@ def executor_of(args):
     from mixioc.experiments.executors import LocalExecutor, RayExecutor
 
     if args.executor == "local":
-        if args.address is not None or args.workers is not None:
-            raise MixiocError("--address and --workers are for --executor ray")
-        return contextlib.nullcontext(LocalExecutor())
+        if args.address is not None:
+            raise MixiocError("--address is for --executor ray")
+        return contextlib.nullcontext(LocalExecutor(args.workers))
     return RayExecutor(address=args.address, workers=args.workers)

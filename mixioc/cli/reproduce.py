@@ -48,8 +48,9 @@ def add_parser(commands) -> None:
     parser.add_argument("--ablation", metavar="NAME",
                         help="pendulum: IOCfDMQ (and for some, IOCfOD) with settings changed: "
                              "no-hinge, no-hinge-optimal-regulariser, "
-                             "no-hinge-optimal-normaliser, raw-loss, box-normaliser, squashed; "
-                             "a gymnasium task: squashed, wide")
+                             "no-hinge-optimal-normaliser, raw-loss, box-normaliser, squashed "
+                             "(learned dynamics and observed: also joint); "
+                             "a gymnasium task: squashed, wide, joint")
     parser.add_argument("--mode", choices=("rollout", "label-flip"),
                         help="pendulum: how sub-optimal pairs are made (default: rollout)")
     parser.add_argument("--n-pairs", type=list_of(positive_int, "positive integers"),

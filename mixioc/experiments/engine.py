@@ -527,7 +527,9 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
     table = ResultTable(out / task.outputs["returns"], result_columns(task), _cell_key)
     spread = refs["expert"]["mean"] - refs["random"]["mean"]
     blocks = []
-    for n in config.all_pairs():
+    # Largest N first: its block takes longest, so with blocks running side by side
+    # (`LocalExecutor`'s threads, a cluster) the last to finish is a short one.
+    for n in sorted(config.all_pairs(), reverse=True):
         pending = [c for c in config.block(n) if
                    (c.method, _share(c.fraction), c.n_pairs, c.seed) not in table.done]
         if pending:

@@ -12,12 +12,15 @@ from __future__ import annotations
 
 import contextlib
 import os
+import queue
 import socket
+import threading
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Protocol
 
 from mixioc.core.errors import MixiocError
+from mixioc.tasks.stepping import available_cpus
 
 __all__ = ["BlockFailure", "Executor", "LocalExecutor", "RayExecutor", "describe_cells"]
 
@@ -29,20 +32,57 @@ class Executor(Protocol):
     def map(self, function: Callable, blocks: Iterable) -> Iterator: ...
 
 
-def _cpus() -> int:
-    """The CPUs this process may run on."""
-    if hasattr(os, "sched_getaffinity"):
-        return len(os.sched_getaffinity(0))
-    return os.cpu_count() or 1
-
-
 class LocalExecutor:
-    """Runs blocks one after another in this process (each block is already one vmapped
-    program per trainer, which keeps the machine's cores busy)."""
+    """Runs blocks in this process, `workers` at a time on threads (default: one per CPU;
+    1: one after another).
+
+    A block's compiled fits release Python's lock while they run, and a MuJoCo task's
+    episodes spend most of their time in `mj_step`, which releases it too; a block alone
+    leaves a core idle much of the time (its evaluation is one Python loop, its fits' small
+    matrices use one thread), so two blocks at a time keep two cores busy. A block's result
+    does not depend on what runs beside it: each block is the same program whichever thread
+    runs it, and what blocks share (compiled functions, environments) is per thread or
+    read-only. An error in a block is raised once the blocks running beside it have finished
+    (and been handed back); no new block starts after it.
+    """
+
+    def __init__(self, workers: int | None = None):
+        if workers is not None and (not isinstance(workers, int) or workers < 1):
+            raise MixiocError(f"workers must be a positive integer, not {workers!r}")
+        self.workers = workers or available_cpus()
 
     def map(self, function: Callable, blocks: Iterable) -> Iterator:
-        for block in blocks:
-            yield block, function(block)
+        if self.workers == 1:
+            for block in blocks:
+                yield block, function(block)
+            return
+        waiting = list(blocks)[::-1]
+        finished: queue.Queue = queue.Queue()
+        running = 0
+
+        def run(block):
+            try:
+                finished.put((block, function(block), None))
+            except BaseException as error:  # noqa: BLE001 - handed to the caller's thread
+                finished.put((block, None, error))
+
+        failure = None
+        while waiting or running:
+            while waiting and running < self.workers and failure is None:
+                # daemon: an interrupted sweep exits without waiting for its blocks
+                threading.Thread(target=run, args=(waiting.pop(),), daemon=True,
+                                 name="mixioc-block").start()
+                running += 1
+            if not running:
+                break
+            block, result, error = finished.get()
+            running -= 1
+            if error is not None:
+                failure = failure or error
+                continue
+            yield block, result  # a block beside a failed one still counts
+        if failure is not None:
+            raise failure
 
 
 def describe_cells(cells: Sequence, most: int = 4) -> str:
@@ -82,7 +122,7 @@ def _blas_threads() -> dict:
     differently with another thread count, which would make a table depend on where its
     blocks ran. Each variable as the driver has it; unset ones as OpenBLAS reads them then
     (this machine's CPUs)."""
-    default = os.environ.get("OMP_NUM_THREADS") or str(_cpus())
+    default = os.environ.get("OMP_NUM_THREADS") or str(available_cpus())
     return {"OMP_NUM_THREADS": default,
             "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS") or default}
 
@@ -188,7 +228,7 @@ class RayExecutor:
         _reachable(self.address)
         settings = {"include_dashboard": False, "logging_level": "WARNING"}
         if self.address is None:
-            settings["num_cpus"] = self.workers or _cpus()
+            settings["num_cpus"] = self.workers or available_cpus()
         with warnings.catch_warnings():
             # Ray starts its processes with fork + exec at once, which JAX's warning about
             # fork in a threaded process does not apply to.

@@ -21,6 +21,7 @@ import importlib
 import importlib.util
 import json
 import math
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -37,6 +38,7 @@ from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_text
 from mixioc.tasks import actors
 from mixioc.tasks.base import Task
+from mixioc.tasks.stepping import stepper_for
 
 TEST_SEED = 0
 """Test episodes reset with seeds TEST_SEED, TEST_SEED + 1, ...; nothing else uses them."""
@@ -130,13 +132,15 @@ def check_environment(env_id: str, known=()) -> EnvSpec:
     return env_spec(env_id)
 
 
-_ENV_POOLS: dict[str, list] = {}
+_ENV_POOLS = threading.local()
 
 
 def environments(env_id: str, count: int) -> list:
-    """`count` unwrapped environments of `env_id`, made once per process and reused (making
-    one costs milliseconds; evaluations step thousands side by side)."""
-    pool = _ENV_POOLS.setdefault(env_id, [])
+    """`count` unwrapped environments of `env_id`, made once per thread and reused (making
+    one costs milliseconds; evaluations step thousands side by side). Per thread, so that
+    blocks of a sweep run on threads side by side (`LocalExecutor`) never share one."""
+    pools = _ENV_POOLS.__dict__.setdefault("pools", {})
+    pool = pools.setdefault(env_id, [])
     while len(pool) < count:
         pool.append(make_env(env_id, disable_env_checker=True).unwrapped)
     return pool[:count]
@@ -190,7 +194,8 @@ def jax_policy(policy_fn: Callable) -> Callable:
 
 def run_episodes(env_id: str, policy: Callable | None, seeds, max_steps: int | None = None,
                  record: bool = False, random_key: int | None = None,
-                 action_noise=0.0, progress: bool = False) -> Episodes:
+                 action_noise=0.0, progress: bool = False, threads: int | None = None
+                 ) -> Episodes:
     """Run one episode per seed, all side by side; `policy` maps numpy states (E, d_x) to
     controls (E, d_u) (wrap a JAX policy with `jax_policy`) and is called once per step for
     every episode, ended ones included.
@@ -200,7 +205,9 @@ def run_episodes(env_id: str, policy: Callable | None, seeds, max_steps: int | N
     draws its own actions from (random_key, its seed), so an episode does not depend on which
     others run beside it. `action_noise` adds Gaussian noise of that standard deviation (a
     number, or one per control dimension) to the policy's actions (drawn the same way).
-    Actions are clipped to the box."""
+    Actions are clipped to the box. MuJoCo environments are stepped on `threads` threads
+    (default: one per CPU this process may use), Hopper and Walker2d without gymnasium's
+    per-step Python (`mixioc.tasks.stepping`); the episodes are the same either way."""
     spec = env_spec(env_id)
     seeds = [int(s) for s in seeds]
     if not seeds:
@@ -208,6 +215,7 @@ def run_episodes(env_id: str, policy: Callable | None, seeds, max_steps: int | N
     steps = spec.episode_steps if max_steps is None else int(max_steps)
     envs = environments(env_id, len(seeds))
     count = len(envs)
+    stepper = stepper_for(envs, threads)
     observations = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)]
                             ).astype(np.float64)
     low, high = spec.low, spec.high
@@ -244,13 +252,7 @@ def run_episodes(env_id: str, policy: Callable | None, seeds, max_steps: int | N
             states[t, live], controls[t, live] = observations[live], actions[live]
             if noisy:
                 clean[t, live] = proposed[live]
-        for i in live:
-            observation, reward, fell, cut, _ = envs[i].step(actions[i])
-            returns[i] += reward
-            observations[i] = observation
-            if fell or cut:  # cut: the environment truncated the episode itself
-                alive[i] = False
-                terminated[i] = fell
+        stepper.step(live, actions, observations, returns, alive, terminated)
         lengths[live] += 1
         if record:
             next_states[t, live] = observations[live]
