@@ -43,20 +43,23 @@ def main() -> None:
         actor, _ = actors.load_expert(task)
         policy = gym.jax_policy(actor)
         policy(np.zeros((100, get_task(task).state_dim)))  # compiled before the clock starts
+        gym.environments(get_task(task).env_id, 100)  # made before it too
         first = None
         # side by side in one run, so that the ratios are of one machine's spell
         for (name, stepper), count in itertools.product(steppers.items(),
                                                          sorted({1, threads})):
             gym.stepper_for = stepper
-            started = time.perf_counter()
-            episodes = gym.run_episodes(get_task(task).env_id, policy,
-                                        range(gym.TEST_SEED, 100), threads=count)
-            seconds = time.perf_counter() - started
+            try:
+                started = time.perf_counter()
+                episodes = gym.run_episodes(get_task(task).env_id, policy,
+                                            range(gym.TEST_SEED, 100), threads=count)
+                seconds = time.perf_counter() - started
+            finally:
+                gym.stepper_for = stepping.stepper_for
             first = first or seconds
             rows.append((f"{task}: 100 expert episodes, {name}, {count} thread(s)", seconds,
                          f"{episodes.lengths.sum() / seconds:.0f} env steps/s, "
                          f"{first / seconds:.2f}x the first"))
-        gym.stepper_for = stepping.stepper_for
     if "--episodes" in sys.argv:
         runs = []
     else:

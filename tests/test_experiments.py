@@ -189,8 +189,36 @@ def test_blocks_on_threads_give_the_one_thread_table(tmp_path):
     assert len(tables[0]) == 9 and tables[0] == tables[1]
 
 
+def test_each_thread_steps_environments_of_its_own():
+    """Environments are pooled per thread: two block threads never get the same object,
+    and one thread gets its own back."""
+    import threading
+
+    import envs
+
+    from mixioc.tasks import gym
+
+    pools = {}
+
+    def take(name):
+        pools[name] = gym.environments(envs.ENV_ID, 3)
+
+    threads = [threading.Thread(target=take, args=(n,)) for n in ("a", "b")]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert not {id(e) for e in pools["a"]} & {id(e) for e in pools["b"]}
+    mine = gym.environments(envs.ENV_ID, 2)
+    assert gym.environments(envs.ENV_ID, 2) == mine and not {id(e) for e in mine} & {
+        id(e) for e in pools["a"] + pools["b"]}
+
+
 def test_a_failing_block_on_threads_is_raised_after_the_others_are_handed_back():
+    started = []
+
     def run(block):
+        started.append(block)
         if block == "bad":
             raise ValueError("this block fails")
         time.sleep(0.2)
@@ -201,7 +229,7 @@ def test_a_failing_block_on_threads_is_raised_after_the_others_are_handed_back()
         for block, result in LocalExecutor(2).map(run, ["a", "bad", "b", "c"]):
             handed.append((block, result))
     # "a" ran beside the failure and is handed back; nothing starts after the failure.
-    assert ("a", "A") in handed and len(handed) <= 2
+    assert handed == [("a", "A")] and sorted(started) == ["a", "bad"]
     with pytest.raises(mixioc.MixiocError, match="workers must be a positive integer"):
         LocalExecutor(0)
 

@@ -14,39 +14,11 @@ from mixioc.experiments import engine
 from mixioc.tasks import actors, get_task, gym, mujoco, stepping
 
 
-@pytest.mark.parametrize("task", ["hopper", "walker2d", "inverted-pendulum",
-                                  "inverted-double-pendulum"])
-def test_batched_rollout_matches_gymnasium_step_by_step(task):
-    env_id = get_task(task).env_id
-    episodes = gym.run_episodes(env_id, None, [3, 4, 5], record=True, random_key=11)
+def _replayed(env_id, episodes, seeds):
+    """Each recorded episode's controls replayed through gymnasium's own (wrapped) `step`,
+    every observation checked against the record; returns each episode's (return, fell)."""
     env = gymnasium.make(env_id)
-    for i, seed in enumerate((3, 4, 5)):
-        observation, _ = env.reset(seed=seed)
-        total = 0.0
-        for t in range(episodes.lengths[i]):
-            np.testing.assert_array_equal(observation, episodes.states[i, t])
-            observation, reward, terminated, truncated, _ = env.step(episodes.controls[i, t])
-            np.testing.assert_array_equal(observation, episodes.next_states[i, t])
-            total += reward
-        assert terminated == episodes.terminated[i]
-        assert total == pytest.approx(episodes.returns[i], rel=1e-12)
-        assert not episodes.states[i, episodes.lengths[i]:].any()  # nothing after the end
-
-
-@pytest.mark.parametrize("task", ["hopper", "walker2d"])
-def test_locomotion_stepper_is_gymnasium_step_bit_for_bit(task):
-    """Hopper and Walker2d are stepped without gymnasium's `step` (`LocomotionStepper`): on
-    the expert's noisy episodes (long ones, some falling) every observation, reward sum and
-    fall equals gymnasium's own, exactly."""
-    env_id = get_task(task).env_id
-    assert isinstance(stepping.stepper_for(gym.environments(env_id, 2)),
-                      stepping.LocomotionStepper)
-    actor, _ = actors.load_expert(task)
-    seeds = [7, 8, 9]
-    episodes = gym.run_episodes(env_id, gym.jax_policy(actor), seeds, max_steps=300,
-                                record=True, action_noise=1.0, threads=2)
-    assert episodes.lengths.max() > 100 and episodes.terminated.any()
-    env = gymnasium.make(env_id)
+    replays = []
     for i, seed in enumerate(seeds):
         observation, _ = env.reset(seed=seed)
         total, terminated = 0.0, False
@@ -55,7 +27,36 @@ def test_locomotion_stepper_is_gymnasium_step_bit_for_bit(task):
             observation, reward, terminated, _, _ = env.step(episodes.controls[i, t])
             np.testing.assert_array_equal(observation, episodes.next_states[i, t])
             total += reward
-        assert terminated == episodes.terminated[i]
+        assert not episodes.states[i, episodes.lengths[i]:].any()  # nothing after the end
+        replays.append((total, terminated))
+    return replays
+
+
+@pytest.mark.parametrize("task", ["hopper", "walker2d", "inverted-pendulum",
+                                  "inverted-double-pendulum"])
+def test_batched_rollout_matches_gymnasium_step_by_step(task):
+    env_id = get_task(task).env_id
+    episodes = gym.run_episodes(env_id, None, [3, 4, 5], record=True, random_key=11)
+    for i, (total, fell) in enumerate(_replayed(env_id, episodes, (3, 4, 5))):
+        assert fell == episodes.terminated[i]
+        assert total == pytest.approx(episodes.returns[i], rel=1e-12)
+
+
+@pytest.mark.parametrize("task", ["hopper", "walker2d"])
+def test_locomotion_stepper_is_gymnasium_step_bit_for_bit(task):
+    """Hopper and Walker2d are stepped without gymnasium's `step` (`LocomotionStepper`): on
+    the expert's noisy episodes (long ones, some falling) every observation, return and
+    fall equals gymnasium's own, exactly."""
+    env_id = get_task(task).env_id
+    assert isinstance(stepping.stepper_for(gym.environments(env_id, 2)),
+                      stepping.LocomotionStepper)
+    actor, _ = actors.load_expert(task)
+    seeds = [7, 8, 9, 10, 11]  # at least two per thread: stepped in slices
+    episodes = gym.run_episodes(env_id, gym.jax_policy(actor), seeds, max_steps=300,
+                                record=True, action_noise=1.0, threads=2)
+    assert episodes.lengths.max() > 100 and episodes.terminated.any()
+    for i, (total, fell) in enumerate(_replayed(env_id, episodes, seeds)):
+        assert fell == episodes.terminated[i]
         assert total == episodes.returns[i]
 
 

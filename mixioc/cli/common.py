@@ -180,9 +180,8 @@ def add_executor_arguments(parser) -> None:
                              "--head` prints it; auto finds one on this machine); without it "
                              "a local cluster is started and stopped for the run")
     parser.add_argument("--workers", type=positive_int, metavar="K",
-                        help="at most K blocks at a time (default: one per CPU of this "
-                             "machine, or of the Ray cluster); the table is the same for "
-                             "any K")
+                        help="at most K blocks at a time (default: two on this machine, "
+                             "one per CPU of a Ray cluster); the table is the same for any K")
 
 
 def executor_of(args):

@@ -538,7 +538,7 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
                disable=not progress, desc=f"{task.name} sweep", unit="fit")
     results = (executor or LocalExecutor()).map(functools.partial(run_block, config, data),
                                                 blocks)
-    with contextlib.closing(results):  # an error here stops the executor's work at once
+    with contextlib.closing(results):  # an error here starts no further block
         for block, result in results:
             bar.set_postfix_str(f"N={block[0].n_pairs}")
             table.add(_rows(result, refs, spread))

@@ -1,4 +1,4 @@
-"""Where a sweep's blocks run: one after another in this process, or on a Ray cluster.
+"""Where a sweep's blocks run: in this process, a few at a time on threads, or on a Ray cluster.
 
 A block is the unit that the engine batches anyway (one compiled program per trainer for all
 its fits), and `run_block` is a pure function of (config, task data, cells). An executor only
@@ -33,54 +33,72 @@ class Executor(Protocol):
 
 
 class LocalExecutor:
-    """Runs blocks in this process, `workers` at a time on threads (default: one per CPU;
-    1: one after another).
+    """Runs blocks in this process, `workers` at a time on threads (default: two, or one on
+    a one-CPU machine; 1: one after another).
 
     A block's compiled fits release Python's lock while they run, and a MuJoCo task's
     episodes spend most of their time in `mj_step`, which releases it too; a block alone
     leaves a core idle much of the time (its evaluation is one Python loop, its fits' small
-    matrices use one thread), so two blocks at a time keep two cores busy. A block's result
-    does not depend on what runs beside it: each block is the same program whichever thread
-    runs it, and what blocks share (compiled functions, environments) is per thread or
-    read-only. An error in a block is raised once the blocks running beside it have finished
-    (and been handed back); no new block starts after it.
+    matrices use one thread), so two blocks at a time keep two cores busy. More than two
+    are not the default: each holds its fits and its episodes' environments (8 GB at once
+    for two Walker2d blocks at N = 10^4). A block's result does not depend on what runs
+    beside it: each block is the same program whichever thread runs it, environments are
+    pooled per thread (`workers` threads serve all the blocks of one `map`, so each pool is
+    made once), and the compiled-function caches they share cost at worst a second compile
+    when two threads fill them at once. The first error in a block is raised once the
+    blocks running beside it have finished (and been handed back); no new block starts
+    after it, and later errors are dropped. Closing the iterator early stops new blocks
+    from starting; the running ones finish on their (daemon) threads.
     """
 
     def __init__(self, workers: int | None = None):
         if workers is not None and (not isinstance(workers, int) or workers < 1):
             raise MixiocError(f"workers must be a positive integer, not {workers!r}")
-        self.workers = workers or available_cpus()
+        self.workers = workers or min(available_cpus(), 2)
 
     def map(self, function: Callable, blocks: Iterable) -> Iterator:
-        if self.workers == 1:
+        blocks = list(blocks)
+        if self.workers == 1 or len(blocks) < 2:
             for block in blocks:
                 yield block, function(block)
             return
-        waiting = list(blocks)[::-1]
-        finished: queue.Queue = queue.Queue()
-        running = 0
+        waiting = queue.SimpleQueue()
+        for block in blocks:
+            waiting.put(block)
+        finished: queue.SimpleQueue = queue.SimpleQueue()
+        stop = threading.Event()  # set on the first error, or when the caller stops reading
 
-        def run(block):
-            try:
-                finished.put((block, function(block), None))
-            except BaseException as error:  # noqa: BLE001 - handed to the caller's thread
-                finished.put((block, None, error))
+        def work():  # one of `workers` threads: blocks until none is left or stop is set
+            while not stop.is_set():
+                try:
+                    block = waiting.get_nowait()
+                except queue.Empty:
+                    break
+                try:
+                    finished.put((block, function(block), None))
+                except BaseException as error:  # noqa: BLE001 - handed to the caller
+                    stop.set()
+                    finished.put((block, None, error))
+            finished.put(None)  # this thread is done
 
-        failure = None
-        while waiting or running:
-            while waiting and running < self.workers and failure is None:
-                # daemon: an interrupted sweep exits without waiting for its blocks
-                threading.Thread(target=run, args=(waiting.pop(),), daemon=True,
-                                 name="mixioc-block").start()
-                running += 1
-            if not running:
-                break
-            block, result, error = finished.get()
-            running -= 1
-            if error is not None:
-                failure = failure or error
-                continue
-            yield block, result  # a block beside a failed one still counts
+        threads = min(self.workers, len(blocks))
+        for _ in range(threads):
+            # daemon: an interrupted sweep exits without waiting for its blocks
+            threading.Thread(target=work, daemon=True, name="mixioc-block").start()
+        failure, done = None, 0
+        try:
+            while done < threads:
+                item = finished.get()
+                if item is None:
+                    done += 1
+                    continue
+                block, result, error = item
+                if error is not None:
+                    failure = failure or error
+                    continue
+                yield block, result  # a block beside a failed one still counts
+        finally:
+            stop.set()
         if failure is not None:
             raise failure
 

@@ -1,16 +1,18 @@
 """How `run_episodes` steps its environments: one `step` per step for every live episode.
 
-Most of a MuJoCo task's sweep is spent here: a Walker2d evaluation steps 2,500 episodes of
-1,000 steps each. Two things make it faster without changing one bit of the episodes:
+Much of a MuJoCo task's sweep was spent here (two thirds of a profiled Walker2d sweep): its
+evaluation at one N steps 2,500 episodes of 1,000 steps each. Two things make it faster
+without changing one bit of the episodes:
 
 - **Threads.** MuJoCo's `mj_step` releases Python's lock, and each environment has its own
   `MjData`, so the live environments are stepped in slices on a few threads (one per CPU).
   A pure-Python environment holds the lock throughout, and is stepped on the calling thread.
 - **No per-step Python of gymnasium's for Hopper-v5 and Walker2d-v5.** Their `step` is
-  `mj_step` plus a few lines of Python (observation, reward, health) that cost as much as the
-  physics. `LocomotionStepper` calls `mj_step` itself and computes those lines for every
-  live environment at once with numpy, from the environment's own settings (reward weights,
-  health ranges). `tests/test_mujoco.py` holds it to gymnasium's own `step`, bit for bit.
+  `mj_step` plus a few lines of Python (observation, reward, health) that took a third of a
+  Walker2d step's time in a sweep's profile. `LocomotionStepper` calls `mj_step` itself
+  and computes those lines for every live environment at once with numpy, from the
+  environment's own settings (reward weights, health ranges). `tests/test_mujoco.py` holds
+  it to gymnasium's own `step`, bit for bit.
 
 Each environment is stepped by exactly one thread with its own action, and each thread
 writes only its environments' rows, so the episodes do not depend on the thread count.
