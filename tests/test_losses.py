@@ -1,3 +1,4 @@
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -70,15 +71,31 @@ def test_mlp_value_gradient_matches_finite_differences(periods):
 
 
 @pytest.mark.parametrize("periods", [(0.0, 0.0), (2 * np.pi, 0.0)])
-def test_batched_forward_mode_matches_reverse_gradient(periods):
+@pytest.mark.parametrize("k", [1, 3])  # one direction by forward mode, several by the gradient
+def test_batched_derivatives_match_autodiff_and_train_alike(periods, k):
     model = _mlp(periods)
     states = jnp.asarray(np.random.default_rng(2).normal(size=(7, 2)), jnp.float32)
-    directions = jnp.asarray(np.random.default_rng(3).normal(size=(7, 3, 2)), jnp.float32)
+    directions = jnp.asarray(np.random.default_rng(3).normal(size=(7, k, 2)), jnp.float32)
     values, derivatives = model.values_and_derivatives(states, directions)
     gradients = jax.vmap(jax.grad(model))(states)
     np.testing.assert_allclose(values, jax.vmap(model)(states), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(derivatives, jnp.einsum("nkd,nd->nk", directions, gradients),
                                rtol=1e-4, atol=1e-5)
+
+    # What a fit differentiates: a loss of V and its derivatives, by the network's weights.
+    def loss(net, batched):
+        candidate = eqx.tree_at(lambda m: m.net, model, net)
+        if batched:
+            v, d = candidate.values_and_derivatives(states, directions)
+        else:
+            v = jax.vmap(candidate)(states)
+            d = jnp.einsum("nkd,nd->nk", directions, jax.vmap(jax.grad(candidate))(states))
+        return jnp.sum(jnp.sin(d)) + 0.1 * jnp.sum(v**2)
+
+    ours, reference = (jax.grad(loss)(model.net, b) for b in (True, False))
+    for a, b in zip(jax.tree_util.tree_leaves(ours), jax.tree_util.tree_leaves(reference),
+                    strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
 
 
 def test_kernel_value_gradient_matches_eq11_and_finite_differences():

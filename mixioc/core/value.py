@@ -153,6 +153,21 @@ class _MLP(eqx.Module):
         last = self.layers[-1]
         return z @ last.weight.T + last.bias, dz @ last.weight.T
 
+    def batched_with_gradient(self, z: jax.Array):
+        """z (n, d_in) -> (out (n,), d out / dz (n, d_in)) for a one-output network: a forward
+        pass and a backward one, as plain matrix products. For k directions this costs two
+        passes where `batched_with_tangents` costs k + 1."""
+        slopes = []
+        for layer, name in zip(self.layers[:-1], self.activations, strict=True):
+            pre = z @ layer.weight.T + layer.bias
+            z, slope = jax.jvp(ACTIVATIONS[name], (pre,), (jnp.ones_like(pre),))
+            slopes.append(slope)
+        last = self.layers[-1]
+        gradient = jnp.broadcast_to(last.weight[0], z.shape)
+        for layer, slope in zip(self.layers[-2::-1], slopes[::-1], strict=True):
+            gradient = (gradient * slope) @ layer.weight
+        return z @ last.weight[0] + last.bias[0], gradient
+
 
 class MLPValue(AbstractValueModel):
     """V(x) = output_scale * MLP(z); the paper's network is two hidden layers of 64, tanh and
@@ -173,10 +188,16 @@ class MLPValue(AbstractValueModel):
         return jax.lax.stop_gradient(self.output_scale) * self.net(self.input_map(state))[0]
 
     def values_and_derivatives(self, states: jax.Array, directions: jax.Array):
+        """One direction (a single control, as on the pendulums) by forward mode; several
+        (the walkers' 3 and 6) from the gradient in z, whose cost does not grow with their
+        number (`_MLP.batched_with_gradient`)."""
         scale = jax.lax.stop_gradient(self.output_scale)
         z, dz = self.input_map.batched(states, directions)
-        out, dout = self.net.batched_with_tangents(z, dz)
-        return scale * out[:, 0], scale * dout[:, :, 0]
+        if directions.shape[1] == 1:
+            out, dout = self.net.batched_with_tangents(z, dz)
+            return scale * out[:, 0], scale * dout[:, :, 0]
+        out, gradient = self.net.batched_with_gradient(z)
+        return scale * out, scale * jnp.einsum("nkd,nd->nk", dz, gradient)
 
 
 class KernelValue(AbstractValueModel):
