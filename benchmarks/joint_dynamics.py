@@ -25,7 +25,6 @@ policy and dynamics errors are still measured at the held-out test pool's expert
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -78,10 +77,9 @@ def main() -> None:
     seed, split = (1000, "validation") if args.validation else (0, "test")
     data = task.prepare(work, seeds=(seed,))
     test = data["pools"].test_optimal
-    references_file = work / "references.json"
-    references = (json.loads(references_file.read_text())
-                  if references_file.is_file() and split == "test"
-                  else task.references(data, args.episodes, split))
+    references = engine.read_references(work / "references.json") if split == "test" else None
+    if references is None:
+        references = task.references(data, args.episodes, split)
     expert, random = references["expert"]["mean"], references["random"]["mean"]
     truth = mujoco.simulator_control_matrix(task, test.states, test.controls)
     print(f"{task.name}: demonstration seed {seed}, {test.n} held-out expert pairs (controls' "

@@ -17,7 +17,6 @@ One seed: a probe, not a sweep. The settings are the squashed ablation's recorde
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -53,10 +52,8 @@ def main() -> None:
     data = task.prepare(work, seeds=(0,))
     train = gym.draw(data["pools"].of(0), N_PAIRS, 0.0, 0, task.sampling)
     test = data["pools"].test_optimal
-    references_file = work / "references.json"
-    if references_file.is_file():
-        references = json.loads(references_file.read_text())
-    else:
+    references = engine.read_references(work / "references.json")
+    if references is None:
         references = task.references(data, args.episodes)
     expert, random = references["expert"]["mean"], references["random"]["mean"]
     dynamics = fit_dynamics(train, config=squashed.dynamics, periods=task.periods)

@@ -548,3 +548,14 @@ def test_learned_dynamics_rung_runs_and_pairs_with_the_known_model(tmp_path, cap
     assert main(["compare", str(tmp_path / "learned"), str(tmp_path / "known"),
                  "--method", "iocfod"]) == 0
     assert "iocfod (learned) − iocfod (known)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("text", ["", "{not json", "[1, 2]", '{"expert": {"mean": 1.0}}',
+                                  '{"expert": {"mean": "1"}, "random": {"mean": 0.0}}'])
+def test_damaged_references_are_measured_again(tmp_path, text):
+    path = tmp_path / "references.json"
+    path.write_text(text)
+    assert engine.read_references(path) is None
+    assert engine.read_references(tmp_path / "missing.json") is None
+    path.write_text('{"expert": {"mean": 3.5, "std": 1.0}, "random": {"mean": -2}}')
+    assert engine.read_references(path)["random"]["mean"] == -2

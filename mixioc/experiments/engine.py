@@ -441,13 +441,27 @@ def result_columns(task: Task) -> tuple[str, ...]:
     return BASE_COLUMNS + tuple(task.metrics) + ("fit_seconds",)
 
 
+def read_references(path) -> dict | None:
+    """A sweep folder's recorded references (expert and random returns), or None where the
+    file is missing or damaged (then they are measured again)."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        refs = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return None
+    ok = isinstance(refs, dict) and all(
+        isinstance(refs.get(side), dict) and isinstance(refs[side].get("mean"), int | float)
+        for side in ("expert", "random"))
+    return refs if ok else None
+
+
 def _references(task: Task, data, config: SweepConfig, out: Path) -> dict:
     path = out / "references.json"
-    if path.is_file():
-        try:
-            return json.loads(path.read_text())
-        except json.JSONDecodeError:
-            pass  # damaged: measured again
+    refs = read_references(path)
+    if refs is not None:
+        return refs
     refs = task.references(data, config.episodes, "test")
     atomic_write_text(path, json.dumps(refs, indent=2))
     return refs
