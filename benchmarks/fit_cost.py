@@ -3,28 +3,24 @@
 A walker block at N >= 300 fits 25 dynamic networks and 25 value networks (IOCfDMQ at four
 mixes and IOCfOD, five seeds), each stack one vmapped program. This times, warm (compiled
 once first), a stack of `--fits` fits of each kind on synthetic pairs of the task's state and
-control sizes, for a fixed number of steps (the stopping test disabled), and prints the
-seconds per step, per fit-step and the pair-steps per second:
+control sizes, for a fixed number of steps (the stopping test disabled), and prints each
+stack's first call (compilation included), a warm call, the milliseconds per step and the
+pair-steps per second:
 
 - the dynamic networks (the sweep's `DynamicsConfig`, its own mini-batch of 256);
 - the value networks on a fixed G (the separate fit), mini-batches of 512;
 - the value networks fitted jointly with their dynamic networks (`FitConfig.joint_dynamics`).
 
-The data are random: the cost of a step does not depend on them, only on the sizes. With
-`--concurrent C` each warm call runs C copies of the stack at once on threads, as a sweep's
-block threads do (`LocalExecutor`), and the rate counts all of them. XLA's own threads are
-set by the environment (`XLA_FLAGS`), so run it once per setting to compare them.
+The data are random: the cost of a step does not depend on them, only on the sizes.
 
     .venv/bin/python benchmarks/fit_cost.py [--task walker2d|hopper] [--fits K] [--steps S]
-        [--n-pairs N] [--concurrent C]
+        [--n-pairs N]
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import time
-from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import numpy as np
@@ -48,14 +44,13 @@ def synthetic(d_x: int, d_u: int, n: int, seed: int, suboptimal: float) -> mixio
     return mixioc.Demonstrations(states, controls, optimal, next_states=next_states)
 
 
-def timed(run, concurrent: int) -> tuple[float, float]:
-    """(first call's seconds, compile included; a warm call's, `concurrent` copies at once)."""
+def timed(run) -> tuple[float, float]:
+    """(first call's seconds, compile included; a warm call's)."""
     started = time.perf_counter()
     jax.block_until_ready(run())
     first = time.perf_counter() - started
     started = time.perf_counter()
-    with ThreadPoolExecutor(concurrent) as pool:
-        jax.block_until_ready([f.result() for f in [pool.submit(run) for _ in range(concurrent)]])
+    jax.block_until_ready(run())
     return first, time.perf_counter() - started
 
 
@@ -65,7 +60,6 @@ def main() -> None:
     parser.add_argument("--fits", type=positive_int, default=25)
     parser.add_argument("--steps", type=positive_int, default=400)
     parser.add_argument("--n-pairs", type=positive_int, default=10_000)
-    parser.add_argument("--concurrent", type=positive_int, default=1)
     args = parser.parse_args()
     d_x, d_u = SHAPES[args.task]
     sets = [synthetic(d_x, d_u, args.n_pairs, seed, 0.1) for seed in range(args.fits)]
@@ -91,14 +85,13 @@ def main() -> None:
             ("value networks, joint with G", values(fit.replace(joint_dynamics=True)), 512)]
     print(f"{args.task} shapes (d_x {d_x}, d_u {d_u}), {args.fits} fits per stack, "
           f"{args.steps} steps, {args.n_pairs} pairs each; {jax.device_count()} CPU device, "
-          f"jax {jax.__version__}; {args.concurrent} at once; XLA_FLAGS="
-          f"{os.environ.get('XLA_FLAGS', '')!r}")
+          f"jax {jax.__version__}")
     print("| stack | first call s | warm s | ms per step | pair-steps/s |")
     print("|---|---|---|---|---|")
     for name, run, batch in rows:
-        first, warm = timed(run, args.concurrent)
+        first, warm = timed(run)
         per_step = warm / args.steps
-        rate = args.concurrent * args.fits * batch / per_step
+        rate = args.fits * batch / per_step
         print(f"| {name} | {first:.1f} | {warm:.2f} | {1e3 * per_step:.2f} | {rate:,.0f} |")
 
 
