@@ -4,8 +4,9 @@ A walker block at N >= 300 fits 25 dynamic networks and 25 value networks (IOCfD
 mixes and IOCfOD, five seeds), each stack one vmapped program. This times, warm (compiled
 once first), a stack of `--fits` fits of each kind on synthetic pairs of the task's state and
 control sizes, for a fixed number of steps (the stopping test disabled), and prints each
-stack's first call (compilation included), a warm call, the milliseconds per step and the
-pair-steps per second:
+stack's first timed call (compilation included, except for the dynamic networks, whose
+program has already run once to make the value fits' systems), a warm call, the milliseconds
+per step and the pair-steps per second:
 
 - the dynamic networks (the sweep's `DynamicsConfig`, its own mini-batch of 256);
 - the value networks on a fixed G (the separate fit), mini-batches of 512;
@@ -36,6 +37,7 @@ SHAPES = {"walker2d": (17, 6), "hopper": (11, 3)}
 
 
 def synthetic(d_x: int, d_u: int, n: int, seed: int, suboptimal: float) -> mixioc.Demonstrations:
+    """n random pairs with next states, a `suboptimal` share of them labelled sub-optimal."""
     rng = np.random.default_rng(seed)
     states = rng.normal(size=(n, d_x)).astype(np.float32)
     controls = np.tanh(rng.normal(size=(n, d_u))).astype(np.float32)

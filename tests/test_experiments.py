@@ -550,12 +550,18 @@ def test_learned_dynamics_rung_runs_and_pairs_with_the_known_model(tmp_path, cap
     assert "iocfod (learned) − iocfod (known)" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("text", ["", "{not json", "[1, 2]", '{"expert": {"mean": 1.0}}',
-                                  '{"expert": {"mean": "1"}, "random": {"mean": 0.0}}'])
-def test_damaged_references_are_measured_again(tmp_path, text):
+@pytest.mark.parametrize("content", [b"", b"{not json", b"\xff\xfe", b"[1, 2]",
+                                     b'{"expert": {"mean": 1.0}}',
+                                     b'{"expert": {"mean": "1"}, "random": {"mean": 0.0}}'])
+def test_damaged_references_are_not_read(tmp_path, content):
+    # The sweep measures them again (`engine._references`) where this gives None.
     path = tmp_path / "references.json"
-    path.write_text(text)
+    path.write_bytes(content)
     assert engine.read_references(path) is None
+
+
+def test_references_are_read_back_and_a_missing_file_is_none(tmp_path):
     assert engine.read_references(tmp_path / "missing.json") is None
+    path = tmp_path / "references.json"
     path.write_text('{"expert": {"mean": 3.5, "std": 1.0}, "random": {"mean": -2}}')
     assert engine.read_references(path)["random"]["mean"] == -2

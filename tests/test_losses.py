@@ -81,6 +81,10 @@ def test_batched_derivatives_match_autodiff_and_train_alike(periods, k):
     np.testing.assert_allclose(values, jax.vmap(model)(states), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(derivatives, jnp.einsum("nkd,nd->nk", directions, gradients),
                                rtol=1e-4, atol=1e-5)
+    if k == 1:  # one control runs the forward-mode pass exactly as before
+        z, dz = model.input_map.batched(states, directions)
+        _, tangents = model.net.batched_with_tangents(z, dz)
+        np.testing.assert_array_equal(derivatives, model.output_scale * tangents[:, :, 0])
 
     # What a fit differentiates: a loss of V and its derivatives, by the network's weights.
     def loss(net, batched):

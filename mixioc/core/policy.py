@@ -42,8 +42,8 @@ def control_columns(system: AbstractSystem, states: jax.Array) -> jax.Array:
 
 def batched_raw_policy(system: AbstractSystem, value: AbstractValueModel,
                        states: jax.Array, columns: jax.Array | None = None):
-    """(V (n,), R^-1 G^T grad V (n, d_u)) for a batch of states (n, d_x), in one forward-mode
-    pass along the d_u columns of G (see `AbstractValueModel.values_and_derivatives`).
+    """(V (n,), R^-1 G^T grad V (n, d_u)) for a batch of states (n, d_x), in one batched pass
+    along the d_u columns of G (see `AbstractValueModel.values_and_derivatives`).
 
     `columns` (n, d_u, d_x) are G(x)^T at the states when known (default: from the system)."""
     if columns is None:

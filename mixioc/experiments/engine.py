@@ -441,7 +441,7 @@ def result_columns(task: Task) -> tuple[str, ...]:
     return BASE_COLUMNS + tuple(task.metrics) + ("fit_seconds",)
 
 
-def read_references(path) -> dict | None:
+def read_references(path: str | Path) -> dict | None:
     """A sweep folder's recorded references (expert and random returns), or None where the
     file is missing or damaged (then they are measured again)."""
     path = Path(path)
