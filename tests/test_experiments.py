@@ -552,7 +552,9 @@ def test_learned_dynamics_rung_runs_and_pairs_with_the_known_model(tmp_path, cap
 
 @pytest.mark.parametrize("content", [b"", b"{not json", b"\xff\xfe", b"[1, 2]",
                                      b'{"expert": {"mean": 1.0}}',
-                                     b'{"expert": {"mean": "1"}, "random": {"mean": 0.0}}'])
+                                     b'{"expert": {"mean": "1"}, "random": {"mean": 0.0}}',
+                                     b'{"expert": {"mean": NaN}, "random": {"mean": 0.0}}',
+                                     b'{"expert": {"mean": true}, "random": {"mean": 0.0}}'])
 def test_damaged_references_are_not_read(tmp_path, content):
     # The sweep measures them again (`engine._references`) where this gives None.
     path = tmp_path / "references.json"

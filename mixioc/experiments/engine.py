@@ -18,6 +18,7 @@ import dataclasses
 import functools
 import hashlib
 import json
+import math
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -451,9 +452,13 @@ def read_references(path: str | Path) -> dict | None:
         refs = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError):
         return None
-    ok = isinstance(refs, dict) and all(
-        isinstance(refs.get(side), dict) and isinstance(refs[side].get("mean"), int | float)
-        for side in ("expert", "random"))
+    def finite_mean(side) -> bool:
+        mean = side.get("mean") if isinstance(side, dict) else None
+        return (isinstance(mean, int | float) and not isinstance(mean, bool)
+                and math.isfinite(mean))
+
+    ok = isinstance(refs, dict) and all(finite_mean(refs.get(side))
+                                        for side in ("expert", "random"))
     return refs if ok else None
 
 
