@@ -189,6 +189,41 @@ def test_blocks_on_threads_give_the_one_thread_table(tmp_path):
     assert len(tables[0]) == 9 and tables[0] == tables[1]
 
 
+def test_blocks_fill_the_dynamics_table_as_it_would_fit_itself(tmp_path, monkeypatch):
+    """The dynamics table's rows at the shares a sweep's blocks learn (its mix, and the
+    optimal pairs alone at share 0) come from the blocks' own dynamic networks; run_dynamics
+    fits only the share that no block learns, and the table equals the one it fits alone."""
+    import envs
+
+    task = GymTask(env_id=envs.ENV_ID, expert=f"{TESTS}/envs.py:expert", expert_episodes=2,
+                   fall_episodes=40, test_pairs=20)
+    config = engine.SweepConfig(task=task, n_pairs=(40,), seeds=(0, 1),
+                                suboptimal_fractions=(0.2,), episodes=2,
+                                methods=("iocfdmq", "iocfod"), fit=TINY_FIT,
+                                dynamics_fractions=(0.0, 0.2, 0.5),
+                                dynamics=mixioc.DynamicsConfig(steps=100))
+    fitted = []
+    original = engine.fit_dynamics_many
+
+    def counted(sets, seeds, *rest):
+        fitted.append((len(sets), sets[0].n))
+        return original(sets, seeds, *rest)
+
+    monkeypatch.setattr(engine, "fit_dynamics_many", counted)
+    engine.run_sweep(config, tmp_path / "sweep", progress=False)
+    # The block: 2 seeds x (the 20% mix, IOCfOD's optimal pairs); then share 0.5 alone.
+    assert fitted == [(4, 40), (2, 40)]
+    swept = _rows(tmp_path / "sweep" / "dynamics.csv")
+    assert len(swept) == 3 * 2 and {r["n_pairs"] for r in swept} == {"40"}
+    fitted.clear()
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    data = task.prepare(tmp_path / "sweep", seeds=config.seeds)
+    engine.run_dynamics(config, data, alone, progress=False)
+    assert fitted == [(6, 40)]
+    assert _rows(alone / "dynamics.csv") == swept
+
+
 def test_each_thread_steps_environments_of_its_own():
     """Environments are pooled per thread: two block threads never get the same object,
     and one thread gets its own back."""

@@ -241,3 +241,33 @@ def test_a_damaged_or_stale_pool_is_remade_and_a_good_one_read_back(tmp_path, mo
     np.testing.assert_array_equal(again.optimal.states, first.optimal.states)
     bigger = dataclasses.replace(task, expert_episodes=3)  # another pool size: remade
     assert bigger.prepare(tmp_path, seeds=(0,))["pools"].of(0).optimal.n > first.optimal.n
+
+
+def _fields(demos) -> dict:
+    return {name: getattr(demos, name) for name in
+            ("states", "controls", "optimal", "episode_ids", "next_states", "executed_controls")}
+
+
+def test_pools_made_side_by_side_are_the_pools_made_one_by_one(monkeypatch):
+    """prepare makes the test pools and each seed's on threads; every array of every pool is
+    what one thread, pool after pool, makes (here with the coverage protocol's noisy expert,
+    whose noise, like the random falls' actions, is drawn per episode)."""
+    task = gym.GymTask(env_id=envs.ENV_ID, expert="tests/envs.py:expert", expert_episodes=2,
+                       fall_episodes=20, test_pairs=10, coverage_noise=0.3)
+    made = {}
+    for threads in (3, 1):
+        monkeypatch.setattr(gym, "available_cpus", lambda threads=threads: threads)
+        made[threads] = task.prepare(None, seeds=(0, 1))["pools"]
+    side_by_side, one_by_one = made[3], made[1]
+    pairs = [(side_by_side.test_optimal, one_by_one.test_optimal),
+             (side_by_side.test_suboptimal, one_by_one.test_suboptimal)]
+    pairs += [(getattr(side_by_side.of(s), kind), getattr(one_by_one.of(s), kind))
+              for s in (0, 1) for kind in ("optimal", "suboptimal")]
+    for a, b in pairs:
+        assert a.n > 0
+        for name, array in _fields(a).items():
+            other = _fields(b)[name]
+            if array is None:
+                assert other is None, name
+            else:
+                np.testing.assert_array_equal(array, other, err_msg=name)

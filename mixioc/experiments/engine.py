@@ -287,6 +287,8 @@ class BlockResult(NamedTuple):
     """Per cell, the returns of each episode, (cells, episodes)."""
     fit_seconds: np.ndarray
     metrics: dict[str, np.ndarray]
+    dynamics: tuple[dict, ...] = ()
+    """The dynamics table's rows of the block's own dynamic networks (`run_block`)."""
 
 
 def _demonstrations(task: Task, data, cells: list[Cell]) -> dict:
@@ -303,12 +305,14 @@ def _systems(task: Task, config: SweepConfig, cells: list[Cell], demos: list[Dem
              reads_dynamics: bool):
     """The system of every fit: the known one, the nominal one (for methods that never read
     G), or, for a task without a model, one learned from each fit's own training pairs (an
-    IOCfOD fit learns from the optimal pairs only, as it would be given them)."""
+    IOCfOD fit learns from the optimal pairs only, as it would be given them). Returns (the
+    systems, the learned dynamic networks by training set (fraction, N, seed, whether it holds
+    the sub-optimal pairs); empty where none was learned)."""
     known = task.system()
     if not reads_dynamics:
-        return task.nominal_system()
+        return task.nominal_system(), {}
     if known is not None:
-        return known
+        return known, {}
     sets: dict = {}
     index = []
     for cell, d in zip(cells, demos, strict=True):
@@ -318,9 +322,10 @@ def _systems(task: Task, config: SweepConfig, cells: list[Cell], demos: list[Dem
         index.append(list(sets).index(key))
     models = fit_dynamics_many(list(sets.values()), [key[2] for key in sets], config.dynamics,
                                task.periods)
-    learned = [take(models, i).as_system(task.control_cost, task.tau, task.control_bounds,
-                                         dt=task.dt) for i in range(len(sets))]
-    return [learned[i] for i in index]
+    learned = {key: take(models, i) for i, key in enumerate(sets)}
+    systems = [model.as_system(task.control_cost, task.tau, task.control_bounds, dt=task.dt)
+               for model in learned.values()]
+    return [systems[i] for i in index], learned
 
 
 def _encoded(task: Task, cells: list[Cell], drawn: dict):
@@ -350,9 +355,10 @@ def _encoded(task: Task, cells: list[Cell], drawn: dict):
 
 def fit_block(config: SweepConfig, data, cells: list[Cell], configs: list[FitConfig]):
     """Fit every cell (one N) with its config, one program per trainer. Returns (policies,
-    the position in `cells` of each fit in the policies' order, fit seconds per fit). Cells
-    may repeat (a search fits one cell at many grid points): each position is its own fit.
-    On a task whose states are observations each policy is an `EncodedPolicy`."""
+    the position in `cells` of each fit in the policies' order, fit seconds per fit, the
+    dynamic networks learned on the way, by training set as `_systems` keys them). Cells may
+    repeat (a search fits one cell at many grid points): each position is its own fit. On a
+    task whose states are observations each policy is an `EncodedPolicy`."""
     task = config.task
     started = time.perf_counter()
     demos, encoders = _encoded(task, cells, _demonstrations(task, data, cells))
@@ -360,12 +366,13 @@ def fit_block(config: SweepConfig, data, cells: list[Cell], configs: list[FitCon
     by_trainer: dict = {}
     for position, cell in enumerate(cells):
         by_trainer.setdefault(get_method(cell.method).trainer, []).append(position)
-    policies, order, seconds = [], [], []
+    policies, order, seconds, learned = [], [], [], {}
     for trainer, positions in by_trainer.items():
         group = [cells[i] for i in positions]
         started = time.perf_counter()
-        systems = _systems(task, config, group, [demos[i] for i in positions],
-                           trainer.reads_dynamics)
+        systems, models = _systems(task, config, group, [demos[i] for i in positions],
+                                   trainer.reads_dynamics)
+        learned.update(models)
         learning = time.perf_counter() - started
         stacked, info = fit_stack(systems, [demos[i] for i in positions],
                                   [c.method for c in group], [c.seed for c in group],
@@ -376,7 +383,7 @@ def fit_block(config: SweepConfig, data, cells: list[Cell], configs: list[FitCon
         order += positions
         seconds += [item["fit_seconds"] + learning / len(group) + encoding / len(cells)
                     for item in info]
-    return policies, order, np.asarray(seconds)
+    return policies, order, np.asarray(seconds), learned
 
 
 def probe_scores(policies, observations: np.ndarray, targets: np.ndarray) -> np.ndarray:
@@ -399,12 +406,17 @@ def policy_errors(policies, test: Demonstrations) -> np.ndarray:
 
 
 def run_block(config: SweepConfig, data, cells: list[Cell], split: str = "test",
-              episodes: int | None = None, configs: list[FitConfig] | None = None
-              ) -> BlockResult:
-    """Fit and evaluate one block of cells: a pure function of (config, task data, cells)."""
+              episodes: int | None = None, configs: list[FitConfig] | None = None,
+              dynamics=None) -> BlockResult:
+    """Fit and evaluate one block of cells: a pure function of (config, task data, cells).
+    With `dynamics` (a `dynamics_reference`), also the dynamics table's rows of the dynamic
+    networks the block learned (`_tabled`)."""
     if configs is None:
         configs = [config.fit_config(cell.method) for cell in cells]
-    policies, order, seconds = fit_block(config, data, cells, configs)
+    policies, order, seconds, learned = fit_block(config, data, cells, configs)
+    tabled = []
+    if dynamics is not None and split == "test":
+        tabled = dynamics_rows(config.task, dynamics, _tabled(config, learned))
     returns = config.task.evaluate(data, policies, episodes or config.episodes, split)
     metrics = {}
     if "policy_error" in config.task.metrics and split == "test":  # held-out test pairs
@@ -417,7 +429,7 @@ def run_block(config: SweepConfig, data, cells: list[Cell], split: str = "test",
     # fit_block groups the cells by trainer; give the results back in the cells' order.
     rows = np.argsort(order)
     return BlockResult(list(cells), returns[rows], seconds[rows],
-                       {name: values[rows] for name, values in metrics.items()})
+                       {name: values[rows] for name, values in metrics.items()}, tuple(tabled))
 
 
 # --- the sweep -------------------------------------------------------------------------------
@@ -485,23 +497,68 @@ def dynamics_columns(task: Task) -> tuple[str, ...]:
     return DYNAMICS_COLUMNS + tuple(task.dynamics_metrics)
 
 
-def run_dynamics(config: SweepConfig, data, out: Path, progress: bool = True) -> list[dict]:
-    """The dynamic network's next-state error on held-out optimal and sub-optimal pairs,
-    per (N, training mix, seed) (the paper's Fig. 2a), and where the task knows the true G
-    (`dynamics_metrics` 'g_error'), the learned G's relative error at the held-out expert
-    states; resumable like the returns."""
+def dynamics_reference(config: SweepConfig, data):
+    """What the dynamics table measures the dynamic networks against: (the held-out optimal and
+    sub-optimal pairs, the true G at the optimal ones' states or None), or None where the
+    sweep keeps no dynamics table."""
     task = config.task
     # An observed task's dynamics live in each fit's own latent: no common table of them.
     if task.system() is not None or not config.dynamics_fractions or (
             task.encoder_config is not None):
-        return []
+        return None
     held_out = task.held_out(data)
     if held_out is None:
-        return []
-    table = ResultTable(out / task.outputs["dynamics"], dynamics_columns(task), _dynamics_key)
+        return None
     true_g = None
     if "g_error" in task.dynamics_metrics:
         true_g = task.true_control_matrix(data, held_out[0].states, held_out[0].controls)
+    return held_out, true_g
+
+
+def dynamics_rows(task: Task, reference, measured) -> list[dict]:
+    """The dynamics table's rows for `measured`, ((fraction, N, seed, dynamic network), ...),
+    against `reference` (`dynamics_reference`)."""
+    held_out, true_g = reference
+    rows = []
+    for f, n, s, model in measured:
+        errors = [float(prediction_error(model, t.states, t.controls, t.next_states).mean())
+                  for t in held_out]
+        row = {"task": task.name, "suboptimal_fraction": f"{f:.2f}", "n_pairs": n,
+               "seed": s, "error_optimal": f"{errors[0]:.6f}",
+               "error_suboptimal": f"{errors[1]:.6f}"}
+        if true_g is not None:
+            row["g_error"] = f"{control_matrix_error(model, true_g, held_out[0].states):.6f}"
+        rows.append(row)
+    return rows
+
+
+def _tabled(config: SweepConfig, learned: dict) -> list[tuple]:
+    """Of the dynamic networks a block learned (`_systems`' keys), those the dynamics table
+    measures, as (fraction, N, seed, network): a training set of one of its shares at one of
+    its N. A set of the sub-optimal pairs' methods at a share is the table's draw at that
+    share; an optimal-pairs-only set is the table's only at share 0 (there it is the whole
+    draw), so the table need not fit them again."""
+    shares = {_share(f) for f in config.dynamics_fractions}
+    chosen: dict = {}
+    for (f, n, s, with_suboptimal), model in learned.items():
+        if n in config.n_pairs and _share(f) in shares and (with_suboptimal or f == 0):
+            chosen.setdefault((_share(f), n, s), (f, n, s, model))
+    return list(chosen.values())
+
+
+def run_dynamics(config: SweepConfig, data, out: Path, progress: bool = True,
+                 reference=None) -> list[dict]:
+    """The dynamic network's next-state error on held-out optimal and sub-optimal pairs,
+    per (N, training mix, seed) (the paper's Fig. 2a), and where the task knows the true G
+    (`dynamics_metrics` 'g_error'), the learned G's relative error at the held-out expert
+    states; resumable like the returns. `run_sweep` fills most of the table from the
+    blocks' own networks; this fits the rows still missing (`reference`: a
+    `dynamics_reference` already made)."""
+    task = config.task
+    reference = reference or dynamics_reference(config, data)
+    if reference is None:
+        return []
+    table = ResultTable(out / task.outputs["dynamics"], dynamics_columns(task), _dynamics_key)
     bar = tqdm(total=len(config.n_pairs), desc=f"{task.name} dynamics", unit="N",
                disable=not progress)
     for n in config.n_pairs:
@@ -510,22 +567,11 @@ def run_dynamics(config: SweepConfig, data, out: Path, progress: bool = True) ->
         if cells:
             sets = [task.demonstrations(data, f, n, s) for f, s in cells]
             models = fit_dynamics_many(sets, [s for _, s in cells], config.dynamics, task.periods)
-            rows = []
-            for i, (f, s) in enumerate(cells):
-                model = take(models, i)
-                errors = [float(prediction_error(model, t.states, t.controls,
-                                                 t.next_states).mean()) for t in held_out]
-                row = {"task": task.name, "suboptimal_fraction": f"{f:.2f}",
-                       "n_pairs": n, "seed": s, "error_optimal": f"{errors[0]:.6f}",
-                       "error_suboptimal": f"{errors[1]:.6f}"}
-                if true_g is not None:
-                    error = control_matrix_error(model, true_g, held_out[0].states)
-                    row["g_error"] = f"{error:.6f}"
-                rows.append(row)
-            table.add(rows)
+            table.add(dynamics_rows(task, reference, [(f, n, s, take(models, i))
+                                                      for i, (f, s) in enumerate(cells)]))
         bar.update(1)
     bar.close()
-    return table.rows
+    return sorted(table.rows, key=_dynamics_key)
 
 
 def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
@@ -533,7 +579,9 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
     """Run (or resume) the sweep into `out_dir`: the results table, the dynamics table (tasks
     that learn their dynamics), summary.json, table.md and the figures. Returns the summary.
     `executor` runs the blocks (default `LocalExecutor`; `RayExecutor` for a cluster): the
-    table is the same either way."""
+    table is the same either way. The dynamics table (tasks that learn their dynamics) is
+    measured on the blocks' own dynamic networks where a block learned its training set,
+    and fitted afresh (`run_dynamics`) only where none did, so no set is fitted twice."""
     config.validate()
     task = config.task
     out = Path(out_dir)
@@ -542,7 +590,11 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
     task.check_pairs(data, [(n, f) for n in config.n_pairs for f in config.dynamics_fractions]
                      + [(c.n_pairs, c.fraction) for c in config.cells()])
     refs = _references(task, data, config, out)
-    dynamics_rows = run_dynamics(config, data, out, progress)
+    reference = dynamics_reference(config, data)
+    dynamics = None
+    if reference is not None:
+        dynamics = ResultTable(out / task.outputs["dynamics"], dynamics_columns(task),
+                               _dynamics_key)
     table = ResultTable(out / task.outputs["returns"], result_columns(task), _cell_key)
     spread = refs["expert"]["mean"] - refs["random"]["mean"]
     blocks = []
@@ -555,15 +607,20 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
             blocks.append(pending)
     bar = tqdm(total=len(config.cells()), initial=len(config.cells()) - sum(map(len, blocks)),
                disable=not progress, desc=f"{task.name} sweep", unit="fit")
-    results = (executor or LocalExecutor()).map(functools.partial(run_block, config, data),
-                                                blocks)
+    # A block's dynamic networks fill the dynamics table's rows of their training sets;
+    # run_dynamics then fits only the rows no block learned (other shares, a resumed run).
+    results = (executor or LocalExecutor()).map(
+        functools.partial(run_block, config, data, dynamics=reference), blocks)
     with contextlib.closing(results):  # an error here starts no further block
         for block, result in results:
             bar.set_postfix_str(f"N={block[0].n_pairs}")
             table.add(_rows(result, refs, spread))
+            if dynamics is not None:
+                dynamics.add(result.dynamics)
             bar.update(len(block))
     bar.close()
-    summary = summarise(table.rows, refs, config, dynamics_rows)
+    measured = run_dynamics(config, data, out, progress, reference)
+    summary = summarise(table.rows, refs, config, measured)
     if "policy_error" in task.metrics:
         held_out = task.held_out(data)
         summary["control_rms"] = float(np.sqrt(np.mean(held_out[0].controls ** 2)))

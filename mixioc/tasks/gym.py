@@ -14,6 +14,7 @@ episodes that fell). The MuJoCo tasks (`mixioc.tasks.mujoco`) are two configured
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import functools
 import hashlib
@@ -38,7 +39,7 @@ from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_text
 from mixioc.tasks import actors
 from mixioc.tasks.base import Task
-from mixioc.tasks.stepping import stepper_for
+from mixioc.tasks.stepping import available_cpus, stepper_for
 
 TEST_SEED = 0
 """Test episodes reset with seeds TEST_SEED, TEST_SEED + 1, ...; nothing else uses them."""
@@ -737,24 +738,53 @@ class GymTask(Task):
 
     def prepare(self, work: Path | None, progress: bool = False, seeds=()) -> dict:
         """The expert, the test pools and a pool per demonstration seed of `seeds`, read from
-        `work` when made there for this task and expert, else made afresh (and kept there)."""
+        `work` when made there for this task and expert, else made afresh (and kept there).
+
+        Pools are made side by side on threads, one per CPU: each is its own episodes
+        (`pool_seeds`), and an episode does not depend on which others run beside it, so
+        the pools are the same as made one by one; the threads fill the time that one
+        pool's policy calls leave its stepping threads idle."""
         expert = self.load_expert()
         seeds = sorted({int(s) for s in seeds})
         for s in seeds:
             pool_seeds("optimal", s, 1)  # refuses a seed outside the episode ranges
         work = None if work is None else Path(work)
-        test = _load_pools(work, "test", self._pool_digest(None))
-        if test is None:
-            test = dict(zip(POOL_KINDS, self.make_test_pools(expert), strict=True))
-            _save_pools(work, "test", test, self._pool_digest(None))
-        pools = {}
-        for s in tqdm(seeds, desc=f"{self.name} pools", unit="seed", disable=not progress):
-            pool = _load_pools(work, f"seed{s}", self._pool_digest(s))
-            if pool is None:
-                made = self.make_pool(expert, s)
-                pool = {"optimal": made.optimal, "suboptimal": made.suboptimal}
-                _save_pools(work, f"seed{s}", pool, self._pool_digest(s))
-            pools[s] = SeedPool(**pool)
+
+        def test_pools() -> dict:
+            return dict(zip(POOL_KINDS, self.make_test_pools(expert), strict=True))
+
+        def seed_pools(s: int) -> dict:
+            made = self.make_pool(expert, s)
+            return {"optimal": made.optimal, "suboptimal": made.suboptimal}
+
+        def pool(name: str, digest: str, make: Callable[[], dict]) -> dict:
+            found = _load_pools(work, name, digest)
+            if found is None:
+                found = make()
+                _save_pools(work, name, found, digest)
+            return found
+
+        jobs = {"test": (self._pool_digest(None), test_pools)}
+        jobs.update({f"seed{s}": (self._pool_digest(s), functools.partial(seed_pools, s))
+                     for s in seeds})
+        bar = tqdm(total=len(seeds), desc=f"{self.name} pools", unit="seed",
+                   disable=not progress)
+        made: dict = {}
+        with concurrent.futures.ThreadPoolExecutor(
+                min(len(jobs), available_cpus()), thread_name_prefix="mixioc-pools") as threads:
+            futures = {threads.submit(pool, name, *job): name for name, job in jobs.items()}
+            try:
+                for future in concurrent.futures.as_completed(futures):
+                    name = futures[future]
+                    made[name] = future.result()
+                    if name != "test":
+                        bar.update(1)
+            finally:  # an error (or ^C) starts no further pool
+                for future in futures:
+                    future.cancel()
+        bar.close()
+        pools = {s: SeedPool(**made[f"seed{s}"]) for s in seeds}
+        test = made["test"]
         return {"expert": expert, "pools": DataPools(pools, test["optimal"], test["suboptimal"])}
 
     def demonstrations(self, data, fraction, n_pairs, seed) -> Demonstrations:
