@@ -224,6 +224,18 @@ def test_blocks_fill_the_dynamics_table_as_it_would_fit_itself(tmp_path, monkeyp
     assert _rows(alone / "dynamics.csv") == swept
 
 
+def test_a_block_network_fills_only_the_table_rows_of_its_own_draw():
+    """A mix's network is the table's row only at exactly the table's share (0.126 and 0.13
+    are both written 0.13, but are other draws), IOCfOD's optimal pairs only at share 0,
+    and neither at an N the table does not hold."""
+    config = _tiny(n_pairs=(30,), extended_pairs=(60,), dynamics_fractions=(0.0, 0.13))
+    learned = {(0.126, 30, 0, True): "0.126 mix", (0.13, 30, 0, True): "0.13 mix",
+               (0.0, 30, 0, False): "optimal pairs", (0.13, 30, 1, False): "its optimal pairs",
+               (0.13, 60, 0, True): "extended N"}
+    assert engine._tabled(config, learned) == [(0.13, 30, 0, "0.13 mix"),
+                                               (0.0, 30, 0, "optimal pairs")]
+
+
 def test_each_thread_steps_environments_of_its_own():
     """Environments are pooled per thread: two block threads never get the same object,
     and one thread gets its own back."""

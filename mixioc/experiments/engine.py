@@ -534,14 +534,17 @@ def dynamics_rows(task: Task, reference, measured) -> list[dict]:
 
 def _tabled(config: SweepConfig, learned: dict) -> list[tuple]:
     """Of the dynamic networks a block learned (`_systems`' keys), those the dynamics table
-    measures, as (fraction, N, seed, network): a training set of one of its shares at one of
-    its N. A set of the sub-optimal pairs' methods at a share is the table's draw at that
-    share; an optimal-pairs-only set is the table's only at share 0 (there it is the whole
-    draw), so the table need not fit them again."""
-    shares = {_share(f) for f in config.dynamics_fractions}
+    measures, as (fraction, N, seed, network): a training set of one of its shares (exactly:
+    0.126 is not the table's 0.13, though both are written 0.13) at one of its N. A set of
+    the sub-optimal pairs' methods at a share is the table's draw at that share; an
+    optimal-pairs-only set is the table's only at share 0 (there it is the whole draw), so
+    the table need not fit them again. The rows equal those `run_dynamics` would fit where a
+    vmapped fit's digits do not depend on how many fits run beside it, as measured on this
+    project's CPU (tests/test_experiments.py); that is not guaranteed on every backend."""
+    shares = {float(f) for f in config.dynamics_fractions}
     chosen: dict = {}
     for (f, n, s, with_suboptimal), model in learned.items():
-        if n in config.n_pairs and _share(f) in shares and (with_suboptimal or f == 0):
+        if n in config.n_pairs and float(f) in shares and (with_suboptimal or f == 0):
             chosen.setdefault((_share(f), n, s), (f, n, s, model))
     return list(chosen.values())
 

@@ -743,7 +743,10 @@ class GymTask(Task):
         Pools are made side by side on threads, one per CPU: each is its own episodes
         (`pool_seeds`), and an episode does not depend on which others run beside it, so
         the pools are the same as made one by one; the threads fill the time that one
-        pool's policy calls leave its stepping threads idle."""
+        pool's policy calls leave its stepping threads idle. So an expert given as a Python
+        function is called from several threads at once, and must be safe to (a pure
+        function is). On an error or ^C no further pool starts; those being made finish
+        and are kept, so a run started again reads them back."""
         expert = self.load_expert()
         seeds = sorted({int(s) for s in seeds})
         for s in seeds:
@@ -782,7 +785,7 @@ class GymTask(Task):
             finally:  # an error (or ^C) starts no further pool
                 for future in futures:
                     future.cancel()
-        bar.close()
+                bar.close()
         pools = {s: SeedPool(**made[f"seed{s}"]) for s in seeds}
         test = made["test"]
         return {"expert": expert, "pools": DataPools(pools, test["optimal"], test["suboptimal"])}
