@@ -23,6 +23,13 @@ the recorded pendulum settings; IOCfOD's encoder and dynamics learn from its opt
 alone, as in a sweep).
 
     .venv/bin/python benchmarks/encoder_latent.py [--n-pairs 400] [--seed 1000] [--pools 2,4,8]
+
+With `--configs NAME,...` it compares named image encoders (`PIXEL_CONFIGS`: pooled pixels,
+with or without the frames' moments) at each N of `--n-pairs` (a list) and each seed of
+`--seeds`, a row per draw and one with their means:
+
+    .venv/bin/python benchmarks/encoder_latent.py --configs all --n-pairs 400,800 \
+        --seeds 1000,1001
 """
 
 from __future__ import annotations
@@ -108,15 +115,73 @@ def task_periods():
     return pendulum.PENDULUM_LEARNED.periods
 
 
+def pixel_configs() -> dict:
+    """Image encoders by name, each a change of the one `pendulum-pixels` had before the
+    moments (pooling 8, prediction 0.3)."""
+    before = dataclasses.replace(obs.default_encoder("pixels"), pool=8, moments=False)
+    moments = dataclasses.replace(before, pool=32, moments=True)  # the mean intensity, moments
+    return {
+        "pool 8": before,
+        "pool 8 + moments": dataclasses.replace(before, moments=True),
+        "moments": moments,
+        "moments, 2 per frame": dataclasses.replace(moments, frame_latent=2),
+        "moments, prediction 1": dataclasses.replace(moments, prediction_weight=1.0),
+        "moments, prediction 0": dataclasses.replace(moments, prediction_weight=0.0),
+    }
+
+
+COLUMNS = ("| encoder | linear probe cos / sin / speed | with products: cos / sin / speed | "
+           "latent G error | latent one-step error | state G error (same pairs) | IOCfDMQ 90/10 "
+           "| IOCfOD | seconds |\n|---|---|---|---|---|---|---|---|---|")
+
+
+def row(label, m) -> str:
+    fmt = lambda r: " / ".join(f"{v:.2f}" for v in r)  # noqa: E731
+    return (f"| {label} | {fmt(m['linear'])} | {fmt(m['quadratic'])} | {m['g_error']:.2f} | "
+            f"{m['one_step']:.2f} | {m['state_g_error']:.3f} | {m['iocfdmq']:.2f} | "
+            f"{m['iocfod']:.2f} | {m['seconds']:.0f} |")
+
+
+def compare_configs(names, n_pairs, seeds, expert) -> None:
+    configs = pixel_configs()
+    unknown = sorted(set(names) - set(configs))
+    if unknown:
+        raise SystemExit(f"unknown --configs {unknown}; choose from {sorted(configs)} or all")
+    print(f"image encoders at N = {', '.join(map(str, n_pairs))} and seeds "
+          f"{', '.join(map(str, seeds))}, 90/10 mix; probes at the held-out expert and flipped "
+          "states, G and one-step errors at the held-out expert states, scores on 50 "
+          "validation episodes\n")
+    print(COLUMNS)
+    measured = {name: [] for name in names}
+    for n in n_pairs:
+        for seed in seeds:
+            for name in names:
+                m = measure(obs.PENDULUM_PIXELS, expert, n, configs[name], seed=seed)
+                measured[name].append(m)
+                print(row(f"{name}, N = {n}, seed {seed}", m), flush=True)
+    print("\nmeans over the draws\n")
+    print(COLUMNS)
+    for name, ms in measured.items():
+        print(row(name, {key: np.mean([m[key] for m in ms], axis=0) for key in ms[0]}))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n-pairs", type=int, default=400)
+    parser.add_argument("--n-pairs", default="400", help="N (with --configs, a list)")
     parser.add_argument("--seed", type=int, default=1000,
                         help="demonstration seed (default: the search's, disjoint from tests)")
     parser.add_argument("--pools", default="2,4,8", help="image poolings to compare")
     parser.add_argument("--sensors", default="range,pixels", help="which sensors to measure")
+    parser.add_argument("--configs", help="named image encoders to compare (or all)")
+    parser.add_argument("--seeds", default="1000,1001", help="with --configs: seeds")
     args = parser.parse_args()
     expert = pendulum.solve_expert()
+    if args.configs:
+        names = list(pixel_configs()) if args.configs == "all" else args.configs.split(",")
+        compare_configs(names, [int(n) for n in args.n_pairs.split(",")],
+                        [int(s) for s in args.seeds.split(",")], expert)
+        return
+    args.n_pairs = int(args.n_pairs)
     rows = []
     for weight in (obs.default_encoder("range").prediction_weight, 0.0):
         if "range" in args.sensors.split(","):
@@ -125,23 +190,17 @@ def main() -> None:
                                              prediction_weight=weight)))
         pools = args.pools.split(",") if "pixels" in args.sensors.split(",") else []
         for pool in (int(p) for p in pools):
-            config = dataclasses.replace(obs.default_encoder("pixels"), pool=pool,
+            config = dataclasses.replace(obs.default_encoder("pixels"), pool=pool, moments=False,
                                          prediction_weight=weight)
             rows.append((f"pixels, pool {pool}, prediction {weight:g}", obs.PENDULUM_PIXELS,
                          config))
     print(f"seed {args.seed}, N = {args.n_pairs}, 90/10 mix; probes at the held-out expert and "
           "flipped states, G and one-step errors at the held-out expert states, scores on 50 "
           "validation episodes\n")
-    print("| encoder | linear probe cos / sin / speed | with products: cos / sin / speed | "
-          "latent G error | latent one-step error | state G error (same pairs) | IOCfDMQ 90/10 "
-          "| IOCfOD | seconds |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print(COLUMNS)
     for label, task, config in rows:
         m = measure(task, expert, args.n_pairs, config, seed=args.seed)
-        fmt = lambda r: " / ".join(f"{v:.2f}" for v in r)  # noqa: E731
-        print(f"| {label} | {fmt(m['linear'])} | {fmt(m['quadratic'])} | {m['g_error']:.2f} | "
-              f"{m['one_step']:.2f} | {m['state_g_error']:.3f} | {m['iocfdmq']:.2f} | "
-              f"{m['iocfod']:.2f} | {m['seconds']:.0f} |", flush=True)
+        print(row(label, m), flush=True)
 
 
 if __name__ == "__main__":

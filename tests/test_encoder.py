@@ -64,9 +64,13 @@ def test_encoder_shapes_and_gradients_through_every_part():
     assert frames.shape == (120, 32 * 32)  # each pair's two frames and its next frame
     networks = enc._networks(jax.random.key(0), config)
     shift, scale = enc._standardiser(np.asarray(frames), config)
-    inputs = (enc.pool_frames(frames, config) - shift) / scale
-    assert inputs.shape == (120, 4 * 4)  # pooled 8 x 8
-    pooled = np.asarray(enc.pool_frames(frames, config))
+    inputs = (enc.frame_inputs(frames, config) - shift) / scale
+    assert inputs.shape == (120, 1 + enc.MOMENTS)  # the mean intensity, then the moments
+    np.testing.assert_allclose(np.asarray(enc.frame_inputs(frames, config))[:, 0],
+                               np.asarray(frames).mean(axis=1), rtol=1e-5)
+    thumbnails = dataclasses.replace(config, pool=8, moments=False)
+    pooled = np.asarray(enc.pool_frames(frames, thumbnails))
+    assert pooled.shape == (120, 4 * 4)
     assert pooled[0, 5] == pytest.approx(float(frames[0].reshape(32, 32)[8:16, 8:16].mean()),
                                          rel=1e-5)  # row 1, column 1 of the 4 x 4 thumbnail
 
@@ -91,6 +95,35 @@ def test_encoder_shapes_and_gradients_through_every_part():
     codes = jax.vmap(encoder.codes)(jnp.asarray(demos.states))
     np.testing.assert_allclose(z[:, :3], codes[:, 0], rtol=1e-6)
     np.testing.assert_allclose(z[:, 3:], codes[:, 0] - codes[:, 1], rtol=1e-5, atol=1e-6)
+
+
+def test_image_moments_by_hand_and_of_the_rod():
+    config = dataclasses.replace(obs.default_encoder("pixels"), pool=8)
+    assert config.moments and config.input_dim == 4 * 4 + enc.MOMENTS
+    # two lit pixels, top-left and the one to its right: the mean between them, a spread
+    # along x only
+    frame = np.zeros((32, 32), np.float32)
+    frame[0, 0] = frame[0, 1] = 1.0
+    moments = np.asarray(enc.frame_moments(jnp.asarray(frame.reshape(1, -1)), config))[0]
+    pixel = 2.0 / 32
+    np.testing.assert_allclose(moments, [-1 + pixel, 1 - pixel / 2, (pixel / 2) ** 2, 0, 0],
+                               atol=1e-6)
+    # a blank frame's moments are 0, not NaN
+    blank = np.asarray(enc.frame_moments(jnp.zeros((1, 32 * 32)), config))
+    np.testing.assert_array_equal(blank, np.zeros((1, enc.MOMENTS)))
+    # the rod's mean lies along it, at angle theta from up, its length's centre nearly
+    theta = jnp.linspace(-3.0, 3.0, 13)
+    frames = obs.render_angles(theta, 32).reshape(13, -1)
+    mx, my = np.asarray(enc.frame_moments(frames, config))[:, :2].T
+    np.testing.assert_allclose(np.arctan2(mx, my), theta, atol=5e-3)
+    np.testing.assert_allclose(np.hypot(mx, my), obs.ROD_LENGTH / 2, rtol=0.08)
+    # inputs: the pooled pixels, then the moments
+    inputs = np.asarray(enc.frame_inputs(frames, config))
+    np.testing.assert_array_equal(inputs[:, :16], np.asarray(enc.pool_frames(frames, config)))
+    np.testing.assert_array_equal(inputs[:, 16:], np.asarray(enc.frame_moments(frames,
+                                                                               config)))
+    with pytest.raises(mixioc.MixiocError, match="moments are an image's"):
+        dataclasses.replace(obs.default_encoder("range"), moments=True).validate()
 
 
 def test_the_encoder_fit_learns_and_ignores_padding():
@@ -201,7 +234,9 @@ def test_bad_encoder_settings_are_refused():
     with pytest.raises(mixioc.MixiocError, match="unknown sensor"):
         obs.ObservedPendulumTask(sensor="sonar")
     with pytest.raises(mixioc.MixiocError, match="must divide"):
-        obs.ObservedPendulumTask(sensor="pixels", size=36)  # not a multiple of the pooling 8
+        dataclasses.replace(obs.default_encoder("pixels"), pool=5).validate()
+    with pytest.raises(mixioc.MixiocError, match="frame_shape must be"):
+        obs.ObservedPendulumTask(sensor="pixels", size=0)
     with pytest.raises(mixioc.MixiocError, match=r"shape \(\.\.\., 2\)"):
         obs.observe("range", np.zeros((4, 3)))
     with pytest.raises(mixioc.MixiocError, match="next_states"):

@@ -10,7 +10,13 @@ codes,
     z = (phi(o_0), phi(o_0) - phi(o_1), ..., phi(o_{F-2}) - phi(o_{F-1})),
 
 a position and finite-difference velocities in the code's coordinates, as a stack of
-frames carries them. Images are average-pooled by `pool` before phi.
+frames carries them. Images are average-pooled by `pool` before phi and, with `moments`,
+phi also reads each frame's intensity-weighted mean position and second central moments:
+the fixed form of a spatial soft-argmax (feature points), which moves smoothly with the pose
+of one object on a plain background. The pendulum's image task reads the moments and the
+frame's mean intensity alone (RESULTS, section 17): on a 4 x 4 thumbnail a pooled pixel turns
+on and off as the rod crosses it, and the control's effect on z, a second difference of
+codes, was lost in that.
 
 How it is trained, and why this way. phi is fit on the training pairs with a decoder
 that rebuilds each standardised frame from its code (the reconstruction), a small
@@ -73,6 +79,11 @@ class EncoderConfig:
     prediction_weight: float = 0.3
     """Weight of the next frame's code predicted by a control-affine step in z (0: a plain
     autoencoder)."""
+    moments: bool = False
+    """Images only: beside its pooled pixels, give the frame encoder each frame's
+    intensity-weighted mean position and second central moments (5 numbers), the fixed form
+    of a spatial soft-argmax. They move smoothly with what the image shows, where a pooled
+    pixel turns on and off as an edge crosses it."""
 
     def __post_init__(self):
         # Lists from a user become tuples: the config is a static (hashed) part of a model.
@@ -91,6 +102,8 @@ class EncoderConfig:
                 self.pool > 1 and len(self.frame_shape) != 2):
             raise MixiocError(f"pool {self.pool} must divide an image frame's sides "
                               f"{self.frame_shape} (and be 1 for vectors)")
+        if self.moments and len(self.frame_shape) != 2:
+            raise MixiocError("moments are an image's (frame_shape (height, width))")
         if not self.hidden or any(int(h) < 1 for h in self.hidden) or len(set(self.hidden)) != 1:
             raise MixiocError(f"hidden must be positive widths of one size, got {self.hidden}")
         if not (np.isfinite(self.learning_rate) and self.learning_rate > 0
@@ -111,13 +124,18 @@ class EncoderConfig:
 
     @property
     def input_dim(self) -> int:
-        """Numbers per frame after pooling."""
-        return self.frame_dim // self.pool ** len(self.frame_shape)
+        """Numbers per frame as the frame encoder reads it: after pooling, with the moments."""
+        return self.frame_dim // self.pool ** len(self.frame_shape) + MOMENTS * self.moments
 
     @property
     def latent_dim(self) -> int:
         """d_z."""
         return self.frames * self.frame_latent
+
+
+MOMENTS = 5
+"""Moments per image frame: the mean position (x, y) and the second central moments (xx, xy,
+yy), in the canvas' coordinates from -1 to 1, y up."""
 
 
 class Encoder(eqx.Module):
@@ -133,7 +151,7 @@ class Encoder(eqx.Module):
     def frames_of(self, observation: jax.Array) -> jax.Array:
         """The standardised, pooled frames of one observation: (frames, input_dim)."""
         c = self.config
-        frames = pool_frames(observation.reshape(c.frames, c.frame_dim), c)
+        frames = frame_inputs(observation.reshape(c.frames, c.frame_dim), c)
         return (frames - jax.lax.stop_gradient(self.shift)) / jax.lax.stop_gradient(self.scale)
 
     def codes(self, observation: jax.Array) -> jax.Array:
@@ -154,12 +172,35 @@ def encoder_skeleton(config: EncoderConfig) -> Encoder:
 
 
 def pool_frames(frames: jax.Array, config: EncoderConfig) -> jax.Array:
-    """Frames (m, frame_dim) average-pooled by `config.pool`: (m, input_dim)."""
+    """Frames (m, frame_dim) average-pooled by `config.pool`: (m, frame_dim / pool^2)."""
     if config.pool == 1:
         return frames
     (h, w), p = config.frame_shape, config.pool
     return frames.reshape(-1, h // p, p, w // p, p).mean(axis=(2, 4)).reshape(
-        -1, config.input_dim)
+        -1, (h // p) * (w // p))
+
+
+def frame_moments(frames: jax.Array, config: EncoderConfig) -> jax.Array:
+    """Image frames (m, frame_dim) -> their MOMENTS moments (m, 5), intensity-weighted (a
+    blank frame's are 0)."""
+    h, w = config.frame_shape
+    x, y = jnp.meshgrid((jnp.arange(w) + 0.5) / w * 2.0 - 1.0,
+                        1.0 - (jnp.arange(h) + 0.5) / h * 2.0)
+    x, y = x.ravel(), y.ravel()
+    mass = jnp.maximum(jnp.sum(frames, axis=1), 1e-6)
+    mx, my = frames @ x / mass, frames @ y / mass
+    dx, dy = x - mx[:, None], y - my[:, None]
+    second = [jnp.sum(frames * a * b, axis=1) / mass for a, b in ((dx, dx), (dx, dy), (dy, dy))]
+    return jnp.stack([mx, my, *second], axis=1)
+
+
+def frame_inputs(frames: jax.Array, config: EncoderConfig) -> jax.Array:
+    """What the frame encoder reads of frames (m, frame_dim): the pooled frames, with their
+    moments where `config.moments`; (m, input_dim), before standardising."""
+    pooled = pool_frames(frames, config)
+    if not config.moments:
+        return pooled
+    return jnp.concatenate([pooled, frame_moments(frames, config)], axis=1)
 
 
 def _networks(key, config: EncoderConfig):
@@ -221,7 +262,7 @@ def training_frames(data: EncoderData) -> jax.Array:
 
 
 def _standardiser(frames, config: EncoderConfig) -> tuple[jax.Array, jax.Array]:
-    pooled = np.asarray(pool_frames(jnp.asarray(frames), config), np.float64)
+    pooled = np.asarray(frame_inputs(jnp.asarray(frames), config), np.float64)
     mean, spread = pooled.mean(0), pooled.std(0)
     # Pixels that hardly vary (a canvas' corners) are not blown up to unit spread.
     floor = max(float(spread.mean()), 1e-6) * 0.1
@@ -256,7 +297,7 @@ def make_train(config: EncoderConfig, control_dim: int):
         params, static = eqx.partition((*_networks(init_key, config), head),
                                        eqx.is_inexact_array)
         def standardised(frames):
-            return (pool_frames(frames, config) - shift) / scale
+            return (frame_inputs(frames, config) - shift) / scale
 
         def loss_fn(p, batch: EncoderData):
             encoder, decoder, head = eqx.combine(p, static)

@@ -127,13 +127,15 @@ def true_state_features(states) -> np.ndarray:
 
 
 def default_encoder(sensor: str, size: int = 32) -> EncoderConfig:
-    """The encoder of a sensor's task: images pooled 8 x 8 (32 x 32 to 4 x 4), range readings
-    as they are; three numbers per frame code. The pooling was chosen on validation data
-    (`benchmarks/encoder_latent.py`, seed 1000): of 2, 4 and 8, 8 gave the best probe and the
-    best IOCfDMQ score."""
+    """The encoder of a sensor's task: for images, each frame's moments and its mean
+    intensity (pooled to one pixel); range readings as they are; three numbers per frame
+    code. Chosen on validation data (`benchmarks/encoder_latent.py --configs all`, seeds 1000
+    and 1001): the moments alone beat 4 x 4 thumbnails (pooling 8, the choice before them)
+    with or without the moments beside, and 2 numbers per frame or other prediction
+    weights."""
     observation_dim(sensor, size)
     if sensor == "pixels":
-        return EncoderConfig(frame_shape=(size, size), frames=FRAMES, pool=8)
+        return EncoderConfig(frame_shape=(size, size), frames=FRAMES, pool=size, moments=True)
     return EncoderConfig(frame_shape=(len(RANGE_SENSORS),), frames=FRAMES, pool=1)
 
 
@@ -163,7 +165,7 @@ class ObservedPendulumTask(PendulumTask):
     sensor: str = "pixels"
     """'pixels' (size x size images) or 'range' (six range readings)."""
     size: int = 32
-    """Image side in pixels (pixels only; a multiple of the encoder's pooling, 8)."""
+    """Image side in pixels (pixels only)."""
     learned_dynamics: bool = True
 
     def __post_init__(self):
