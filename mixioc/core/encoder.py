@@ -302,9 +302,7 @@ def make_train(config: EncoderConfig, control_dim: int):
         def loss_fn(p, batch: EncoderData):
             encoder, decoder, head = eqx.combine(p, static)
             rows = batch.weights.shape[0]
-            inputs = standardised(batch.frames.reshape(-1, config.frame_dim)).reshape(
-                rows, config.frames, -1)
-            following = standardised(batch.next_frames)
+            inputs, following = batch.frames, batch.next_frames
             codes = jax.vmap(jax.vmap(encoder))(inputs)          # (rows, frames, k)
             next_code = jax.vmap(encoder)(following)             # (rows, k)
             rebuilt = jax.vmap(jax.vmap(decoder))(codes)
@@ -327,7 +325,13 @@ def make_train(config: EncoderConfig, control_dim: int):
                 loss = loss + config.prediction_weight * _weighted_mean(error, batch.weights)
             return loss
 
-        params, losses = minibatch_descent(loss_fn, params, optimiser, data, config.batch_size,
+        # The frames as phi reads them (pooled, with their moments, standardised), made once:
+        # they do not change during the fit, and making them costs more than phi itself.
+        read = data._replace(
+            frames=standardised(data.frames.reshape(-1, config.frame_dim)).reshape(
+                data.weights.shape[0], config.frames, -1),
+            next_frames=standardised(data.next_frames))
+        params, losses = minibatch_descent(loss_fn, params, optimiser, read, config.batch_size,
                                            sample_key, config.steps)
         encoder = eqx.combine(params, static)[0]
         return Encoder(encoder, shift, scale, config), jnp.mean(
