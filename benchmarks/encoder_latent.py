@@ -24,7 +24,7 @@ alone, as in a sweep).
 
     .venv/bin/python benchmarks/encoder_latent.py [--n-pairs 400] [--seed 1000] [--pools 2,4,8]
 
-With `--configs NAME,...` it compares named image encoders (`PIXEL_CONFIGS`: pooled pixels,
+With `--configs NAME,...` it compares named image encoders (`pixel_configs`: pooled pixels,
 with or without the frames' moments) at each N of `--n-pairs` (a list) and each seed of
 `--seeds`, a row per draw and one with their means:
 

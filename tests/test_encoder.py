@@ -124,6 +124,10 @@ def test_image_moments_by_hand_and_of_the_rod():
                                                                                config)))
     with pytest.raises(mixioc.MixiocError, match="moments are an image's"):
         dataclasses.replace(obs.default_encoder("range"), moments=True).validate()
+    # the moments weigh positions by intensity: standardised (negative) images are refused
+    with pytest.raises(mixioc.MixiocError, match="non-negative intensities") as error:
+        enc.check_observations(np.full((2, config.observation_dim), -0.5), config)
+    assert "\n" not in str(error.value)
 
 
 def test_the_encoder_fit_learns_and_ignores_padding():
@@ -317,6 +321,15 @@ def test_fit_with_an_encoder_saves_a_model_that_reads_observations(tmp_path, cap
                                       "--frames", "3", "--out", "x.npz"])
     assert _encoder_config(args, pendulum.PendulumTask()) == enc.EncoderConfig(
         frame_shape=(32, 32), frames=3, pool=2)
+    args = build_parser().parse_args(["fit", str(path), "--env", "x", "--encoder", "32x32",
+                                      "--encoder-set", "moments=true", "--encoder-set",
+                                      "pool=32", "--out", "x.npz"])
+    assert _encoder_config(args, pendulum.PendulumTask()) == enc.EncoderConfig(
+        frame_shape=(32, 32), frames=2, pool=32, moments=True)
+    args = build_parser().parse_args(["fit", str(path), "--env", "x", "--encoder", "6",
+                                      "--encoder-set", "moments=true", "--out", "x.npz"])
+    with pytest.raises(mixioc.MixiocError, match="moments are an image's"):
+        _encoder_config(args, pendulum.PendulumTask())
     with pytest.raises(mixioc.MixiocError, match=r"must have shape \(n, 12\)"):
         model.policy(np.zeros((3, 5)))
     # evaluate runs a model only on a task that gives its observations.

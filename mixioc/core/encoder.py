@@ -80,10 +80,10 @@ class EncoderConfig:
     """Weight of the next frame's code predicted by a control-affine step in z (0: a plain
     autoencoder)."""
     moments: bool = False
-    """Images only: beside its pooled pixels, give the frame encoder each frame's
-    intensity-weighted mean position and second central moments (5 numbers), the fixed form
-    of a spatial soft-argmax. They move smoothly with what the image shows, where a pooled
-    pixel turns on and off as an edge crosses it."""
+    """Images of non-negative intensity only: beside its pooled pixels, give the frame
+    encoder each frame's intensity-weighted mean position and second central moments (5
+    numbers), the fixed form of a spatial soft-argmax. They move smoothly with what the
+    image shows, where a pooled pixel turns on and off as an edge crosses it."""
 
     def __post_init__(self):
         # Lists from a user become tuples: the config is a static (hashed) part of a model.
@@ -149,7 +149,8 @@ class Encoder(eqx.Module):
     config: EncoderConfig = eqx.field(static=True)
 
     def frames_of(self, observation: jax.Array) -> jax.Array:
-        """The standardised, pooled frames of one observation: (frames, input_dim)."""
+        """The frames of one observation as phi reads them (pooled, with their moments
+        where configured, standardised): (frames, input_dim)."""
         c = self.config
         frames = frame_inputs(observation.reshape(c.frames, c.frame_dim), c)
         return (frames - jax.lax.stop_gradient(self.shift)) / jax.lax.stop_gradient(self.scale)
@@ -225,6 +226,9 @@ def check_observations(observations, config: EncoderConfig, what: str = "observa
         raise MixiocError(f"no {what} to encode")
     if not np.all(np.isfinite(array)):
         raise MixiocError(f"{what} contain NaN or inf")
+    if config.moments and array.min() < 0:
+        raise MixiocError(f"{what} must be non-negative intensities for the moments (the "
+                          f"smallest is {array.min():.3g}); give raw images, not standardised")
     return array.astype(np.float32)
 
 
