@@ -25,11 +25,14 @@ alone, as in a sweep).
     .venv/bin/python benchmarks/encoder_latent.py [--n-pairs 400] [--seed 1000] [--pools 2,4,8]
 
 With `--configs NAME,...` it compares named image encoders (`pixel_configs`: pooled pixels,
-with or without the frames' moments) at each N of `--n-pairs` (a list) and each seed of
-`--seeds`, a row per draw and one with their means:
+with or without the frames' moments; `keypoint_configs`: learned keypoints) at each N of
+`--n-pairs` (a list) and each seed of `--seeds`, a row per draw and one with their means, on
+the plain images or (`--scene clutter`) on those with a disc of clutter in every frame:
 
     .venv/bin/python benchmarks/encoder_latent.py --configs all --n-pairs 400,800 \
         --seeds 1000,1001
+    .venv/bin/python benchmarks/encoder_latent.py --scene clutter --n-pairs 800 --seeds 1000 \
+        --configs "moments,keypoints,keypoints without prediction"
 """
 
 from __future__ import annotations
@@ -130,6 +133,18 @@ def pixel_configs() -> dict:
     }
 
 
+def keypoint_configs() -> dict:
+    """Learned keypoints (`EncoderConfig.keypoints`) beside the moments, for either scene:
+    8 points read by phi, the decoder rebuilding 8 x 8 thumbnails; the same without the
+    prediction term, and with the prediction scored on the frames (names without commas, for
+    `--configs`)."""
+    points = dataclasses.replace(obs.default_encoder("pixels"), pool=4, moments=False,
+                                 keypoints=8)
+    return {"keypoints": points,
+            "keypoints without prediction": dataclasses.replace(points, prediction_weight=0.0),
+            "keypoints predicting frames": dataclasses.replace(points, predict_frames=True)}
+
+
 COLUMNS = ("| encoder | linear probe cos / sin / speed | with products: cos / sin / speed | "
            "latent G error | latent one-step error | state G error (same pairs) | IOCfDMQ 90/10 "
            "| IOCfOD | seconds |\n|---|---|---|---|---|---|---|---|---|")
@@ -142,12 +157,13 @@ def row(label, m) -> str:
             f"{m['iocfod']:.2f} | {m['seconds']:.0f} |")
 
 
-def compare_configs(names, n_pairs, seeds, expert) -> None:
-    configs = pixel_configs()
+def compare_configs(names, n_pairs, seeds, expert, scene="pixels") -> None:
+    configs = {**pixel_configs(), **keypoint_configs()}
     unknown = sorted(set(names) - set(configs))
     if unknown:
         raise SystemExit(f"unknown --configs {unknown}; choose from {sorted(configs)} or all")
-    print(f"image encoders at N = {', '.join(map(str, n_pairs))} and seeds "
+    task = obs.ObservedPendulumTask(sensor=scene)
+    print(f"image encoders on {task.name} at N = {', '.join(map(str, n_pairs))} and seeds "
           f"{', '.join(map(str, seeds))}, 90/10 mix; probes at the held-out expert and flipped "
           "states, G and one-step errors at the held-out expert states, scores on 50 "
           "validation episodes\n")
@@ -156,7 +172,7 @@ def compare_configs(names, n_pairs, seeds, expert) -> None:
     for n in n_pairs:
         for seed in seeds:
             for name in names:
-                m = measure(obs.PENDULUM_PIXELS, expert, n, configs[name], seed=seed)
+                m = measure(task, expert, n, configs[name], seed=seed)
                 measured[name].append(m)
                 print(row(f"{name}, N = {n}, seed {seed}", m), flush=True)
     print("\nmeans over the draws\n")
@@ -174,12 +190,14 @@ def main() -> None:
     parser.add_argument("--sensors", default="range,pixels", help="which sensors to measure")
     parser.add_argument("--configs", help="named image encoders to compare (or all)")
     parser.add_argument("--seeds", default="1000,1001", help="with --configs: seeds")
+    parser.add_argument("--scene", default="pixels", choices=obs.IMAGES,
+                        help="with --configs: the plain images or those with clutter")
     args = parser.parse_args()
     expert = pendulum.solve_expert()
     if args.configs:
         names = list(pixel_configs()) if args.configs == "all" else args.configs.split(",")
         compare_configs(names, [int(n) for n in args.n_pairs.split(",")],
-                        [int(s) for s in args.seeds.split(",")], expert)
+                        [int(s) for s in args.seeds.split(",")], expert, args.scene)
         return
     args.n_pairs = int(args.n_pairs)
     rows = []

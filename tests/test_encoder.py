@@ -63,7 +63,7 @@ def test_encoder_shapes_and_gradients_through_every_part():
     frames = enc.training_frames(data)
     assert frames.shape == (120, 32 * 32)  # each pair's two frames and its next frame
     networks = enc._networks(jax.random.key(0), config)
-    shift, scale = enc._standardiser(np.asarray(frames), config)
+    shift, scale, gain = enc._standardiser(np.asarray(frames), config)
     inputs = (enc.frame_inputs(frames, config) - shift) / scale
     assert inputs.shape == (120, 1 + enc.MOMENTS)  # the mean intensity, then the moments
     np.testing.assert_allclose(np.asarray(enc.frame_inputs(frames, config))[:, 0],
@@ -130,21 +130,96 @@ def test_image_moments_by_hand_and_of_the_rod():
     assert "\n" not in str(error.value)
 
 
+def test_the_clutter_renderer_adds_a_disc_that_carries_nothing_of_the_state():
+    size = 32
+    theta = jnp.linspace(-3.0, 3.0, 7)
+    rods = np.asarray(obs.render_angles(theta, size))
+    cluttered = np.asarray(obs.render_cluttered_angles(theta, size))
+    # the rod is all there, and beside it a disc of 2.5 pixels' radius (about 20 pixels)
+    assert np.all(cluttered >= rods) and cluttered.max() == 1.0
+    extra = (cluttered - rods).reshape(7, -1).sum(axis=1)
+    assert np.all(extra > 5.0) and np.all(extra < math.pi * 3.0 ** 2)
+    # one frame's disc is where _clutter_centres puts it, and each angle has its own place
+    centres = np.asarray(obs._clutter_centres(theta))
+    assert np.all(np.abs(centres) <= obs.CLUTTER_REACH)
+    assert len({tuple(c) for c in centres.round(3)}) == 7
+    # an observation is a function of the state: the same state, the same image
+    states = jnp.array([[0.3, 1.0], [0.3, 1.0], [-2.0, 0.5]])
+    images = np.asarray(obs.observe("clutter", states, size))
+    assert images.shape == (3, 2 * size * size)
+    np.testing.assert_array_equal(images[0], images[1])
+    assert not np.array_equal(images[0], images[2])
+    # the moments see the disc as much as the rod: the mean is pulled off the rod's axis
+    config = obs.default_encoder("pixels")
+    plain = np.asarray(enc.frame_moments(jnp.asarray(rods.reshape(7, -1)), config))[:, :2]
+    moved = np.asarray(enc.frame_moments(jnp.asarray(cluttered.reshape(7, -1)), config))[:, :2]
+    assert np.median(np.linalg.norm(moved - plain, axis=1)) > 0.05
+
+
+def test_keypoints_by_hand_and_their_convolutions_against_lax():
+    key = jax.random.key(3)
+    image = jax.random.normal(key, (3, 32, 32))
+    for size, stride in ((5, 2), (3, 1)):
+        weights = jax.random.normal(jax.random.fold_in(key, size), (4, 3 * size * size))
+        pad = size // 2
+        expected = jax.lax.conv_general_dilated(
+            image[None], weights.reshape(4, 3, size, size), (stride, stride),
+            [(pad, pad), (pad, pad)])[0]
+        np.testing.assert_allclose(enc._convolve(image, weights, size, stride), expected,
+                                   atol=1e-4)
+    # Both convolutions pass the centre pixel alone: each map is the frame, sampled every
+    # second pixel, and a sharp soft-argmax puts the point on its one bright spot.
+    config = enc.EncoderConfig(frame_shape=(32, 32), pool=4, keypoints=1, channels=1)
+    points = enc.FeaturePoints(config, key)
+    points = eqx.tree_at(lambda p: (p.first, p.first_bias, p.second, p.second_bias,
+                                    p.sharpness), points,
+                         (jnp.zeros((1, 25)).at[0, 12].set(1.0), jnp.zeros(1),
+                          jnp.zeros((1, 9)).at[0, 4].set(1.0), jnp.zeros(1),
+                          jnp.asarray(math.log(50.0))))
+    frame = np.zeros((32, 32), np.float32)
+    frame[8:11, 20:23] = 1.0  # sampled at rows 8 and 10 and columns 20 and 22
+    # rows 4 and 5 and columns 10 and 11 of the 16 x 16 maps: x and y (up) both 0.375
+    np.testing.assert_allclose(points(jnp.asarray(frame.ravel())), [0.375, 0.375], atol=1e-3)
+
+
+def test_keypoint_encoder_gradients_reach_the_convolutions():
+    config = dataclasses.replace(obs.default_encoder("clutter"), keypoints=2, channels=4)
+    _, _, demos = _observed_pairs("clutter", n=12, fraction=0.2)
+    data = enc.encoder_data(demos, config)
+    shift, scale, gain = enc._standardiser(enc.training_frames(data), config)
+    assert config.phi_dim == 4 and config.input_dim == 8 * 8
+    encoder, decoder = enc._networks(jax.random.key(0), config)
+    points = enc.FeaturePoints(config, jax.random.key(1), gain)
+    targets = (enc.frame_inputs(data.frames.reshape(-1, config.frame_dim), config)
+               - shift) / scale
+
+    def reconstruction(parts):
+        points, encoder, decoder = parts
+        read = jax.vmap(points)(data.frames.reshape(-1, config.frame_dim))
+        return jnp.mean((jax.vmap(decoder)(jax.vmap(encoder)(read)) - targets) ** 2)
+
+    grads = eqx.filter_jit(eqx.filter_grad(reconstruction))((points, encoder, decoder))[0]
+    for name in ("first", "first_bias", "second", "second_bias", "sharpness"):
+        leaf = np.asarray(getattr(grads, name))
+        assert np.all(np.isfinite(leaf)) and np.abs(leaf).max() > 0, name
+    assert float(grads.gain) == 0.0  # a constant of the training frames
+
+
 def test_the_encoder_fit_learns_and_ignores_padding():
     config = dataclasses.replace(obs.default_encoder("range"), steps=400)
     _, _, demos = _observed_pairs("range", n=60, fraction=0.2)
     data = enc.encoder_data(demos, config)  # 60 pairs: one whole batch
-    shift, scale = enc._standardiser(enc.training_frames(data), config)
+    shift, scale, gain = enc._standardiser(enc.training_frames(data), config)
     train = enc.make_train(config, 1)
     _, untrained = enc.make_train(dataclasses.replace(config, steps=1), 1)(
-        jax.random.key(0), data, shift, scale)
-    encoder, trained = train(jax.random.key(0), data, shift, scale)
+        jax.random.key(0), data, shift, scale, gain)
+    encoder, trained = train(jax.random.key(0), data, shift, scale, gain)
     assert float(trained) < 0.2 * float(untrained)  # reached 0.03 of it
     # rows of weight 0 (a stack's padding) change nothing
     padded = enc.EncoderData(*(jnp.concatenate([a, 100.0 * jnp.ones((20,) + a.shape[1:])])
                                for a in data[:3]),
                              jnp.concatenate([data.weights, jnp.zeros(20)]))
-    encoder_padded, loss_padded = train(jax.random.key(0), padded, shift, scale)
+    encoder_padded, loss_padded = train(jax.random.key(0), padded, shift, scale, gain)
     assert float(loss_padded) == pytest.approx(float(trained), rel=1e-4)
     np.testing.assert_allclose(jax.vmap(encoder_padded)(jnp.asarray(demos.states)),
                                jax.vmap(encoder)(jnp.asarray(demos.states)), rtol=1e-3,
@@ -156,12 +231,17 @@ def test_the_prediction_term_enters_the_loss():
                                  code_penalty=0.0)
     _, _, demos = _observed_pairs("range", n=60, fraction=0.2)
     data = enc.encoder_data(demos, config)
-    shift, scale = enc._standardiser(enc.training_frames(data), config)
+    shift, scale, gain = enc._standardiser(enc.training_frames(data), config)
     only_prediction = enc.make_train(dataclasses.replace(config, prediction_weight=1.0), 1)
     without = enc.make_train(dataclasses.replace(config, prediction_weight=0.0), 1)
-    _, with_loss = only_prediction(jax.random.key(0), data, shift, scale)
-    _, without_loss = without(jax.random.key(0), data, shift, scale)
+    _, with_loss = only_prediction(jax.random.key(0), data, shift, scale, gain)
+    _, without_loss = without(jax.random.key(0), data, shift, scale, gain)
     assert float(with_loss) > float(without_loss)  # the term is there and positive
+    # scored on the frames, through the decoder: another term, positive too
+    on_frames = enc.make_train(dataclasses.replace(config, prediction_weight=1.0,
+                                                   predict_frames=True), 1)
+    _, frames_loss = on_frames(jax.random.key(0), data, shift, scale, gain)
+    assert float(frames_loss) > float(without_loss) and float(frames_loss) != float(with_loss)
 
 
 def test_a_fitted_policy_runs_on_observations_and_depends_on_them():
@@ -232,7 +312,9 @@ def test_bad_observations_are_refused_in_one_line(bad, message):
 
 def test_bad_encoder_settings_are_refused():
     for change in [dict(pool=3), dict(frames=0), dict(hidden=(32, 16)),
-                   dict(frame_shape=(6,), pool=2), dict(learning_rate=0.0)]:
+                   dict(frame_shape=(6,), pool=2), dict(learning_rate=0.0),
+                   dict(frame_shape=(6,), pool=1, keypoints=4), dict(keypoints=-1),
+                   dict(keypoints=4, channels=0)]:
         with pytest.raises(mixioc.MixiocError):
             dataclasses.replace(enc.EncoderConfig(), **change).validate()
     with pytest.raises(mixioc.MixiocError, match="unknown sensor"):
@@ -326,6 +408,11 @@ def test_fit_with_an_encoder_saves_a_model_that_reads_observations(tmp_path, cap
                                       "pool=32", "--out", "x.npz"])
     assert _encoder_config(args, pendulum.PendulumTask()) == enc.EncoderConfig(
         frame_shape=(32, 32), frames=2, pool=32, moments=True)
+    args = build_parser().parse_args(["fit", str(path), "--env", "x", "--encoder", "32x32",
+                                      "--encoder-set", "keypoints=8", "--encoder-set",
+                                      "pool=4", "--out", "x.npz"])
+    assert _encoder_config(args, pendulum.PendulumTask()) == enc.EncoderConfig(
+        frame_shape=(32, 32), frames=2, pool=4, keypoints=8)
     args = build_parser().parse_args(["fit", str(path), "--env", "x", "--encoder", "6",
                                       "--encoder-set", "moments=true", "--out", "x.npz"])
     with pytest.raises(mixioc.MixiocError, match="moments are an image's"):
@@ -354,6 +441,29 @@ def test_fit_with_an_encoder_saves_a_model_that_reads_observations(tmp_path, cap
     np.savez(tmp_path / "broken.npz", **arrays)
     with pytest.raises(mixioc.MixiocError, match="encoder array 0"):
         mixioc.load(tmp_path / "broken.npz")
+
+
+def test_a_keypoint_model_is_saved_and_read_back(tmp_path, capsys):
+    from mixioc.cli import main
+
+    _, _, demos = _observed_pairs("clutter", n=30, fraction=0.1)
+    path, model_path = tmp_path / "clutter.npz", tmp_path / "model.npz"
+    demos.save(path)
+    assert main(["fit", str(path), "--env", "pendulum-pixels", "--out", str(model_path),
+                 "--set", "max_steps=5", "--encoder-set", "steps=5", "--encoder-set",
+                 "keypoints=2", "--encoder-set", "channels=2", "--encoder-set", "pool=4",
+                 "--encoder-set", "moments=false"]) == 0
+    capsys.readouterr()
+    model = mixioc.load(model_path)
+    assert model.encoder.config.keypoints == 2 and model.encoder.points is not None
+    observations = demos.states[:5]
+    # phi reads each frame's 2 points (x, y); z is the usual code and its difference
+    assert model.encoder.frames_of(jnp.asarray(observations[0])).shape == (2, 2 * 2)
+    assert model.encode(observations).shape == (5, model.encoder.config.latent_dim)
+    controls = model.policy(observations)
+    model.save(tmp_path / "again.npz")
+    np.testing.assert_array_equal(mixioc.load(tmp_path / "again.npz").policy(observations),
+                                  controls)
 
 
 def test_fit_with_an_encoder_refuses_bad_input_in_one_line(tmp_path, capsys):

@@ -16,7 +16,11 @@ the fixed form of a spatial soft-argmax (feature points), which moves smoothly w
 of one object on a plain background. The pendulum's image task reads the moments and the
 frame's mean intensity alone (RESULTS, section 17): on a 4 x 4 thumbnail a pooled pixel turns
 on and off as the rod crosses it, and the control's effect on z, a second difference of
-codes, was lost in that.
+codes, was lost in that. With `keypoints`, phi reads learned feature points instead: two
+convolutions make a few maps of each frame and a spatial soft-argmax reads each map's
+expected position (`FeaturePoints`, a deep spatial autoencoder's encoder), for scenes that
+the fixed moments cannot summarise, where the pooled frames are then only what the decoder
+rebuilds (RESULTS, section 18).
 
 How it is trained, and why this way. phi is fit on the training pairs with a decoder
 that rebuilds each standardised frame from its code (the reconstruction), a small
@@ -30,6 +34,9 @@ fit on z as on any state.
   control-affinely. Without it the control's effect on z, a second difference of codes, is
   lost in the codes' own jitter, and the dynamic network cannot learn G from z (RESULTS,
   section 9). It is measured relative to the increments, so shrinking z cannot lower it.
+  Where the frames hold something that no control moves (clutter), a code in its own units
+  can also look predictable by shrinking to a constant; `predict_frames` scores the
+  prediction through the decoder on the next frame instead (RESULTS, section 18).
 - Freezing phi before the paper's dynamic network is fit keeps the latent from drifting: that
   network's NLL, trained jointly, rewards shrinking z (a small latent is easy to predict),
   and a latent that moves while V is fit changes what grad V means.
@@ -79,11 +86,25 @@ class EncoderConfig:
     prediction_weight: float = 0.3
     """Weight of the next frame's code predicted by a control-affine step in z (0: a plain
     autoencoder)."""
+    predict_frames: bool = False
+    """Score the prediction where the frames are, not in the code: the decoder's image of
+    the predicted next code against the next frame (as the reconstruction is scored). Where
+    a frame holds what no control moves (clutter), a code that drops it is predicted as well
+    as one that keeps it, and a code that shrinks to a constant predicts nothing; in the
+    code's own units both can look predictable."""
     moments: bool = False
     """Images of non-negative intensity only: beside its pooled pixels, give the frame
     encoder each frame's intensity-weighted mean position and second central moments (5
     numbers), the fixed form of a spatial soft-argmax. They move smoothly with what the
     image shows, where a pooled pixel turns on and off as an edge crosses it."""
+    keypoints: int = 0
+    """Images only: learned feature points per frame (0: none). Two convolutions make this
+    many maps of each frame, a spatial soft-argmax reads each map as its expected (x, y)
+    position, and phi reads these 2 * keypoints numbers alone; the pooled pixels (and
+    moments) are then only what the decoder rebuilds. For scenes the fixed moments cannot
+    summarise: several objects, or clutter beside the one that matters."""
+    channels: int = 16
+    """With keypoints: the first convolution's channels (5 x 5, stride 2)."""
 
     def __post_init__(self):
         # Lists from a user become tuples: the config is a static (hashed) part of a model.
@@ -104,6 +125,10 @@ class EncoderConfig:
                               f"{self.frame_shape} (and be 1 for vectors)")
         if self.moments and len(self.frame_shape) != 2:
             raise MixiocError("moments are an image's (frame_shape (height, width))")
+        if self.keypoints < 0 or self.channels < 1 or (
+                self.keypoints and len(self.frame_shape) != 2):
+            raise MixiocError(f"keypoints ({self.keypoints}) are an image's and at least 0, "
+                              f"channels ({self.channels}) at least 1")
         if not self.hidden or any(int(h) < 1 for h in self.hidden) or len(set(self.hidden)) != 1:
             raise MixiocError(f"hidden must be positive widths of one size, got {self.hidden}")
         if not (np.isfinite(self.learning_rate) and self.learning_rate > 0
@@ -124,8 +149,14 @@ class EncoderConfig:
 
     @property
     def input_dim(self) -> int:
-        """Numbers per frame as the frame encoder reads it: after pooling, with the moments."""
+        """Numbers per frame after pooling, with the moments: what the decoder rebuilds, and
+        what the frame encoder reads unless it reads learned keypoints."""
         return self.frame_dim // self.pool ** len(self.frame_shape) + MOMENTS * self.moments
+
+    @property
+    def phi_dim(self) -> int:
+        """Numbers per frame as the frame encoder phi reads it."""
+        return 2 * self.keypoints if self.keypoints else self.input_dim
 
     @property
     def latent_dim(self) -> int:
@@ -138,6 +169,89 @@ MOMENTS = 5
 yy), in the canvas' coordinates from -1 to 1, y up."""
 
 
+SHARPNESS = 10.0
+"""The keypoints' soft-argmax starts at this inverse temperature."""
+
+
+def _grid(height: int, width: int) -> tuple[jax.Array, jax.Array]:
+    """Pixel centres (x, y) of a height x width grid, flattened row-major, from -1 to 1 with
+    y up: the coordinates of the moments and the keypoints."""
+    x, y = jnp.meshgrid((jnp.arange(width) + 0.5) / width * 2.0 - 1.0,
+                        1.0 - (jnp.arange(height) + 0.5) / height * 2.0)
+    return x.ravel(), y.ravel()
+
+
+class FeaturePoints(eqx.Module):
+    """Learned feature points of one image frame (a deep spatial autoencoder's encoder): a
+    5 x 5 convolution of stride 2 and a 3 x 3 one make `keypoints` maps, and a spatial
+    soft-argmax reads each as the expected (x, y) of its softmax over the pixels. A map
+    that responds to one object gives that object's position, which moves smoothly with it,
+    whatever else the frame shows.
+
+    The convolutions are sums of shifted slices times a weight matrix: vmapped over a stack
+    of fits, that is a batched matrix product, where a convolution with batched kernels
+    becomes a grouped one, which XLA runs far slower on a CPU."""
+
+    first: jax.Array
+    """(channels, 25) and its bias (channels,)."""
+    first_bias: jax.Array
+    second: jax.Array
+    """(keypoints, channels * 9) and its bias (keypoints,)."""
+    second_bias: jax.Array
+    sharpness: jax.Array
+    """The soft-argmax's log inverse temperature (learned): the maps are multiplied by its
+    exponential before their softmax."""
+    gain: jax.Array
+    """1 / the training frames' pixel spread (a constant)."""
+    frame_shape: tuple[int, int] = eqx.field(static=True)
+
+    def __init__(self, config: EncoderConfig, key, gain=1.0):
+        keys = jax.random.split(key, 4)
+
+        def uniform(k, shape, fan_in):  # as eqx.nn.Conv2d starts its weights
+            bound = 1.0 / math.sqrt(fan_in)
+            return jax.random.uniform(k, shape, minval=-bound, maxval=bound)
+
+        c, m = config.channels, config.keypoints
+        self.first, self.first_bias = uniform(keys[0], (c, 25), 25), uniform(keys[1], (c,), 25)
+        self.second = uniform(keys[2], (m, c * 9), c * 9)
+        self.second_bias = uniform(keys[3], (m,), c * 9)
+        # Sharp from the start (a choice, not measured against a softer one): a near-uniform
+        # softmax puts every point near the centre, where the points hardly move.
+        self.sharpness = jnp.asarray(math.log(SHARPNESS), jnp.float32)
+        self.gain = jnp.asarray(gain, jnp.float32)
+        self.frame_shape = tuple(config.frame_shape)
+
+    def __call__(self, frame: jax.Array) -> jax.Array:
+        """A raw frame (frame_dim,) -> its keypoints (2 * keypoints,): every x, then every y."""
+        image = frame.reshape(1, *self.frame_shape) * jax.lax.stop_gradient(self.gain)
+        hidden = jax.nn.elu(_convolve(image, self.first, 5, 2) + self.first_bias[:, None, None])
+        maps = _convolve(hidden, self.second, 3, 1) + self.second_bias[:, None, None]
+        count, height, width = maps.shape
+        weights = jax.nn.softmax(jnp.exp(self.sharpness) * maps.reshape(count, height * width),
+                                 axis=1)
+        x, y = _grid(height, width)
+        return jnp.concatenate([weights @ x, weights @ y])
+
+
+def _convolve(image: jax.Array, weights: jax.Array, size: int, stride: int) -> jax.Array:
+    """A size x size convolution of image (c, h, w) by weights (out, c * size^2), zero-padded
+    to keep ceil(h / stride) x ceil(w / stride): a sum over the kernel's offsets of shifted,
+    strided slices times a matrix (patches made by a convolution would cost c * size^2 times
+    a kernel's work)."""
+    c, h, w = image.shape
+    pad = size // 2
+    padded = jnp.pad(image, ((0, 0), (pad, pad), (pad, pad)))
+    kernel = weights.reshape(weights.shape[0], c, size, size)
+    out_h, out_w = -(-h // stride), -(-w // stride)
+    total = 0.0
+    for dy in range(size):
+        for dx in range(size):
+            window = padded[:, dy:dy + stride * out_h:stride, dx:dx + stride * out_w:stride]
+            total = total + jnp.einsum("oc,cxy->oxy", kernel[:, :, dy, dx], window)
+    return total
+
+
 class Encoder(eqx.Module):
     """A fitted encoder (final): `encoder(o)` maps one observation (d_o,) to z (d_z,)."""
 
@@ -147,12 +261,17 @@ class Encoder(eqx.Module):
     scale: jax.Array
     """Per pooled input, its spread over the training frames (a constant)."""
     config: EncoderConfig = eqx.field(static=True)
+    points: FeaturePoints | None = None
+    """The learned keypoints phi reads, with `config.keypoints` (else None)."""
 
     def frames_of(self, observation: jax.Array) -> jax.Array:
-        """The frames of one observation as phi reads them (pooled, with their moments
-        where configured, standardised): (frames, input_dim)."""
+        """The frames of one observation as phi reads them: their keypoints, or else pooled,
+        with their moments where configured, and standardised; (frames, phi_dim)."""
         c = self.config
-        frames = frame_inputs(observation.reshape(c.frames, c.frame_dim), c)
+        frames = observation.reshape(c.frames, c.frame_dim)
+        if self.points is not None:
+            return jax.vmap(self.points)(frames)
+        frames = frame_inputs(frames, c)
         return (frames - jax.lax.stop_gradient(self.shift)) / jax.lax.stop_gradient(self.scale)
 
     def codes(self, observation: jax.Array) -> jax.Array:
@@ -168,8 +287,9 @@ def encoder_skeleton(config: EncoderConfig) -> Encoder:
     """An encoder of `config`'s shapes with placeholder arrays, for a file's arrays to fill."""
     config.validate()
     frame_encoder, _ = _networks(jax.random.key(0), config)
+    points = FeaturePoints(config, jax.random.key(0)) if config.keypoints else None
     return Encoder(frame_encoder, jnp.zeros(config.input_dim), jnp.ones(config.input_dim),
-                   config)
+                   config, points)
 
 
 def pool_frames(frames: jax.Array, config: EncoderConfig) -> jax.Array:
@@ -184,10 +304,7 @@ def pool_frames(frames: jax.Array, config: EncoderConfig) -> jax.Array:
 def frame_moments(frames: jax.Array, config: EncoderConfig) -> jax.Array:
     """Image frames (m, frame_dim) -> their MOMENTS moments (m, 5), intensity-weighted (a
     blank frame's are 0)."""
-    h, w = config.frame_shape
-    x, y = jnp.meshgrid((jnp.arange(w) + 0.5) / w * 2.0 - 1.0,
-                        1.0 - (jnp.arange(h) + 0.5) / h * 2.0)
-    x, y = x.ravel(), y.ravel()
+    x, y = _grid(*config.frame_shape)
     mass = jnp.maximum(jnp.sum(frames, axis=1), 1e-6)
     mx, my = frames @ x / mass, frames @ y / mass
     dx, dy = x - mx[:, None], y - my[:, None]
@@ -207,7 +324,7 @@ def frame_inputs(frames: jax.Array, config: EncoderConfig) -> jax.Array:
 def _networks(key, config: EncoderConfig):
     encode_key, decode_key = jax.random.split(key)
     width, depth = int(config.hidden[0]), len(config.hidden)
-    encoder = eqx.nn.MLP(config.input_dim, config.frame_latent, width, depth,
+    encoder = eqx.nn.MLP(config.phi_dim, config.frame_latent, width, depth,
                          activation=jax.nn.elu, key=encode_key)
     decoder = eqx.nn.MLP(config.frame_latent, config.input_dim, width, depth,
                          activation=jax.nn.elu, key=decode_key)
@@ -241,6 +358,10 @@ class EncoderData(NamedTuple):
     next_frames: jax.Array
     controls: jax.Array
     weights: jax.Array
+    raw_frames: jax.Array | None = None
+    """During a fit with keypoints: the frames as observed, while `frames` are the decoder's
+    targets (pooled, standardised)."""
+    raw_next: jax.Array | None = None
 
 
 def encoder_data(demos: Demonstrations, config: EncoderConfig) -> EncoderData:
@@ -265,12 +386,16 @@ def training_frames(data: EncoderData) -> jax.Array:
     return jnp.concatenate([data.frames.reshape(-1, data.frames.shape[-1]), data.next_frames])
 
 
-def _standardiser(frames, config: EncoderConfig) -> tuple[jax.Array, jax.Array]:
+def _standardiser(frames, config: EncoderConfig) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(shift, scale) of the pooled inputs over the training frames, and the keypoints'
+    gain: 1 / the frames' pixel spread."""
     pooled = np.asarray(frame_inputs(jnp.asarray(frames), config), np.float64)
     mean, spread = pooled.mean(0), pooled.std(0)
     # Pixels that hardly vary (a canvas' corners) are not blown up to unit spread.
     floor = max(float(spread.mean()), 1e-6) * 0.1
-    return jnp.asarray(mean, jnp.float32), jnp.asarray(np.maximum(spread, floor), jnp.float32)
+    gain = 1.0 / max(float(np.std(np.asarray(frames, np.float64))), 1e-6)
+    return (jnp.asarray(mean, jnp.float32), jnp.asarray(np.maximum(spread, floor), jnp.float32),
+            jnp.asarray(gain, jnp.float32))
 
 
 def _weighted_mean(values, weights):
@@ -286,7 +411,8 @@ def make_train(config: EncoderConfig, control_dim: int):
     control-affine step in z,
         phi(o_{t+1}) ~ phi(o_t) + (phi(o_t) - phi(o_{t-1})) + a(z_t) + B(z_t) u_t,
     relative to the size of the codes' increments (so that shrinking the codes cannot lower
-    it), plus `code_penalty` times the mean squared code. The head (a, B) is dropped after the
+    it), or with `predict_frames` the decoder's image of that prediction against the next
+    frame, plus `code_penalty` times the mean squared code. The head (a, B) is dropped after the
     fit; the paper's dynamic network is fit on the frozen z afterwards.
     """
     config.validate()
@@ -294,21 +420,28 @@ def make_train(config: EncoderConfig, control_dim: int):
                                                        alpha=0.05))
     k = config.frame_latent
 
-    def train(key, data: EncoderData, shift, scale):
+    def train(key, data: EncoderData, shift, scale, gain):
         init_key, head_key, sample_key = jax.random.split(key, 3)
         head = eqx.nn.MLP(config.latent_dim, k + k * control_dim, 64, 2, activation=jnp.tanh,
                           key=head_key)
-        params, static = eqx.partition((*_networks(init_key, config), head),
+        points = (FeaturePoints(config, jax.random.fold_in(init_key, 1), gain)
+                  if config.keypoints else None)
+        params, static = eqx.partition((*_networks(init_key, config), head, points),
                                        eqx.is_inexact_array)
         def standardised(frames):
             return (frame_inputs(frames, config) - shift) / scale
 
         def loss_fn(p, batch: EncoderData):
-            encoder, decoder, head = eqx.combine(p, static)
+            encoder, decoder, head, points = eqx.combine(p, static)
             rows = batch.weights.shape[0]
             inputs, following = batch.frames, batch.next_frames
-            codes = jax.vmap(jax.vmap(encoder))(inputs)          # (rows, frames, k)
-            next_code = jax.vmap(encoder)(following)             # (rows, k)
+            if points is None:
+                read, read_next = inputs, following
+            else:
+                read = jax.vmap(jax.vmap(points))(batch.raw_frames)
+                read_next = jax.vmap(points)(batch.raw_next)
+            codes = jax.vmap(jax.vmap(encoder))(read)            # (rows, frames, k)
+            next_code = jax.vmap(encoder)(read_next)             # (rows, k)
             rebuilt = jax.vmap(jax.vmap(decoder))(codes)
             miss = (jnp.mean((rebuilt - inputs) ** 2, axis=(1, 2)) * config.frames
                     + jnp.mean((jax.vmap(decoder)(next_code) - following) ** 2, axis=1)) / (
@@ -323,9 +456,12 @@ def make_train(config: EncoderConfig, control_dim: int):
                 step = out[:, :k] + jnp.einsum("rkd,rd->rk", out[:, k:].reshape(
                     rows, k, control_dim), batch.controls)
                 predicted = codes[:, 0] + velocity + step
-                size = jax.lax.stop_gradient(_weighted_mean(
-                    jnp.sum((next_code - codes[:, 0]) ** 2, axis=1), batch.weights))
-                error = jnp.sum((next_code - predicted) ** 2, axis=1) / (size + 1e-12)
+                if config.predict_frames:
+                    error = jnp.mean((jax.vmap(decoder)(predicted) - following) ** 2, axis=1)
+                else:
+                    size = jax.lax.stop_gradient(_weighted_mean(
+                        jnp.sum((next_code - codes[:, 0]) ** 2, axis=1), batch.weights))
+                    error = jnp.sum((next_code - predicted) ** 2, axis=1) / (size + 1e-12)
                 loss = loss + config.prediction_weight * _weighted_mean(error, batch.weights)
             return loss
 
@@ -334,11 +470,13 @@ def make_train(config: EncoderConfig, control_dim: int):
         read = data._replace(
             frames=standardised(data.frames.reshape(-1, config.frame_dim)).reshape(
                 data.weights.shape[0], config.frames, -1),
-            next_frames=standardised(data.next_frames))
+            next_frames=standardised(data.next_frames),
+            raw_frames=data.frames if config.keypoints else None,
+            raw_next=data.next_frames if config.keypoints else None)
         params, losses = minibatch_descent(loss_fn, params, optimiser, read, config.batch_size,
                                            sample_key, config.steps)
-        encoder = eqx.combine(params, static)[0]
-        return Encoder(encoder, shift, scale, config), jnp.mean(
+        encoder, _, _, points = eqx.combine(params, static)
+        return Encoder(encoder, shift, scale, config, points), jnp.mean(
             losses[-max(1, config.steps // 20):])
 
     return train
@@ -370,7 +508,7 @@ def fit_encoders(sets: list[Demonstrations], seeds: list[int], config: EncoderCo
         encoders, losses = _compiled(config, sets[0].control_dim)(
             jnp.stack([jax.random.key(seeds[i]) for i in members]),
             stack([data[i] for i in members]),
-            jnp.stack([s[0] for s in standardisers]), jnp.stack([s[1] for s in standardisers]))
+            *(jnp.stack([s[i] for s in standardisers]) for i in range(3)))
         if not np.all(np.isfinite(np.asarray(losses))):
             raise MixiocError("an encoder's fit diverged (non-finite loss); lower learning_rate")
         return encoders

@@ -9,6 +9,12 @@ alone (the first step of an episode included).
 
 Images: the rod (length ROD_LENGTH of the canvas' half width, about three pixels wide, its
 edges anti-aliased) drawn from the centre of a size x size grey canvas; theta = 0 points up.
+Images with clutter (`pendulum-clutter`): the same rod, and beside it in every frame a disc
+as bright as the rod at a place of its own, drawn anew for each frame (from the bits of the
+frame's angle, so that an observation stays a function of the state). The disc carries
+nothing of the state, and it covers about half as many pixels as the rod, so it pulls the
+frame's mean position about a third of the way to itself: a scene the fixed moments cannot
+summarise, for the learned keypoints.
 Range readings: the distance from each of `RANGE_SENSORS` fixed points around the pivot to
 the rod, as a range finder there would report it.
 """
@@ -38,6 +44,10 @@ ROD_LENGTH = 0.8
 RANGE_SENSORS = np.array([[math.cos(a), math.sin(a)] for a in
                           np.linspace(0.0, 2.0 * math.pi, 6, endpoint=False) + 0.3]) * 1.5
 """Six sensor positions on a circle of radius 1.5 rod lengths around the pivot, (6, 2)."""
+CLUTTER_RADIUS = 0.2
+"""The clutter's disc radius in rod lengths (2.5 pixels of a 32 x 32 canvas)."""
+CLUTTER_REACH = 1.0
+"""The disc's centre lies uniformly in the square of this half width (rod lengths)."""
 
 
 def previous_angle(states: jax.Array) -> jax.Array:
@@ -71,13 +81,47 @@ def render_angles(theta: jax.Array, size: int = 32) -> jax.Array:
     return intensity.reshape(theta.shape + (size, size))
 
 
+def _clutter_centres(theta: jax.Array) -> jax.Array:
+    """The disc's centre in each frame, a pseudo-random draw keyed by the bits of the
+    frame's angle theta (...): (..., 2) in rod lengths."""
+    bits = jax.lax.bitcast_convert_type(jnp.asarray(theta, jnp.float32), jnp.uint32)
+
+    def centre(word):
+        return jax.random.uniform(jax.random.fold_in(jax.random.key(2026), word), (2,),
+                                  minval=-CLUTTER_REACH, maxval=CLUTTER_REACH)
+
+    return jax.vmap(centre)(bits.ravel()).reshape(theta.shape + (2,))
+
+
+@partial(jax.jit, static_argnames="size")
+def render_cluttered_angles(theta: jax.Array, size: int = 32) -> jax.Array:
+    """Frames of the rod at angles theta (...) with the clutter's disc: (..., size, size)."""
+    theta = jnp.asarray(theta, jnp.float32)
+    pixel = 2.0 / ROD_LENGTH / size
+    centres = _clutter_centres(theta)[..., None, :]                   # (..., 1, 2)
+    distance = jnp.linalg.norm(_pixel_centres(size) - centres, axis=-1)
+    disc = jnp.clip((CLUTTER_RADIUS - distance) / pixel + 0.5, 0.0, 1.0)
+    rod = render_angles(theta, size).reshape(disc.shape)
+    return jnp.maximum(rod, disc).reshape(theta.shape + (size, size))
+
+
+def _two_frames(draw, states: jax.Array, size: int) -> jax.Array:
+    states = jnp.asarray(states, jnp.float32)
+    frames = draw(jnp.stack([states[..., 0], previous_angle(states)], axis=-1), size)
+    return frames.reshape(states.shape[:-1] + (FRAMES * size * size,))
+
+
 @partial(jax.jit, static_argnames="size")
 def render(states: jax.Array, size: int = 32) -> jax.Array:
     """Image observations of states (..., 2): (..., FRAMES * size * size), the frame now then
     the frame one step ago, each row-major."""
-    states = jnp.asarray(states, jnp.float32)
-    frames = render_angles(jnp.stack([states[..., 0], previous_angle(states)], axis=-1), size)
-    return frames.reshape(states.shape[:-1] + (FRAMES * size * size,))
+    return _two_frames(render_angles, states, size)
+
+
+@partial(jax.jit, static_argnames="size")
+def render_cluttered(states: jax.Array, size: int = 32) -> jax.Array:
+    """`render`'s observations with the clutter's disc in every frame."""
+    return _two_frames(render_cluttered_angles, states, size)
 
 
 @jax.jit
@@ -90,15 +134,17 @@ def range_readings(states: jax.Array) -> jax.Array:
     return readings.reshape(states.shape[:-1] + (FRAMES * len(RANGE_SENSORS),))
 
 
-SENSORS = {"pixels": render, "range": range_readings}
+SENSORS = {"pixels": render, "clutter": render_cluttered, "range": range_readings}
 """Observation functions by name, states (..., 2) -> observations (..., d_o)."""
+IMAGES = ("pixels", "clutter")
+"""The sensors that see images."""
 
 
 def observation_dim(sensor: str, size: int = 32) -> int:
     """d_o of a sensor's observations."""
     if sensor not in SENSORS:
         raise MixiocError(f"unknown sensor {sensor!r}; choose one of {sorted(SENSORS)}")
-    return FRAMES * (size * size if sensor == "pixels" else len(RANGE_SENSORS))
+    return FRAMES * (size * size if sensor in IMAGES else len(RANGE_SENSORS))
 
 
 def observe(sensor: str, states, size: int = 32) -> jax.Array:
@@ -106,7 +152,9 @@ def observe(sensor: str, states, size: int = 32) -> jax.Array:
     observation_dim(sensor, size)
     if jnp.shape(states)[-1:] != (2,):
         raise MixiocError(f"pendulum states must have shape (..., 2), got {jnp.shape(states)}")
-    return render(states, size) if sensor == "pixels" else range_readings(states)
+    if sensor == "range":
+        return range_readings(states)
+    return SENSORS[sensor](states, size)
 
 
 # --- the tasks ---------------------------------------------------------------------------------
@@ -132,10 +180,16 @@ def default_encoder(sensor: str, size: int = 32) -> EncoderConfig:
     code. Chosen on validation data (`benchmarks/encoder_latent.py --configs all`, seeds 1000
     and 1001): the moments alone beat 4 x 4 thumbnails (pooling 8, the choice before them)
     with or without the moments beside, and 2 numbers per frame or other prediction
-    weights."""
+    weights. Images with clutter: 8 learned keypoints, the decoder rebuilding 8 x 8
+    thumbnails, the prediction scored on the frames, whose latent read the angle best of
+    those tried on validation (`--scene clutter`); no encoder tried there gives IOC a working
+    controller (RESULTS, section 18)."""
     observation_dim(sensor, size)
     if sensor == "pixels":
         return EncoderConfig(frame_shape=(size, size), frames=FRAMES, pool=size, moments=True)
+    if sensor == "clutter":
+        return EncoderConfig(frame_shape=(size, size), frames=FRAMES, pool=4, keypoints=8,
+                             predict_frames=True)
     return EncoderConfig(frame_shape=(len(RANGE_SENSORS),), frames=FRAMES, pool=1)
 
 
@@ -163,7 +217,8 @@ class ObservedPendulumTask(PendulumTask):
     the known pendulum's recorded hyper-parameters (no search of its own yet)."""
 
     sensor: str = "pixels"
-    """'pixels' (size x size images) or 'range' (six range readings)."""
+    """'pixels' (size x size images), 'clutter' (the same with a disc of clutter) or 'range'
+    (six range readings)."""
     size: int = 32
     """Image side in pixels (pixels only)."""
     learned_dynamics: bool = True
@@ -181,8 +236,9 @@ class ObservedPendulumTask(PendulumTask):
 
     @property
     def title(self) -> str:
-        what = (f"{self.size} x {self.size} images" if self.sensor == "pixels"
-                else f"{len(RANGE_SENSORS)} range readings")
+        what = {"pixels": f"{self.size} x {self.size} images",
+                "clutter": f"{self.size} x {self.size} images with clutter"}.get(
+            self.sensor, f"{len(RANGE_SENSORS)} range readings")
         return f"Pendulum from {what} (two frames), learned encoder and dynamics"
 
     @property
@@ -248,3 +304,4 @@ class ObservedPendulumTask(PendulumTask):
 
 PENDULUM_PIXELS = ObservedPendulumTask(sensor="pixels")
 PENDULUM_RANGE = ObservedPendulumTask(sensor="range")
+PENDULUM_CLUTTER = ObservedPendulumTask(sensor="clutter")
