@@ -130,19 +130,22 @@ def test_image_moments_by_hand_and_of_the_rod():
     assert "\n" not in str(error.value)
 
 
-def test_the_clutter_renderer_adds_a_disc_that_carries_nothing_of_the_state():
+def test_the_clutter_renderer_adds_a_disc_at_a_place_of_its_own():
     size = 32
     theta = jnp.linspace(-3.0, 3.0, 7)
     rods = np.asarray(obs.render_angles(theta, size))
     cluttered = np.asarray(obs.render_cluttered_angles(theta, size))
-    # the rod is all there, and beside it a disc of 2.5 pixels' radius (about 20 pixels)
-    assert np.all(cluttered >= rods) and cluttered.max() == 1.0
+    # the rod is all there, and beside it a disc of 2.5 pixels' radius (pi 2.5^2 = 19.6
+    # pixels where it does not overlap the rod)
+    assert np.all(cluttered >= rods)
     extra = (cluttered - rods).reshape(7, -1).sum(axis=1)
-    assert np.all(extra > 5.0) and np.all(extra < math.pi * 3.0 ** 2)
-    # one frame's disc is where _clutter_centres puts it, and each angle has its own place
+    assert np.all(extra < 1.1 * math.pi * 2.5 ** 2)
+    assert np.median(extra) > 0.8 * math.pi * 2.5 ** 2
+    # the disc is lit at the centre _clutter_centres gives (rod lengths -> pixels)
     centres = np.asarray(obs._clutter_centres(theta))
-    assert np.all(np.abs(centres) <= obs.CLUTTER_REACH)
-    assert len({tuple(c) for c in centres.round(3)}) == 7
+    column = np.floor((centres[:, 0] * obs.ROD_LENGTH + 1.0) / 2.0 * size).astype(int)
+    row = np.floor((1.0 - centres[:, 1] * obs.ROD_LENGTH) / 2.0 * size).astype(int)
+    assert np.all(cluttered[np.arange(7), row, column] == 1.0)
     # an observation is a function of the state: the same state, the same image
     states = jnp.array([[0.3, 1.0], [0.3, 1.0], [-2.0, 0.5]])
     images = np.asarray(obs.observe("clutter", states, size))
@@ -337,6 +340,10 @@ def test_observed_tasks_pair_with_the_state_task():
         assert task.draws() == learned.draws()  # `mixioc compare` pairs them seed by seed
         assert task.state_dim == task.encoder_config.latent_dim and task.periods == ()
         assert task.protocol()["dynamics_fractions"] == ()
+    # settings added later stay out of a sweep's fingerprint at their defaults (older folders
+    # resume), and are in it where a task sets them
+    assert '"keypoints"' not in mixioc.get_task("pendulum-pixels").fingerprint()
+    assert '"keypoints": 8' in obs.PENDULUM_CLUTTER.fingerprint()
 
 
 @pytest.mark.parametrize("name", ["pendulum-range", "pendulum-pixels"])

@@ -33,10 +33,11 @@ fit on z as on any state.
 - The prediction shapes phi so that its codes move along the dynamics smoothly and
   control-affinely. Without it the control's effect on z, a second difference of codes, is
   lost in the codes' own jitter, and the dynamic network cannot learn G from z (RESULTS,
-  section 9). It is measured relative to the increments, so shrinking z cannot lower it.
-  Where the frames hold something that no control moves (clutter), a code in its own units
-  can also look predictable by shrinking to a constant; `predict_frames` scores the
-  prediction through the decoder on the next frame instead (RESULTS, section 18).
+  section 9). It is measured relative to the increments, so scaling z alone cannot lower
+  it. Where the frames hold something that no control moves (clutter), a code can still
+  drop what it cannot predict down to a near constant, which no longer rebuilds the frames;
+  `predict_frames` scores the prediction through the decoder on the next frame instead
+  (RESULTS, section 18).
 - Freezing phi before the paper's dynamic network is fit keeps the latent from drifting: that
   network's NLL, trained jointly, rewards shrinking z (a small latent is easy to predict),
   and a latent that moves while V is fit changes what grad V means.
@@ -223,7 +224,10 @@ class FeaturePoints(eqx.Module):
         self.frame_shape = tuple(config.frame_shape)
 
     def __call__(self, frame: jax.Array) -> jax.Array:
-        """A raw frame (frame_dim,) -> its keypoints (2 * keypoints,): every x, then every y."""
+        """A raw frame (frame_dim,) -> its keypoints (2 * keypoints,): every x, then every y,
+        in the coordinates of the maps' own grid (a stride-2 map's pixel i, centred on frame
+        pixel 2i, sits at frame pixel 2i + 0.5: a constant half-pixel offset, right and
+        down, that phi's first layer absorbs)."""
         image = frame.reshape(1, *self.frame_shape) * jax.lax.stop_gradient(self.gain)
         hidden = jax.nn.elu(_convolve(image, self.first, 5, 2) + self.first_bias[:, None, None])
         maps = _convolve(hidden, self.second, 3, 1) + self.second_bias[:, None, None]
@@ -362,6 +366,7 @@ class EncoderData(NamedTuple):
     """During a fit with keypoints: the frames as observed, while `frames` are the decoder's
     targets (pooled, standardised)."""
     raw_next: jax.Array | None = None
+    """With `raw_frames`: the next frames as observed."""
 
 
 def encoder_data(demos: Demonstrations, config: EncoderConfig) -> EncoderData:
@@ -403,8 +408,8 @@ def _weighted_mean(values, weights):
 
 
 def make_train(config: EncoderConfig, control_dim: int):
-    """train(key, data, shift, scale) -> (Encoder, final loss): the encoder's fit on one
-    `EncoderData`; pure, vmap-able over stacked sets.
+    """train(key, data, shift, scale, gain) -> (Encoder, final loss): the encoder's fit on
+    one `EncoderData`, with `_standardiser`'s constants; pure, vmap-able over stacked sets.
 
     The loss per pair is the reconstruction of each of its frames (standardised, pooled),
     plus `prediction_weight` times the prediction of the next frame's code by a

@@ -159,6 +159,9 @@ def observe(sensor: str, states, size: int = 32) -> jax.Array:
 
 # --- the tasks ---------------------------------------------------------------------------------
 
+LATER_ENCODER_FIELDS = {"keypoints": 0, "channels": 16, "predict_frames": False}
+"""`EncoderConfig` fields added after the observed tasks' first sweeps, with their defaults."""
+
 PROBE_TARGETS = ("cos", "sin", "speed")
 """What a latent's probe predicts: cos theta, sin theta and theta_dot."""
 
@@ -181,9 +184,9 @@ def default_encoder(sensor: str, size: int = 32) -> EncoderConfig:
     and 1001): the moments alone beat 4 x 4 thumbnails (pooling 8, the choice before them)
     with or without the moments beside, and 2 numbers per frame or other prediction
     weights. Images with clutter: 8 learned keypoints, the decoder rebuilding 8 x 8
-    thumbnails, the prediction scored on the frames, whose latent read the angle best of
-    those tried on validation (`--scene clutter`); no encoder tried there gives IOC a working
-    controller (RESULTS, section 18)."""
+    thumbnails, the prediction scored on the frames, whose latent read the angle best with
+    products of those tried on one validation draw (`--scene clutter`); no encoder tried
+    there gave IOC a working controller (RESULTS, section 18)."""
     observation_dim(sensor, size)
     if sensor == "pixels":
         return EncoderConfig(frame_shape=(size, size), frames=FRAMES, pool=size, moments=True)
@@ -220,7 +223,7 @@ class ObservedPendulumTask(PendulumTask):
     """'pixels' (size x size images), 'clutter' (the same with a disc of clutter) or 'range'
     (six range readings)."""
     size: int = 32
-    """Image side in pixels (pixels only)."""
+    """Image side in pixels (images only)."""
     learned_dynamics: bool = True
 
     def __post_init__(self):
@@ -247,8 +250,13 @@ class ObservedPendulumTask(PendulumTask):
 
     def fingerprint(self) -> str:
         """The encoder's settings, which live in code and not in the task's fields: a sweep
-        folder made with others refuses to resume."""
-        return json.dumps(dataclasses.asdict(self.encoder_config), sort_keys=True)
+        folder made with others refuses to resume. Settings added later are left out at
+        their defaults, so that folders made before them still resume."""
+        settings = dataclasses.asdict(self.encoder_config)
+        for name, default in LATER_ENCODER_FIELDS.items():
+            if settings[name] == default:
+                del settings[name]
+        return json.dumps(settings, sort_keys=True)
 
     @property
     def state_dim(self) -> int:
