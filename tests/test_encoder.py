@@ -317,7 +317,8 @@ def test_bad_encoder_settings_are_refused():
     for change in [dict(pool=3), dict(frames=0), dict(hidden=(32, 16)),
                    dict(frame_shape=(6,), pool=2), dict(learning_rate=0.0),
                    dict(frame_shape=(6,), pool=1, keypoints=4), dict(keypoints=-1),
-                   dict(keypoints=4, channels=0)]:
+                   dict(keypoints=4, channels=0),
+                   dict(predict_frames=True, prediction_weight=0.0)]:
         with pytest.raises(mixioc.MixiocError):
             dataclasses.replace(enc.EncoderConfig(), **change).validate()
     with pytest.raises(mixioc.MixiocError, match="unknown sensor"):

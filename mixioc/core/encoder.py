@@ -130,6 +130,9 @@ class EncoderConfig:
                 self.keypoints and len(self.frame_shape) != 2):
             raise MixiocError(f"keypoints ({self.keypoints}) are an image's and at least 0, "
                               f"channels ({self.channels}) at least 1")
+        if self.predict_frames and self.prediction_weight == 0:
+            raise MixiocError("predict_frames scores the prediction term: it needs "
+                              "prediction_weight > 0")
         if not self.hidden or any(int(h) < 1 for h in self.hidden) or len(set(self.hidden)) != 1:
             raise MixiocError(f"hidden must be positive widths of one size, got {self.hidden}")
         if not (np.isfinite(self.learning_rate) and self.learning_rate > 0
@@ -513,7 +516,7 @@ def fit_encoders(sets: list[Demonstrations], seeds: list[int], config: EncoderCo
         encoders, losses = _compiled(config, sets[0].control_dim)(
             jnp.stack([jax.random.key(seeds[i]) for i in members]),
             stack([data[i] for i in members]),
-            *(jnp.stack([s[i] for s in standardisers]) for i in range(3)))
+            *(jnp.stack([s[part] for s in standardisers]) for part in range(3)))
         if not np.all(np.isfinite(np.asarray(losses))):
             raise MixiocError("an encoder's fit diverged (non-finite loss); lower learning_rate")
         return encoders
