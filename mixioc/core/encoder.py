@@ -264,9 +264,10 @@ class Encoder(eqx.Module):
 
     frame_encoder: eqx.nn.MLP
     shift: jax.Array
-    """Per pooled input, its mean over the training frames (a constant)."""
+    """Per pooled input, its mean over the training frames (a constant; with keypoints only
+    the fit's decoder targets used it)."""
     scale: jax.Array
-    """Per pooled input, its spread over the training frames (a constant)."""
+    """Per pooled input, its spread over the training frames (a constant, as `shift`)."""
     config: EncoderConfig = eqx.field(static=True)
     points: FeaturePoints | None = None
     """The learned keypoints phi reads, with `config.keypoints` (else None)."""

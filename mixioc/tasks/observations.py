@@ -63,6 +63,11 @@ def _rod_distance(points: jax.Array, theta: jax.Array) -> jax.Array:
     return jnp.linalg.norm(points - along * tip, axis=-1)
 
 
+def _pixel_width(size: int) -> float:
+    """One pixel's width in rod lengths."""
+    return 2.0 / ROD_LENGTH / size
+
+
 def _pixel_centres(size: int) -> jax.Array:
     """Pixel centres in rod lengths, x to the right and y up, row-major from the top."""
     half_width = 1.0 / ROD_LENGTH
@@ -74,7 +79,7 @@ def _pixel_centres(size: int) -> jax.Array:
 @partial(jax.jit, static_argnames="size")
 def render_angles(theta: jax.Array, size: int = 32) -> jax.Array:
     """Frames of the rod at angles theta (...): (..., size, size) in [0, 1]."""
-    pixel = 2.0 / ROD_LENGTH / size  # one pixel's width in rod lengths
+    pixel = _pixel_width(size)
     distance = _rod_distance(_pixel_centres(size), jnp.asarray(theta, jnp.float32))
     # Full intensity within one pixel of the rod's axis, fading to 0 over the next one.
     intensity = jnp.clip(2.0 - distance / pixel, 0.0, 1.0)
@@ -97,7 +102,7 @@ def _clutter_centres(theta: jax.Array) -> jax.Array:
 def render_cluttered_angles(theta: jax.Array, size: int = 32) -> jax.Array:
     """Frames of the rod at angles theta (...) with the clutter's disc: (..., size, size)."""
     theta = jnp.asarray(theta, jnp.float32)
-    pixel = 2.0 / ROD_LENGTH / size
+    pixel = _pixel_width(size)
     centres = _clutter_centres(theta)[..., None, :]                   # (..., 1, 2)
     distance = jnp.linalg.norm(_pixel_centres(size) - centres, axis=-1)
     disc = jnp.clip((CLUTTER_RADIUS - distance) / pixel + 0.5, 0.0, 1.0)
