@@ -185,7 +185,7 @@ def test_keypoints_by_hand_and_their_convolutions_against_lax():
     np.testing.assert_allclose(points(jnp.asarray(frame.ravel())), [0.375, 0.375], atol=1e-3)
 
 
-def test_keypoint_encoder_gradients_reach_the_convolutions():
+def test_keypoint_encoder_gradients_reach_the_convolutions_and_its_fit_learns():
     config = dataclasses.replace(obs.default_encoder("clutter"), keypoints=2, channels=4)
     _, _, demos = _observed_pairs("clutter", n=12, fraction=0.2)
     data = enc.encoder_data(demos, config)
@@ -206,6 +206,12 @@ def test_keypoint_encoder_gradients_reach_the_convolutions():
         leaf = np.asarray(getattr(grads, name))
         assert np.all(np.isfinite(leaf)) and np.abs(leaf).max() > 0, name
     assert float(grads.gain) == 0.0  # a constant of the training frames
+    # ... and the fit itself, keypoints and all, lowers its loss (frames predicted too)
+    config = dataclasses.replace(config, steps=200, predict_frames=True)
+    _, untrained = enc.make_train(dataclasses.replace(config, steps=1), 1)(
+        jax.random.key(0), data, shift, scale, gain)
+    _, trained = enc.make_train(config, 1)(jax.random.key(0), data, shift, scale, gain)
+    assert float(trained) < 0.5 * float(untrained)  # reached 0.2 of it
 
 
 def test_the_encoder_fit_learns_and_ignores_padding():
@@ -245,6 +251,18 @@ def test_the_prediction_term_enters_the_loss():
                                                    predict_frames=True), 1)
     _, frames_loss = on_frames(jax.random.key(0), data, shift, scale, gain)
     assert float(frames_loss) > float(without_loss) and float(frames_loss) != float(with_loss)
+    # ... and that term by hand, on the fit's starting networks (a step of size 1e-12 leaves
+    # them): the decoder's image of the control-affine step's code against the next frame
+    init_key, head_key, _ = jax.random.split(jax.random.key(0), 3)
+    encoder, decoder = enc._networks(init_key, config)
+    head = eqx.nn.MLP(config.latent_dim, 2 * config.frame_latent, 64, 2, activation=jnp.tanh,
+                      key=head_key)
+    k = config.frame_latent
+    codes = jax.vmap(jax.vmap(encoder))((data.frames - shift) / scale)
+    out = jax.vmap(head)(jnp.concatenate([codes[:, 0], codes[:, 0] - codes[:, 1]], axis=1))
+    predicted = 2 * codes[:, 0] - codes[:, 1] + out[:, :k] + out[:, k:] * data.controls
+    by_hand = jnp.mean((jax.vmap(decoder)(predicted) - (data.next_frames - shift) / scale) ** 2)
+    assert float(frames_loss) - float(without_loss) == pytest.approx(float(by_hand), rel=1e-4)
 
 
 def test_a_fitted_policy_runs_on_observations_and_depends_on_them():

@@ -52,7 +52,7 @@ def test_blocks_cover_every_cell_once():
 
 
 def test_tiny_sweep_writes_its_files_and_resumes(tmp_path, monkeypatch):
-    config = _tiny()
+    config = _tiny(n_pairs=(30,))
     summary = engine.run_sweep(config, tmp_path, progress=False)
     rows = _rows(tmp_path / "results.csv")
     assert list(rows[0]) == list(engine.BASE_COLUMNS) + ["fit_seconds"]
@@ -126,19 +126,23 @@ config = engine.SweepConfig(task=task, n_pairs=(40, 60), seeds=(0,), suboptimal_
                             fit=mixioc.FitConfig(max_steps=100, check_every=50),
                             dynamics_fractions=(0.0, 0.2),
                             dynamics=mixioc.DynamicsConfig(steps=100))
-# One block at a time, so that the kill falls between the two blocks.
-engine.run_sweep(config, sys.argv[1], progress=False, executor=LocalExecutor(1))
+# The run that is killed goes one block at a time, so that the kill falls between the two.
+engine.run_sweep(config, sys.argv[1], progress=False, executor=LocalExecutor(int(sys.argv[3])))
 """
 
 
 @pytest.mark.slow
 # The pendulum's kill and resume is tested under the Ray executor (tests/test_ray.py), whose
 # driver writes the same results table; here a task without a model, with its dynamics table.
-def test_sweep_killed_mid_way_resumes_to_the_same_table(tmp_path):
+def test_sweep_killed_mid_way_resumes_to_the_same_table_as_two_blocks_on_threads(tmp_path):
+    """Killed after its first block and run again, a sweep one block at a time writes the
+    table of an uninterrupted sweep with two blocks at a time on threads (the local default
+    on two CPUs), on a gymnasium task whose episodes are stepped in Python, so that two blocks
+    sharing an environment would show."""
     env = dict(os.environ, MIXIOC_CACHE=str(tmp_path / "cache"))
     argv = [sys.executable, "-c", _CHILD]
     killed = tmp_path / "killed"
-    process = subprocess.Popen(argv + [str(killed), str(TESTS)], env=env)
+    process = subprocess.Popen(argv + [str(killed), str(TESTS), "1"], env=env)
     deadline = time.time() + 180
     while time.time() < deadline and process.poll() is None:
         if (killed / "returns.csv").exists() and len(_rows(killed / "returns.csv")) >= 1:
@@ -148,9 +152,9 @@ def test_sweep_killed_mid_way_resumes_to_the_same_table(tmp_path):
     process.wait()
     partial = _rows(killed / "returns.csv")
     assert 0 < len(partial) < 6, len(partial)  # killed after the first block, before the second
-    subprocess.run(argv + [str(killed), str(TESTS)], env=env, check=True)
+    subprocess.run(argv + [str(killed), str(TESTS), "1"], env=env, check=True)
     whole = tmp_path / "whole"
-    subprocess.run(argv + [str(whole), str(TESTS)], env=env, check=True)
+    subprocess.run(argv + [str(whole), str(TESTS), "2"], env=env, check=True)
     resumed, uninterrupted = _rows(killed / "returns.csv"), _rows(whole / "returns.csv")
     assert len(resumed) == 6
     # Same seed, same machine: every measured figure is bit-identical; only wall time differs.
@@ -166,27 +170,6 @@ def test_sweep_killed_mid_way_resumes_to_the_same_table(tmp_path):
         assert (whole / name).stat().st_size > 0
     refs = json.loads((whole / "summary.json").read_text())["references"]
     assert refs["expert"]["mean"] > 90 > refs["random"]["mean"]  # 100 steps up vs falls
-
-
-def test_blocks_on_threads_give_the_one_thread_table(tmp_path):
-    """Two blocks at a time on threads (the local default on two CPUs) write the table that
-    one at a time does, on a gymnasium task whose episodes are stepped in Python (so two
-    blocks sharing an environment would show)."""
-    import envs
-
-    task = GymTask(env_id=envs.ENV_ID, expert=f"{TESTS}/envs.py:expert", expert_episodes=2,
-                   fall_episodes=40, test_pairs=20)
-    config = engine.SweepConfig(task=task, n_pairs=(40, 60, 80), seeds=(0,),
-                                suboptimal_fractions=(0.2,), episodes=3,
-                                methods=("iocfdmq", "iocfod", "bc"), fit=TINY_FIT,
-                                dynamics_fractions=(0.0,),
-                                dynamics=mixioc.DynamicsConfig(steps=100))
-    tables = []
-    for workers in (1, 2):
-        engine.run_sweep(config, tmp_path / str(workers), progress=False,
-                         executor=LocalExecutor(workers))
-        tables.append(_without_timing(_rows(tmp_path / str(workers) / "returns.csv")))
-    assert len(tables[0]) == 9 and tables[0] == tables[1]
 
 
 def test_blocks_fill_the_dynamics_table_as_it_would_fit_itself(tmp_path, monkeypatch):

@@ -108,16 +108,6 @@ def local_table(tmp_path_factory, compiled):
     return _rows(out / "results.csv")
 
 
-def test_a_sweep_on_the_cluster_writes_the_local_table(cluster, local_table, tmp_path):
-    with RayExecutor(address=cluster.address) as executor:
-        assert ray.cluster_resources()["CPU"] == 2  # two worker nodes, none on the head
-        engine.run_sweep(_tiny(), tmp_path, progress=False, executor=executor)
-    rows = _rows(tmp_path / "results.csv")
-    assert len(rows) == len(_tiny().cells())
-    assert _without_timing(rows) == _without_timing(local_table)
-    assert not list(tmp_path.glob(".*.tmp"))
-
-
 def _block_workers() -> list[int]:
     """Processes of this machine that are running one of the executor's blocks (Ray titles
     a worker after the task it runs)."""
@@ -133,7 +123,10 @@ def _block_workers() -> list[int]:
     return pids
 
 
-def test_a_worker_killed_holding_a_block_loses_no_row(cluster, local_table, tmp_path):
+def test_a_sweep_on_the_cluster_writes_the_local_table_though_a_worker_is_killed(
+        cluster, local_table, tmp_path):
+    """The tiny sweep on two worker nodes, one of whose workers is killed while it holds a
+    block: complete, no cell twice, and the local executor's table but for wall time."""
     killed = []
 
     def kill_one():
@@ -147,6 +140,7 @@ def test_a_worker_killed_holding_a_block_loses_no_row(cluster, local_table, tmp_
 
     killer = threading.Thread(target=kill_one)
     with RayExecutor(address=cluster.address) as executor:
+        assert ray.cluster_resources()["CPU"] == 2  # two worker nodes, none on the head
         killer.start()
         engine.run_sweep(_tiny(), tmp_path, progress=False, executor=executor)
         killer.join()
@@ -155,6 +149,7 @@ def test_a_worker_killed_holding_a_block_loses_no_row(cluster, local_table, tmp_
     keys = [engine._cell_key(r) for r in rows]
     assert len(keys) == len(set(keys)) == len(_tiny().cells())  # complete, none twice
     assert _without_timing(rows) == _without_timing(local_table)
+    assert not list(tmp_path.glob(".*.tmp"))
 
 
 def test_a_driver_killed_mid_sweep_resumes_to_the_same_table(compiled, local_table, tmp_path):
