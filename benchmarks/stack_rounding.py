@@ -8,13 +8,17 @@ such last-digit differences far. This fits one set (by default N = 800 at the 95
 4) alone and in stacks of 5 and 10 of the sweep's seeds, and prints how far apart the fitted
 functions are: the encoder's latent (pendulum-pixels) and the dynamic network's G on the true
 state (pendulum-learned), relative to their largest entry, on the set's own first 200 pairs.
+With `--timing`, it also prints what fitting each encoder alone would cost: the ten sets'
+encoders as one stack and one after another, each compiled first.
 
     .venv/bin/python benchmarks/stack_rounding.py [--n-pairs N] [--fraction F] [--seed S]
+                                                  [--timing]
 """
 
 from __future__ import annotations
 
 import argparse
+import time
 
 import jax
 import numpy as np
@@ -65,11 +69,41 @@ def _dynamics(n_pairs, fraction, seed) -> dict[int, np.ndarray]:
     return gains
 
 
+def _timing(n_pairs, fraction) -> None:
+    """Ten encoders' fits as one stack against one after another, compiles excluded."""
+    task = mixioc.get_task("pendulum-pixels")
+    data = task.prepare(None)
+    sets = [task.demonstrations(data, fraction, n_pairs, s) for s in range(max(STACKS))]
+    config = task.encoder_config
+    seeds = list(range(len(sets)))
+
+    def stacked():
+        jax.block_until_ready(enc.fit_encoders(sets, seeds, config))
+
+    def alone():
+        for demos, seed in zip(sets, seeds, strict=True):
+            jax.block_until_ready(enc.fit_encoders([demos], [seed], config))
+
+    print(f"\n{len(sets)} encoders at N = {n_pairs} (compiled first):\n")
+    print("| how | seconds |")
+    print("|---|---|")
+    for name, run in (("one stack", stacked), ("one after another", alone)):
+        if name == "one stack":
+            run()
+        else:
+            enc.fit_encoders(sets[:1], seeds[:1], config)  # the one-set program
+        started = time.perf_counter()
+        run()
+        print(f"| {name} | {time.perf_counter() - started:.1f} |", flush=True)
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n-pairs", type=int, default=800)
     parser.add_argument("--fraction", type=float, default=0.05)
     parser.add_argument("--seed", type=int, default=4)
+    parser.add_argument("--timing", action="store_true",
+                        help="also time ten encoders' fits stacked and one at a time")
     args = parser.parse_args(argv)
     print(f"N = {args.n_pairs}, share {args.fraction:g}, seed {args.seed}: a fit in a stack of "
           f"k against the same fit alone (largest difference / largest entry)\n")
@@ -81,6 +115,8 @@ def main(argv=None) -> None:
         apart = [_apart(out, a, b) for a, b in ((5, 1), (10, 1), (10, 5))]
         same = ", ".join(str(np.array_equal(out[k], out[1])) for k in (5, 10))
         print(f"| {name} | {' | '.join(apart)} | {same} |", flush=True)
+    if args.timing:
+        _timing(args.n_pairs, args.fraction)
 
 
 def _apart(out: dict, a: int, b: int) -> str:
