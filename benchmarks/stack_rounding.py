@@ -1,13 +1,14 @@
 """Does a fit depend on how many other fits share its vmapped program?
 
-A sweep fits the encoders and dynamic networks of one block's seeds as one vmapped program
-per stage. `--seeds 0-9` therefore puts seed 4 in a stack of ten where `--seeds 0-4` puts it
-in a stack of five. No set is padded and no fit reads another's data, but a batched program
-of another size may round its sums differently, and thousands of optimiser steps can carry
-such last-digit differences far. This fits one set (by default N = 800 at the 95/5 mix, seed
-4) alone and in stacks of 5 and 10 of the sweep's seeds, and prints how far apart the fitted
-functions are: the encoder's latent (pendulum-pixels) and the dynamic network's G on the true
-state (pendulum-learned), relative to their largest entry, on the set's own first 200 pairs.
+A sweep fits the encoders, dynamic networks and value fits of one block's seeds as one
+vmapped program per stage. `--seeds 0-9` therefore puts seed 4 in a stack of ten where
+`--seeds 0-4` puts it in a stack of five. No set is padded and no fit reads another's data,
+but a batched program of another size may round its sums differently, and thousands of
+optimiser steps can carry such last-digit differences far. This fits one set (by default
+N = 800 at the 95/5 mix, seed 4) alone and in stacks of 5 and 10 of the sweep's seeds, and
+prints how far apart the fitted functions are: the encoder's latent (pendulum-pixels) and
+the dynamic network's G on the true state (pendulum-learned), relative to their largest
+entry, on the set's own first 200 pairs.
 With `--timing`, it also prints what fitting each encoder alone would cost: the ten sets'
 encoders as one stack and one after another, each compiled first.
 
@@ -33,11 +34,8 @@ STACKS = (1, 5, 10)
 
 
 def _members(seed: int, size: int) -> list[int]:
-    """The sweep's seeds 0 .. size - 1 (the seed alone for 1), with `seed` among them."""
-    members = [seed] if size == 1 else list(range(size))
-    if seed not in members:
-        raise SystemExit(f"seed {seed} is not among the first {size} seeds")
-    return members
+    """The sweep's seeds 0 .. size - 1 (the seed alone for 1); `seed` is among them."""
+    return [seed] if size == 1 else list(range(size))
 
 
 def _encoders(n_pairs, fraction, seed) -> dict[int, np.ndarray]:
@@ -105,6 +103,13 @@ def main(argv=None) -> None:
     parser.add_argument("--timing", action="store_true",
                         help="also time ten encoders' fits stacked and one at a time")
     args = parser.parse_args(argv)
+    # Refused before any fit: the seed must sit in the smallest stack, 0 .. 4.
+    if not 0 <= args.seed < min(s for s in STACKS if s > 1):
+        parser.error(f"--seed must be 0-{min(s for s in STACKS if s > 1) - 1} (it must sit in "
+                     f"every stack), got {args.seed}")
+    if args.n_pairs < 1 or not 0.0 <= args.fraction < 1.0:
+        parser.error(f"--n-pairs must be at least 1 and --fraction in [0, 1), got "
+                     f"{args.n_pairs} and {args.fraction:g}")
     print(f"N = {args.n_pairs}, share {args.fraction:g}, seed {args.seed}: a fit in a stack of "
           f"k against the same fit alone (largest difference / largest entry)\n")
     print("| what | stack of 5 | stack of 10 | 10 against 5 | bit for bit (5, 10) |")
