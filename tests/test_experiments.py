@@ -208,13 +208,14 @@ def test_blocks_fill_the_dynamics_table_as_it_would_fit_itself(tmp_path, monkeyp
 
 
 def test_a_block_network_fills_only_the_table_rows_of_its_own_draw():
-    """A mix's network is the table's row only at exactly the table's share (0.126 and 0.13
-    are both written 0.13, but are other draws), IOCfOD's optimal pairs only at share 0,
-    and neither at an N the table does not hold."""
+    """A draw's network is the table's row only at exactly the table's share (0.126 and
+    0.13 are both written 0.13, but are other draws), and not at an N the table does not
+    hold. Every method's network learns from its whole draw (issue 30), so IOCfOD's at a
+    share is that share's."""
     config = _tiny(n_pairs=(30,), extended_pairs=(60,), dynamics_fractions=(0.0, 0.13))
-    learned = {(0.126, 30, 0, True): "0.126 mix", (0.13, 30, 0, True): "0.13 mix",
-               (0.0, 30, 0, False): "optimal pairs", (0.13, 30, 1, False): "its optimal pairs",
-               (0.13, 60, 0, True): "extended N"}
+    learned = {(0.126, 30, 0): "0.126 mix", (0.13, 30, 0): "0.13 mix",
+               (0.0, 30, 0): "optimal pairs", (0.5, 30, 1): "another share",
+               (0.13, 60, 0): "extended N"}
     assert engine._tabled(config, learned) == [(0.13, 30, 0, "0.13 mix"),
                                                (0.0, 30, 0, "optimal pairs")]
 

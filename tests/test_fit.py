@@ -94,7 +94,7 @@ def test_fit_refuses_bad_input(lq_problem, lq_demos):
     with pytest.raises(MixiocError, match="margin must be positive"):
         mixioc.fit(system, lq_demos, margin=-1.0)
     for flag in ("squashed", "saturated", "periodic_features"):
-        with pytest.raises(MixiocError, match=f"{flag} must be True or False, got 'false'"):
+        with pytest.raises(MixiocError, match=f"{flag} must be True,? (or )?False.* got 'false'"):
             mixioc.fit(system, lq_demos, **{flag: "false"})
 
 

@@ -94,6 +94,12 @@ def test_record_fit_save_load_evaluate_with_learned_dynamics(tmp_path, capsys):
     model = mixioc.load(model_path)  # no system given: the file holds the learned dynamics
     assert isinstance(model.system, mixioc.LearnedSystem)
     assert model.metadata["env_id"] == envs.ENV_ID
+    # the defaults on a learned system, as the file keeps them: the squashed joint fit, the
+    # sub-optimal pairs in L- alone, mini-batches drawn by label
+    config = model.config
+    assert (config.squashed, config.joint_dynamics) == (True, True)
+    assert not config.suboptimal_in_normaliser and not config.suboptimal_in_regulariser
+    assert config.stratified_batches
     # the learned G is the environment's one-step control matrix, [dt^2 2, dt 2] / dt
     g = np.asarray(model.system.control_matrix(np.zeros(2, np.float32)))[:, 0]
     np.testing.assert_allclose(g, [2 * envs.DT, 2.0], rtol=0.1, atol=0.02)

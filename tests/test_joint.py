@@ -87,9 +87,9 @@ def test_only_the_joint_fit_recovers_the_lq_policy_when_the_data_leave_g_free(lq
     With executed controls that vary (noise 0.3), both fits recover it (0.021, 0.020)."""
     demos = _lq_transitions(lq_problem, 600, 0.0)
     system = _learned(lq_problem, demos)
-    separate = mixioc.fit(system, demos, "iocfod", seed=0)
-    joint = mixioc.fit(system, demos, "iocfod", seed=0, joint_dynamics=True,
-                       dynamics_weight=0.1)
+    separate = mixioc.fit(system, demos, "iocfod", seed=0, joint_dynamics=False)
+    joint = mixioc.fit(system, demos, "iocfod", seed=0, dynamics_weight=0.1)  # the default
+    assert joint.config.joint_dynamics is True and separate.config.joint_dynamics is False
     assert _relative_policy_error(separate, lq_problem) > 0.15
     assert _relative_policy_error(joint, lq_problem) < 0.05
     assert joint.system.dynamics is not system.dynamics

@@ -24,7 +24,7 @@ from mixioc.core.fit import fit
 from mixioc.core.methods import METHODS, get_method
 from mixioc.core.minari_io import from_minari
 from mixioc.core.system import NominalSystem
-from mixioc.experiments.engine import default_config
+from mixioc.experiments.engine import fit_defaults
 
 
 def add_parser(commands) -> None:
@@ -193,7 +193,7 @@ def run(args) -> int:
             raise MixiocError(f"the demonstrations have d_x = {demos.state_dim}, d_u = "
                               f"{demos.control_dim}; {task.name} has d_x = {task.state_dim}, "
                               f"d_u = {task.control_dim}")
-    config = default_config(task).fit_config(method.name) if task is not None else FitConfig()
+    config = fit_defaults(task, method) if task is not None else FitConfig()
     config = config.replace(**parse_settings(args.set))
     recorded = demos.metadata.get("seed")
     fit_seed = args.seed if args.seed is not None else (

@@ -80,6 +80,8 @@ def fit_stack(system, demos: list[Demonstrations], methods: list, seeds: list[in
         raise MixiocError("one stack needs one system per fit, all with the same R, bounds "
                           "and state size")
     methods = [get_method(m) for m in methods]
+    configs = [c.resolved(s, m, d)
+               for c, s, m, d in zip(configs, systems, methods, demos, strict=True)]
     trainers = {m.trainer for m in methods}
     if len(trainers) != 1:
         raise MixiocError(f"one stack holds one trainer's methods, got "

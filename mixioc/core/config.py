@@ -28,11 +28,13 @@ class FitConfig:
     """Feed periodic state dimensions (system.periods) as (cos, sin); the paper feeds raw x."""
     saturated: bool = True
     """With bounds, match the clipped policy (see losses.py); False is the paper's raw form."""
-    squashed: bool = False
+    squashed: bool | None = None
     """With bounds, the value network's policy is m + b tanh((phi - m) / b) (the box's centre m,
     half width b), the closed form of a barrier control cost, fit by its matching loss (see
-    losses.py); False (the paper's, the default) clips phi. The model keeps it: its policy and
-    reward use the same form."""
+    losses.py); False (the paper's) clips phi. None (the default) chooses by the system
+    (`resolved`): True for the value network on a learned system with bounds, where it
+    measured best (RESULTS, issue 30), else False. The model keeps the choice made: its
+    policy and reward use the same form."""
     learning_rate: float = 3e-3
     """Adam's peak step size; a cosine schedule decays it to 2% over max_steps."""
     lambda_minus: float = 0.1
@@ -43,12 +45,17 @@ class FitConfig:
     """epsilon, the hinge margin, in units of control_scale^2."""
     lambda_value: float = 1e-4
     """lambda, the weight of B = mean (V / output_scale)^2 (eq. 14)."""
-    suboptimal_in_regulariser: bool = True
-    """IOCfDMQ: B sums over D+ and D- (the paper's "entire training demonstrations"); False
-    sums over D+ only (an ablation)."""
-    suboptimal_in_normaliser: bool = True
-    """IOCfDMQ: the input normalisation and scales come from all pairs; False: from D+ only (an
-    ablation)."""
+    suboptimal_in_regulariser: bool = False
+    """B over every pair the fit is given, D- included (the paper's "entire training
+    demonstrations"), for IOCfOD given D- too; False (the default) over D+ only, so that the
+    sub-optimal pairs reach the value network through L- alone (lambda_minus = 0 then makes
+    IOCfDMQ IOCfOD: tests/test_mixed.py). The recorded sweeps ran with True."""
+    suboptimal_in_normaliser: bool = False
+    """The input normalisation and scales from every pair the fit is given, D- included;
+    False (the default) from D+ only. Random states far from the expert's shrink the
+    expert's into a corner of the input (on the LQ test, D- 100 away quadrupled the policy
+    error), where they can also widen a narrow D+ (the pendulum's IOCfDMQ lead at small N is
+    mostly this: RESULTS section 6). The recorded sweeps ran with True."""
     state_box: tuple[tuple[float, float], ...] | None = None
     """Normalise the network's input by this box, one (low, high) per state dimension (shift
     its centre, divide by (high - low) / sqrt(12), the spread of a uniform on it), instead of
@@ -62,6 +69,11 @@ class FitConfig:
     batch_size: int | None = None
     """Pairs per optimiser step, drawn uniformly with replacement at each step; None (the
     default) uses every pair at every step. Fits on many thousands of pairs need it."""
+    stratified_batches: bool = True
+    """With `batch_size`, a value fit's step draws batch_size pairs among D+ and as many
+    among the others (D-, and pairs only the dynamics read), so that the sub-optimal pairs
+    never take the optimal ones' place (`mixioc.core.fit.stratified_rows`); False draws
+    batch_size among all pairs, as before issue 30."""
     check_every: int = 100
     """Steps per compiled chunk; convergence is tested between chunks."""
     tolerance: float = 1e-3
@@ -86,10 +98,12 @@ class FitConfig:
     """Trainers that hold out pairs (tuned behaviour cloning): 1 returns the step with the
     lowest held-out loss, 0 the last step. A number, so that a search can vmap over it."""
 
-    joint_dynamics: bool = False
+    joint_dynamics: bool | None = None
     """On a learned system (`LearnedSystem`), fit the value network and refine the dynamic
     network together, by L_IOC + dynamics_weight (NLL - its floor) (`mixioc.core.joint`);
-    False (the paper's) fits V on the dynamic network's G as it was learned."""
+    False (the paper's) fits V on the dynamic network's G as it was learned. None (the
+    default) chooses by the system (`resolved`): True for the value network on a learned
+    system, where it measured best (RESULTS, issue 30), else False."""
     dynamics_weight: float = 0.1
     """beta, the weight of the dynamics NLL in a joint fit: large keeps the separately
     learned G, 0 leaves G to the policy loss alone."""
@@ -103,6 +117,20 @@ class FitConfig:
             except (TypeError, ValueError):
                 return
             object.__setattr__(self, "state_box", box)
+
+    def resolved(self, system, method, demos=None) -> FitConfig:
+        """The settings a fit of `method` (a `Method`) on `system` runs with: `squashed` and
+        `joint_dynamics` left at None are chosen by the system, True for a value network
+        trained by gradient on a learned system (squashed only with bounds, the joint fit
+        only where `demos`, when given, have the next states it learns from), else False."""
+        learned = bool(getattr(system, "learned", False)) and method.every_transition
+        changes = {}
+        if self.squashed is None:
+            changes["squashed"] = learned and system.bounded
+        if self.joint_dynamics is None:
+            changes["joint_dynamics"] = learned and (demos is None
+                                                     or demos.next_states is not None)
+        return self.replace(**changes) if changes else self
 
     def replace(self, **changes) -> FitConfig:
         """A copy with `changes` to its fields; an unknown field name is refused."""
@@ -124,10 +152,13 @@ class FitConfig:
     def validate(self) -> None:
         """Refuse settings no fit can use, with one line naming the field."""
         for field in dataclasses.fields(self):  # "false" or 0 would pass as a truth value
-            if field.type in (bool, "bool") and not isinstance(getattr(self, field.name),
-                                                              bool | np.bool_):
-                raise MixiocError(f"{field.name} must be True or False, got "
-                                  f"{getattr(self, field.name)!r}")
+            value = getattr(self, field.name)
+            if field.type in (bool, "bool") and not isinstance(value, bool | np.bool_):
+                raise MixiocError(f"{field.name} must be True or False, got {value!r}")
+            if field.type == "bool | None" and not (value is None
+                                                    or isinstance(value, bool | np.bool_)):
+                raise MixiocError(f"{field.name} must be True, False or None (chosen by the "
+                                  f"system), got {value!r}")
         positive = ["learning_rate", "margin", "kernel_width", "max_steps", "check_every",
                     "patience", "output_gain"]
         for name in positive:

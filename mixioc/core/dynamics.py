@@ -234,6 +234,10 @@ class LearnedSystem(AbstractSystem):
         self.dt = dt
         self.check_shapes()
 
+    @property
+    def learned(self) -> bool:
+        return True
+
     def drift(self, state: jax.Array) -> jax.Array:
         return self.dynamics.drift(state) * (1.0 / self.dt)
 

@@ -36,7 +36,8 @@ from mixioc.core.value import InputMap, box_input_map, make_input_map
 
 __all__ = ["HYPER_PARAMETERS", "METHODS", "FitConfig", "Prepared", "TrainResult",
            "compiled_train", "cosine_schedule", "data_scales", "fit", "fit_many", "jit_train",
-           "make_batch", "make_train", "policy_error", "prepare", "refined_system"]
+           "make_batch", "make_train", "policy_error", "prepare", "refined_system",
+           "stratified_rows"]
 
 
 # --- scales and batches ------------------------------------------------------------------------
@@ -129,12 +130,37 @@ class TrainResult(NamedTuple):
     with None for its non-array fields, so that it vmaps; see `refined_system`), else None."""
 
 
+def stratified_rows(batch: Batch, key, size: int) -> Batch:
+    """One step's mini-batch of a value fit: `size` rows drawn among D+ (the rows of positive
+    weight) and, after them, `size` among the other rows (D-, and for IOCfOD the pairs that
+    only its dynamics read), with their D+ weight zeroed; with no other rows, the second
+    half is drawn among all rows. So the D+ half is the same rows, drawn by the same key, for
+    every method given the same D+, whatever else it is given: the sub-optimal pairs take
+    no place from the optimal ones, and with lambda_minus = 0 IOCfDMQ's steps are IOCfOD's
+    (tests/test_mixed.py). Pure and vmappable: the counts are traced."""
+    rows = batch.states.shape[0]
+    plus = batch.positive_weight > 0
+    order = jnp.argsort(~plus, stable=True)  # D+ rows first, each kind in its own order
+    n_plus = jnp.sum(plus)
+    n_other = rows - n_plus
+    first = order[jax.random.randint(key, (size,), 0, n_plus)]
+    other_key = jax.random.fold_in(key, 1)
+    among_other = order[n_plus + jax.random.randint(other_key, (size,), 0,
+                                                    jnp.maximum(n_other, 1))]
+    second = jnp.where(n_other > 0, among_other,
+                       jax.random.randint(other_key, (size,), 0, rows))
+    half = batch.rows(second)
+    half = eqx.tree_at(lambda b: b.positive_weight, half, jnp.zeros_like(half.positive_weight))
+    return batch.rows(first).joined(half)
+
+
 def _optimise(loss_fn, params, rebuild, hyper, config: FitConfig, progress, batch: Batch,
               key, weight_decay: bool = False, early_stopping: bool = False,
-              criterion: str | None = None):
+              criterion: str | None = None, stratified: bool = False):
     """Adam (AdamW with `weight_decay`) on `loss_fn(rebuild(params), batch, hyper) ->
     (loss, parts)` until converged or max_steps; with `config.batch_size`, each step sees
-    that many pairs of `batch`, drawn with `key`.
+    that many pairs of `batch`, drawn with `key` (with `stratified`, that many D+ pairs and
+    as many others: `stratified_rows`).
 
     Returns (params, steps_taken, final_loss, history). The fit stops after `patience` chunks
     without a relative improvement of `tolerance` on the best chunk loss. With
@@ -163,7 +189,9 @@ def _optimise(loss_fn, params, rebuild, hyper, config: FitConfig, progress, batc
     def step(carry, _):
         params, opt_state, count = carry
         seen = batch
-        if sampled:
+        if sampled and stratified:
+            seen = stratified_rows(batch, jax.random.fold_in(key, count), config.batch_size)
+        elif sampled:
             index = jax.random.randint(jax.random.fold_in(key, count), (config.batch_size,), 0,
                                        rows)
             seen = batch.rows(index)
@@ -228,6 +256,7 @@ def make_train(system: AbstractSystem, config: FitConfig, method="iocfdmq",
     Methods of one trainer share one train function: which pairs count as D+ and D- is in the
     batch. `progress(step, loss)`, if given, is called after every chunk of steps.
     """
+    config = config.resolved(system, get_method(method))
     trainer = get_method(method).trainer
     if not trainer.iterative:
         iterative = [name for name, m in METHODS.items() if m.trainer.iterative]
@@ -269,7 +298,9 @@ def make_train(system: AbstractSystem, config: FitConfig, method="iocfdmq",
                                                  progress, batch,
                                                  jax.random.fold_in(key, 0x5EED),
                                                  trainer.weight_decay, trainer.early_stopping,
-                                                 criterion="ioc" if joint else None)
+                                                 criterion="ioc" if joint else None,
+                                                 stratified=config.stratified_batches and
+                                                 trainer.reads_dynamics)
         if joint:
             value, refined = rebuild(params)
             return TrainResult(value, steps, loss, history,
@@ -289,6 +320,7 @@ def compiled_train(system: AbstractSystem, config: FitConfig, method, progress: 
     from the batch (`Batch.columns`) and never calls F or G, so systems that differ only
     there share it. Hyper-parameters are traced, so they are not keyed. With `progress`, the
     program reports each chunk to the bar that `fit(..., progress=True)` shows."""
+    config = config.resolved(system, get_method(method))
     trainer = get_method(method).trainer
     # A joint fit reads G / dt from the network it refines, so dt is part of what it reads.
     joint_dt = getattr(system, "dt", None) if config.joint_dynamics else None
@@ -337,7 +369,8 @@ class Prepared(NamedTuple):
     """What a fit computes from the data before its compiled part."""
 
     pairs: Demonstrations
-    """The pairs the method fits (all of them for iocfdmq and label-blind, else D+)."""
+    """The pairs the fit is given (`Method.training_pairs`: all of them for the value
+    network's methods, whose weights pick the pairs each loss reads, else D+)."""
     batch: Batch
     input_map: InputMap
     control_scale: float
@@ -348,7 +381,8 @@ class Prepared(NamedTuple):
 
 def prepare(system: AbstractSystem, demos: Demonstrations, method,
             config: FitConfig) -> Prepared:
-    """Check the inputs and compute the pairs, normalisers and weighted batch of one fit."""
+    """Check the inputs and compute the pairs, normalisers and weighted batch of one fit
+    (`config` as `FitConfig.resolved` makes it for this system and method)."""
     if not isinstance(system, AbstractSystem):
         raise MixiocError("system must be a mixioc system (ControlAffineSystem or "
                           "LearnedSystem)")
@@ -361,9 +395,9 @@ def prepare(system: AbstractSystem, demos: Demonstrations, method,
         raise MixiocError("squashed needs control bounds: without a box there is nothing to "
                           "squash into")
     pairs = method.training_pairs(demos)
-    normalising = pairs
+    normalising = pairs  # label-blind reads no label, so every pair is its D+
     if method.labels and pairs.n_suboptimal and not config.suboptimal_in_normaliser:
-        normalising = demos.optimal_only()
+        normalising = pairs.optimal_only()
     reads_g = method.trainer.reads_dynamics
     joint = config.joint_dynamics and reads_g
     if joint and not method.trainer.iterative:
@@ -398,8 +432,8 @@ def fit(system: AbstractSystem, demos: Demonstrations, method="iocfdmq", seed: i
     With `progress`, a bar shows the optimiser's steps and loss. The model keeps its loss
     history (`FittedModel.history`) and the box its training states span.
     """
-    config = (config or FitConfig()).replace(**overrides)
     method = get_method(method)
+    config = (config or FitConfig()).replace(**overrides).resolved(system, method, demos)
     ready = prepare(system, demos, method, config)
     key = jax.random.key(seed)
     metadata = _state_range(ready.pairs)
@@ -449,8 +483,8 @@ def fit_many(system: AbstractSystem, demos: Demonstrations, method="iocfdmq",
     `grid` maps names in HYPER_PARAMETERS to lists of equal length (zip them yourself for a
     product). Returns `models[seed_index][grid_index]`.
     """
-    config = config or FitConfig()
     method = get_method(method)
+    config = (config or FitConfig()).resolved(system, method, demos)
     if not method.trainer.iterative:
         raise MixiocError(f"fit_many batches the iterative methods; call fit for "
                           f"{method.name}")

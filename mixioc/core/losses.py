@@ -67,6 +67,17 @@ class Batch(eqx.Module):
                      pick(self.negative_weight), self.control_scale, pick(self.columns),
                      pick(self.transitions), self.dynamics)
 
+    def joined(self, other: Batch) -> Batch:
+        """This batch's rows, then `other`'s (the same scale and starting network)."""
+        def join(a, b):
+            return jax.tree_util.tree_map(lambda x, y: jnp.concatenate([x, y]), a, b)
+
+        return Batch(join(self.states, other.states), join(self.controls, other.controls),
+                     join(self.positive_weight, other.positive_weight),
+                     join(self.negative_weight, other.negative_weight), self.control_scale,
+                     join(self.columns, other.columns),
+                     join(self.transitions, other.transitions), self.dynamics)
+
 
 def _bound_masks(controls, bounds):
     low, high = (jnp.asarray(b, controls.dtype) for b in bounds)
@@ -175,8 +186,10 @@ def iocfdmq_loss(value: AbstractValueModel, system: AbstractSystem, batch: Batch
         positive = positive_loss(residual, batch.positive_weight)
         distance = suboptimal_distance(predicted, batch.controls, bounds, saturated) / scale**2
     values = values / jax.lax.stop_gradient(getattr(value, "output_scale", 1.0))
-    everywhere = (jnp.maximum(batch.positive_weight, batch.negative_weight)
-                  if regularise_suboptimal else batch.positive_weight)
+    # B over every pair the fit is given (IOCfOD's D- too, which only its dynamics read
+    # otherwise), or over D+ alone.
+    everywhere = (jnp.ones_like(batch.positive_weight) if regularise_suboptimal
+                  else batch.positive_weight)
     parts = {
         "positive": positive,
         "negative": negative_loss(distance, batch.negative_weight, margin),

@@ -140,6 +140,11 @@ class AbstractSystem(eqx.Module):
         return (self._control_cost, self._control_bounds, self.state_dim)
 
     @property
+    def learned(self) -> bool:
+        """Whether F and G are a dynamic network learned from data (`LearnedSystem`)."""
+        return False
+
+    @property
     def bounded(self) -> bool:
         return self._control_bounds is not None
 

@@ -60,9 +60,20 @@ RECORDED = Path(__file__).with_name("hyperparameters.json")
 what `default_config` uses. `mixioc search` writes to a file the user names."""
 
 
-LATER_FIT_FIELDS = {"joint_dynamics": False, "dynamics_weight": 0.1}
-"""FitConfig fields added after sweeps were recorded, with their defaults: a digest leaves a
-field out while it is at its default, so the folders of those sweeps still resume."""
+LATER_FIT_FIELDS = {"joint_dynamics": False, "dynamics_weight": 0.1,
+                    "stratified_batches": False}
+"""FitConfig fields added after sweeps were recorded, with the values those sweeps ran with:
+a digest leaves a field out while it has that value, so the folders of those sweeps still
+resume."""
+
+MEASURED_SETTINGS = (("squashed", False), ("joint_dynamics", False),
+                     ("stratified_batches", False), ("suboptimal_in_normaliser", True),
+                     ("suboptimal_in_regulariser", True))
+"""The settings every sweep protocol recorded before issue 30 ran with, where the library's
+defaults have since changed (to the squashed policy and the joint fit on a learned system,
+and sub-optimal pairs that reach a value fit through L- alone): those protocols keep them,
+so their tables stand as measured. A protocol whose `settings` is "library" runs on the
+library's defaults instead, as `mixioc fit` does (`fit_defaults`)."""
 
 
 class Cell(NamedTuple):
@@ -113,6 +124,13 @@ class SweepConfig:
     label: str = ""
     """Words after the task's title in captions and figure titles (an ablation's name, for
     one); they change no result, so the digest leaves them out."""
+    shared_draws: bool = False
+    """The user mixes (`mixioc.tasks.mixes`): every method that learns from every transition
+    (the value network's, `Method.every_transition`) runs at share 0 and at every sub-optimal
+    share, on the same draw as IOCfDMQ there, so that IOCfOD at a share sees the same optimal
+    pairs and, through its dynamics, the same sub-optimal transitions; the paired
+    differences pair a share with the same share. False: the paper's protocol, where those
+    methods fit the N optimal pairs of share 0 alone."""
 
     def all_pairs(self) -> tuple[int, ...]:
         """Every N of the returns: `n_pairs` and `extended_pairs`, sorted."""
@@ -120,7 +138,12 @@ class SweepConfig:
 
     def fractions(self, method: str) -> tuple[float, ...]:
         """The mixes `method` is run at."""
-        return self.suboptimal_fractions if get_method(method).uses_suboptimal else (0.0,)
+        method = get_method(method)
+        if method.uses_suboptimal:
+            return self.suboptimal_fractions
+        if self.shared_draws and method.every_transition:
+            return (0.0, *self.suboptimal_fractions)
+        return (0.0,)
 
     def cells(self) -> list[Cell]:
         """Every fit, block by block (one N), method-major within a block."""
@@ -140,6 +163,8 @@ class SweepConfig:
         records and checks before it resumes."""
         settings = dataclasses.asdict(self)
         settings.pop("label")  # words only: a folder resumes under another label
+        if not settings["shared_draws"]:  # added later: older folders still resume
+            settings.pop("shared_draws")
         for name, default in LATER_FIT_FIELDS.items():
             if settings["fit"].get(name) == default:
                 settings["fit"].pop(name)
@@ -245,11 +270,16 @@ def default_config(task, quick: bool = False, ablation: str | None = None,
     task_changes = dict(protocol.pop("task", ()))
     if task_changes:
         task = dataclasses.replace(task, **task_changes)
+    settings = protocol.pop("settings", "measured")
+    if settings not in ("measured", "library"):
+        raise MixiocError(f"{task.name}'s protocol: settings is 'measured' or 'library', not "
+                          f"{settings!r}")
     unknown = set(protocol) - {field.name for field in dataclasses.fields(SweepConfig)}
     if unknown:
         raise MixiocError(f"{task.name}'s protocol names settings a sweep does not have: "
                           f"{', '.join(sorted(unknown))}")
-    fit = FitConfig().replace(**dict(protocol.pop("fit", ())))
+    base = dict(MEASURED_SETTINGS) if settings == "measured" else {}
+    fit = FitConfig().replace(**{**base, **dict(protocol.pop("fit", ()))})
     hyper = _inherited(recorded_hyper(task, path=hyperparameters))
     config = SweepConfig(task=task, fit=fit, hyper=hyper, **protocol)
     if ablation is not None:
@@ -270,6 +300,16 @@ def default_config(task, quick: bool = False, ablation: str | None = None,
                                      hyper=tuple(sorted(settings.items())),
                                      label=f"ablation {ablation}")
     return dataclasses.replace(config, **changes)
+
+
+def fit_defaults(task, method) -> FitConfig:
+    """What `mixioc fit` starts from for `method` on `task`: the library's defaults (not
+    `MEASURED_SETTINGS`), the task protocol's own fit settings (a mini-batch size), and the
+    task's recorded search choices for the method."""
+    task = get_task(task)
+    own = dict(dict(task.protocol()).get("fit", ()))
+    hyper = dict(_inherited(recorded_hyper(task)))
+    return FitConfig().replace(**own).replace(**dict(hyper.get(get_method(method).name, ())))
 
 
 def default_search(task) -> SearchConfig:
@@ -304,10 +344,10 @@ def _demonstrations(task: Task, data, cells: list[Cell]) -> dict:
 def _systems(task: Task, config: SweepConfig, cells: list[Cell], demos: list[Demonstrations],
              reads_dynamics: bool):
     """The system of every fit: the known one, the nominal one (for methods that never read
-    G), or, for a task without a model, one learned from each fit's own training pairs (an
-    IOCfOD fit learns from the optimal pairs only, as it would be given them). Returns (the
-    systems, the learned dynamic networks by training set (fraction, N, seed, whether it holds
-    the sub-optimal pairs); empty where none was learned)."""
+    G), or, for a task without a model, one learned from every transition of each fit's
+    draw, good and bad, whichever method fits it (as `mixioc fit --env` learns one from every
+    transition of its files). Returns (the systems, the learned dynamic networks by draw
+    (fraction, N, seed); empty where none was learned)."""
     known = task.system()
     if not reads_dynamics:
         return task.nominal_system(), {}
@@ -316,9 +356,9 @@ def _systems(task: Task, config: SweepConfig, cells: list[Cell], demos: list[Dem
     sets: dict = {}
     index = []
     for cell, d in zip(cells, demos, strict=True):
-        key = (cell.fraction, cell.n_pairs, cell.seed, get_method(cell.method).uses_suboptimal)
+        key = (cell.fraction, cell.n_pairs, cell.seed)
         if key not in sets:
-            sets[key] = get_method(cell.method).training_pairs(d)
+            sets[key] = d
         index.append(list(sets).index(key))
     models = fit_dynamics_many(list(sets.values()), [key[2] for key in sets], config.dynamics,
                                task.periods)
@@ -330,19 +370,18 @@ def _systems(task: Task, config: SweepConfig, cells: list[Cell], demos: list[Dem
 
 def _encoded(task: Task, cells: list[Cell], drawn: dict):
     """Each cell's demonstrations as its fits see them: as drawn, or, for a task whose
-    states are observations, in the latent of an encoder learned from the cell's own
-    training pairs (one per training set, as the dynamics). Returns (demonstrations per
-    cell, encoder per cell or None)."""
+    states are observations, in the latent of an encoder learned from every frame of the
+    cell's draw, whichever method fits it (one per draw, as the dynamics). Returns
+    (demonstrations per cell, encoder per cell or None)."""
     demos = [drawn[(c.fraction, c.n_pairs, c.seed)] for c in cells]
     if task.encoder_config is None:
         return demos, None
     sets: dict = {}
     index = []
     for cell, d in zip(cells, demos, strict=True):
-        method = get_method(cell.method)
-        key = (cell.fraction, cell.n_pairs, cell.seed, method.uses_suboptimal)
+        key = (cell.fraction, cell.n_pairs, cell.seed)
         if key not in sets:
-            sets[key] = method.training_pairs(d)
+            sets[key] = d
         index.append(list(sets).index(key))
     stacked = fit_encoders(list(sets.values()), [key[2] for key in sets], task.encoder_config)
     encoders = [take(stacked, i) for i in range(len(sets))]
@@ -363,11 +402,13 @@ def fit_block(config: SweepConfig, data, cells: list[Cell], configs: list[FitCon
     started = time.perf_counter()
     demos, encoders = _encoded(task, cells, _demonstrations(task, data, cells))
     encoding = time.perf_counter() - started
-    by_trainer: dict = {}
-    for position, cell in enumerate(cells):
-        by_trainer.setdefault(get_method(cell.method).trainer, []).append(position)
+    by_trainer: dict = {}  # one program per trainer and number of training pairs (the
+    for position, cell in enumerate(cells):  # user mixes' shares add pairs to N)
+        method = get_method(cell.method)
+        size = method.training_pairs(demos[position]).n if method.trainer.iterative else 0
+        by_trainer.setdefault((method.trainer, size), []).append(position)
     policies, order, seconds, learned = [], [], [], {}
-    for trainer, positions in by_trainer.items():
+    for (trainer, _), positions in by_trainer.items():
         group = [cells[i] for i in positions]
         started = time.perf_counter()
         systems, models = _systems(task, config, group, [demos[i] for i in positions],
@@ -405,6 +446,23 @@ def policy_errors(policies, test: Demonstrations) -> np.ndarray:
     return np.sqrt(np.mean((controls - test.controls[None]) ** 2, axis=(1, 2)))
 
 
+def fit_g_errors(policies, reference) -> np.ndarray:
+    """Per fit, its own learned G (a joint fit's refined one) against the simulator's at the
+    held-out expert states of `reference` (`dynamics_reference`), relative
+    (`control_matrix_error`); NaN for a fit with no dynamic network of its own (BC) or where
+    the simulator's G is not known."""
+    errors = []
+    for policy in policies:
+        for j in range(policy.count):
+            if reference is None or reference[1] is None or not getattr(policy, "per_fit",
+                                                                         False):
+                errors.append(float("nan"))
+                continue
+            model = take(policy.system, j).dynamics
+            errors.append(control_matrix_error(model, reference[1], reference[0][0].states))
+    return np.asarray(errors)
+
+
 def run_block(config: SweepConfig, data, cells: list[Cell], split: str = "test",
               episodes: int | None = None, configs: list[FitConfig] | None = None,
               dynamics=None) -> BlockResult:
@@ -421,6 +479,9 @@ def run_block(config: SweepConfig, data, cells: list[Cell], split: str = "test",
     metrics = {}
     if "policy_error" in config.task.metrics and split == "test":  # held-out test pairs
         metrics["policy_error"] = policy_errors(policies, config.task.held_out(data)[0])
+    if "fit_g_error" in config.task.metrics and split == "test":
+        reference = dynamics if dynamics is not None else dynamics_reference(config, data)
+        metrics["fit_g_error"] = fit_g_errors(policies, reference)
     probe = config.task.probe_targets(data) if split == "test" else None
     if probe is not None:
         scores = probe_scores(policies, *probe)
@@ -535,16 +596,15 @@ def dynamics_rows(task: Task, reference, measured) -> list[dict]:
 def _tabled(config: SweepConfig, learned: dict) -> list[tuple]:
     """Of the dynamic networks a block learned (`_systems`' keys), those the dynamics table
     measures, as (fraction, N, seed, network): a training set of one of its shares (exactly:
-    0.126 is not the table's 0.13, though both are written 0.13) at one of its N. A set of
-    the sub-optimal pairs' methods at a share is the table's draw at that share; an
-    optimal-pairs-only set is the table's only at share 0 (there it is the whole draw), so
-    the table need not fit them again. The rows equal those `run_dynamics` would fit where a
+    0.126 is not the table's 0.13, though both are written 0.13) at one of its N. Each set
+    is a whole draw, the table's draw at that share, so the table need not fit it again. The
+    rows equal those `run_dynamics` would fit where a
     vmapped fit's digits do not depend on how many fits run beside it, as measured on this
     project's CPU (tests/test_experiments.py); that is not guaranteed on every backend."""
     shares = {float(f) for f in config.dynamics_fractions}
     chosen: dict = {}
-    for (f, n, s, with_suboptimal), model in learned.items():
-        if n in config.n_pairs and float(f) in shares and (with_suboptimal or f == 0):
+    for (f, n, s), model in learned.items():
+        if n in config.n_pairs and float(f) in shares:
             chosen.setdefault((_share(f), n, s), (f, n, s, model))
     return list(chosen.values())
 
@@ -710,7 +770,7 @@ def summarise(rows: list[dict], refs: dict, config: SweepConfig,
         dynamics_lines.append({"suboptimal_fraction": fraction, "points": points})
     paired = [line for method, baseline in config.comparisons
               if method in config.methods and baseline in config.methods
-              for line in paired_differences(rows, method, baseline)]
+              for line in _compared(rows, method, baseline, config)]
     dynamics_paired = [line for test in ("optimal", "suboptimal")
                        for line in paired_dynamics(dynamics_rows or [], test)]
     title = config.task.title + (f" ({config.label})" if config.label else "")
@@ -718,6 +778,24 @@ def summarise(rows: list[dict], refs: dict, config: SweepConfig,
             "lines": lines, "dynamics": dynamics_lines, "metrics": list(metrics),
             "episodes": config.episodes, "seeds": list(config.seeds), "paired": paired,
             "paired_dynamics": dynamics_paired, "failing_score": FAILING_SCORE}
+
+
+def _compared(rows, method: str, baseline: str, config: SweepConfig) -> list[dict]:
+    """The paired differences of one comparison: each mix of `method` against the baseline's
+    one mix, or with shared draws against the same mix where the baseline ran at it (share 0
+    else); a method against itself, each share against share 0 (with shared draws, IOCfOD's
+    lines say what the sub-optimal transitions add through its dynamics)."""
+    if method == baseline:
+        lines = paired_differences(rows, method, baseline, baseline_share=0.0)
+        return [line for line in lines if line["suboptimal_fraction"] > 0]
+    if not config.shared_draws:
+        return paired_differences(rows, method, baseline)
+    shares = config.fractions(baseline)
+    if len(shares) == 1:
+        return paired_differences(rows, method, baseline)
+    return [line for share in config.fractions(method)
+            for line in paired_differences(rows, method, baseline, share=share,
+                                           baseline_share=share if share in shares else 0.0)]
 
 
 _REFERENCE_NAMES = {"zero": "zero torque"}

@@ -457,11 +457,13 @@ def _split(n_pairs: int, fraction: float) -> tuple[int, int]:
 
 
 def draw(pool: SeedPool, n_pairs: int, fraction: float, seed: int,
-         sampling: str = "consecutive") -> Demonstrations:
+         sampling: str = "consecutive", added: bool = False) -> Demonstrations:
     """N pairs, round(N * fraction) of them sub-optimal, with common random numbers: at one
     (N, seed) every share starts from the same N optimal pairs, and a share f keeps the first
     N (1 - f) of them and adds N f sub-optimal ones, so IOCfOD's N optimal pairs (f = 0) hold
     every mix's optimal pairs, and a larger share's sub-optimal pairs hold a smaller one's.
+    With `added` (the user mixes) every share keeps all N optimal pairs and adds
+    round(N f / (1 - f)) sub-optimal ones, so that f is still their share of the pairs.
 
     The N optimal pairs, with `sampling="consecutive"` (the paper's setting, whose
     time-correlated expert pairs are what mixing is said to help), are N consecutive pairs of
@@ -471,6 +473,8 @@ def draw(pool: SeedPool, n_pairs: int, fraction: float, seed: int,
     fit (keeping its fall).
     """
     n_sub, n_opt = _split(n_pairs, fraction)
+    if added:
+        n_sub, n_opt = int(round(n_pairs * fraction / (1.0 - fraction))), int(n_pairs)
     if n_opt == 0:
         raise MixiocError(f"N={n_pairs} at {fraction:.0%} sub-optimal leaves no optimal pair")
     if n_pairs > pool.optimal.n or n_sub > pool.suboptimal.n:

@@ -12,6 +12,7 @@ import numpy as np
 
 from mixioc.core.errors import MixiocError
 from mixioc.tasks.gym import GymTask, env_spec, environments
+from mixioc.tasks.mixes import mixed_task
 
 TAU = 0.8
 """Discount time constant: exp(-dt / tau) = 0.99 per step at dt = 0.008 (the experts' gamma).
@@ -60,8 +61,19 @@ COVERAGE_TASKS = [dataclasses.replace(
     expert_episodes=episodes, fall_episodes=fall_episodes, settings_of=name,
     sweep=task.sweep or (("methods", ("iocfdmq", "iocfod", "bc", "bc-tuned")),))
     for name, (task, noise, falls, episodes, fall_episodes) in COVERAGE.items()]
+# The user mixes (issue 30, `mixioc.tasks.mixes`): the coverage protocol's noisy expert
+# labelled optimal, and on top whole random-policy episodes (`-mixed`) or whole episodes of
+# the expert at its fall noise (`-mixed-noisy`). The expert episodes hold the largest N
+# (3000 pairs: Hopper's noisy episodes run about 320 steps, the others' mostly all 1000).
+MIXED = {"hopper": (HOPPER, 0.3, 1.0, 14), "walker2d": (WALKER2D, 0.3, 1.0, 5),
+         "inverted-double-pendulum": (INVERTED_DOUBLE_PENDULUM, 0.15, 0.3, 5)}
+MIXED_TASKS = [mixed_task(task, f"{name}-mixed{suffix}", noise, episodes, falls,
+                          fall_episodes=800 if name.startswith("inverted") else 400)
+               for name, (task, noise, fall, episodes) in MIXED.items()
+               for suffix, falls in (("", None), ("-noisy", fall))]
 MUJOCO_TASKS = {task.name: task for task in (HOPPER, WALKER2D, INVERTED_PENDULUM,
-                                             INVERTED_DOUBLE_PENDULUM, *COVERAGE_TASKS)}
+                                             INVERTED_DOUBLE_PENDULUM, *COVERAGE_TASKS,
+                                             *MIXED_TASKS)}
 
 
 def _walker_state(x, nq):

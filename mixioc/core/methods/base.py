@@ -84,8 +84,10 @@ class Method:
     """matplotlib line style in the figures."""
 
     def display(self, fraction: float) -> str:
-        """Its label in a table: a mixed method's carries its optimal/sub-optimal shares."""
-        if self.uses_suboptimal:
+        """Its label in a table: a mixed method's carries its optimal/sub-optimal shares, and
+        so does IOCfOD's on a draw with sub-optimal pairs (the user mixes' shared draws, where
+        its dynamics read them)."""
+        if self.uses_suboptimal or fraction > 0:
             return f"{self.label} {100 - 100 * fraction:.0f}/{100 * fraction:.0f}"
         return self.label
 
@@ -93,9 +95,18 @@ class Method:
         """The search grid as a list of {field: value} settings."""
         return [dict(point) for point in self.search_grid]
 
+    @property
+    def every_transition(self) -> bool:
+        """Whether its fit is given every pair, whatever it makes of the labels: a value
+        network trained by gradient, whose dynamics (learned, or refined in a joint fit) learn
+        from every transition, good or bad. Its losses read only the pairs its `weights` pick,
+        so D- reaches IOCfOD's value network through nothing but the dynamics."""
+        return self.trainer.reads_dynamics and self.trainer.iterative
+
     def training_pairs(self, demos: Demonstrations) -> Demonstrations:
-        """The pairs it trains on (and normalises by): all, or the optimal ones only."""
-        if not self.uses_suboptimal:
+        """The pairs its fit is given: all of them for a method that uses D- or learns from
+        every transition (`every_transition`), else the optimal ones only."""
+        if not (self.uses_suboptimal or self.every_transition):
             return demos.optimal_only()
         if demos.n_optimal == 0:
             raise MixiocError("demonstrations have no optimal pairs")

@@ -1,0 +1,218 @@
+"""Which path by which a user's random-policy episodes reach a fit costs IOCfDMQ against IOCfOD?
+
+Issue 30's recipe, through the library calls that `mixioc record`, `mixioc fit --env` and
+`mixioc evaluate` make: 10 episodes of the shipped expert driven with action noise 0.3
+(labelled optimal, clean controls kept) and 100 uniformly random episodes (labelled
+sub-optimal), recorded anew for every seed (`files`: one draw of the files per seed, as a
+sweep draws its pairs, since one draw decides much). Each variant fits every seed on its own
+files (its dynamic network learned from every transition of both files with that seed, as
+the CLI learns it), all seeds in one vmapped program, and scores each fit over the test episodes,
+normalised by the expert and the random policy on the same episodes. The fit is told
+the gymnasium id alone (`--env Hopper-v5`, not the task `hopper`), as a user's is, so it
+starts from FitConfig's defaults and the identity R. It also reports the
+policy error at 3 clean expert episodes (seeds 5000...) held out from everything.
+
+A variant is a method, the files it is given, and FitConfig changes on top of the library's
+defaults (as `mixioc fit --env` applies them; `VARIANTS`). Variants are paired by seed: one
+seed's dynamic network is the same network wherever the same files train it. Beside the
+score: the policy error at the held-out expert states, and the fit's G (the refined one of
+a joint fit) against the simulator's at 100 of them, relative (`engine.control_matrix_error`).
+
+    .venv/bin/python benchmarks/probes/user_mix.py [--env Hopper-v5] [--expert hopper]
+        [--seeds 0-4]
+        [--episodes 10] [--variants NAME,...] [--out runs/user-mix]
+
+Writes `OUT/TASK/rows.csv` (one row per variant and seed, appended atomically as variants
+finish, so an interrupted run resumes) and prints the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import platform
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mixioc.core.batched import fit_stack
+from mixioc.core.data import Demonstrations
+from mixioc.core.dynamics import DynamicsConfig, fit_dynamics_many
+from mixioc.core.io import atomic_write_text
+from mixioc.core.methods import get_method
+from mixioc.core.trees import take
+from mixioc.experiments.engine import (
+    MEASURED_SETTINGS,
+    control_matrix_error,
+    fit_defaults,
+    policy_errors,
+)
+from mixioc.tasks.base import get_task
+from mixioc.tasks.gym import evaluate, jax_policy, record_episodes
+from mixioc.tasks.mujoco import simulator_control_matrix
+
+PAPER = {"squashed": False, "joint_dynamics": False}
+"""The clipped policy on the separately learned G: the library's defaults before issue 30."""
+MEASURED = dict(MEASURED_SETTINGS)
+"""Every setting as the recorded sweeps ran (and the library defaulted to) before issue 30."""
+
+VARIANTS = {
+    # name: (method, files, FitConfig changes on top of the library's defaults)
+    "bc": ("bc", "both", {}),
+    "bc-tuned": ("bc-tuned", "both", {}),
+    "iocfod": ("iocfod", "both", {}),
+    "iocfdmq": ("iocfdmq", "both", {}),
+    "iocfdmq-l0": ("iocfdmq", "both", {"lambda_minus": 0.0}),
+    "iocfod-opt": ("iocfod", "optimal", {}),
+    "iocfod-paper": ("iocfod", "both", PAPER),
+    "iocfdmq-paper": ("iocfdmq", "both", MEASURED),
+    "iocfod-before": ("iocfod", "both", {**MEASURED, "squashed": True, "joint_dynamics": True}),
+    "iocfdmq-before": ("iocfdmq", "both", {**MEASURED, "squashed": True,
+                                            "joint_dynamics": True}),
+}
+"""`-paper`: as a user's defaults gave before issue 30; `-before`: the squashed joint fit
+with the rest as before (issue 30's table's rows with both settings; IOCfOD's dynamics there
+read its D+ transitions and the D- ones only through the separate fit, as they did)."""
+
+
+def _seeds(text: str) -> list[int]:
+    if "-" in text:
+        low, high = text.split("-")
+        return list(range(int(low), int(high) + 1))
+    return [int(s) for s in text.split(",")]
+
+
+def _cpu() -> str:
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
+        return next(line.split(":", 1)[1].strip() for line in out.splitlines()
+                    if line.startswith("Model name"))
+    except (OSError, StopIteration):
+        return platform.processor()
+
+
+SIZES = {"Hopper-v5": (3000, 2000), "Walker2d-v5": (8000, 2000)}
+"""(optimal, sub-optimal) pairs: each seed's files, trimmed to one size so that every seed's
+fit stacks into one program: the first pairs of its 10 noisy expert episodes (Hopper's run
+about 320 steps each, Walker2d's mostly all 1000), and whole random episodes (the last one
+cut to fit, keeping its end)."""
+G_STATES = slice(0, None, 30)
+"""The held-out expert states at which G is compared with the simulator's (every 30th)."""
+
+
+def files(expert_task, work: Path, seeds, sizes) -> tuple[dict, Demonstrations]:
+    """({seed: (optimal, sub-optimal)}, held-out clean expert), recorded once into `work`:
+    seed s records 10 noisy expert episodes from reset seed 1000 + 10 s and 100 random ones
+    from 2000 + 100 s (seed 0's are issue 30's optimal file and seeds), both trimmed."""
+    work.mkdir(parents=True, exist_ok=True)
+    expert = jax_policy(expert_task.load_expert())
+    env = expert_task.env_id
+
+    def kept(path, make):
+        if not path.is_file():
+            make().save(path)
+        return Demonstrations.load(path)
+
+    held = kept(work / "held.npz", lambda: record_episodes(env, expert, 3, seed=5000))
+    drawn = {}
+    for s in seeds:
+        opt = kept(work / f"opt-{s}.npz", lambda s=s: record_episodes(
+            env, expert, 10, seed=1000 + 10 * s, optimal=True, noise=0.3))
+        sub = kept(work / f"sub-{s}.npz", lambda s=s: record_episodes(
+            env, None, 100, seed=2000 + 100 * s, optimal=False))
+        n_opt, n_sub = sizes
+        if opt.n < n_opt or sub.n < n_sub:
+            raise SystemExit(f"seed {s}: {opt.n} optimal, {sub.n} sub-optimal pairs recorded; "
+                             f"the probe keeps {n_opt} and {n_sub}")
+        # whole random episodes from the last, the first one cut to fit (its end kept)
+        drawn[s] = (opt.subset(np.arange(n_opt)), sub.subset(np.arange(sub.n - n_sub, sub.n)))
+    return drawn, held
+
+
+def run_variant(task, name, drawn, held, seeds, episodes, refs, dynamics_cache, true_g):
+    method, which, changes = VARIANTS[name]
+    demos = [drawn[s][0] if which == "optimal" else Demonstrations.concatenate(list(drawn[s]))
+             for s in seeds]
+    config = fit_defaults(task, method).replace(**changes)
+    started = time.perf_counter()
+    systems = None
+    if get_method(method).trainer.reads_dynamics:
+        key = (which, tuple(seeds))
+        if key not in dynamics_cache:  # every transition of the files, one net per seed
+            models = fit_dynamics_many(demos, seeds, DynamicsConfig(), task.periods)
+            dynamics_cache[key] = [take(models, i).as_system(
+                task.control_cost, task.tau, task.control_bounds, dt=task.dt, name=task.name)
+                for i in range(len(seeds))]
+        systems = dynamics_cache[key]
+    else:
+        systems = task.nominal_system()
+    stacked, info = fit_stack(systems, demos, [method] * len(seeds), seeds,
+                              [config] * len(seeds))
+    fitted = time.perf_counter() - started
+    returns = task.evaluate(None, [stacked], episodes)
+    scores = (returns.mean(axis=1) - refs["random"]) / (refs["expert"] - refs["random"])
+    errors = policy_errors([stacked], held)
+    g_errors = [float("nan")] * len(seeds)
+    if stacked.per_fit:  # each fit's own (learned, perhaps refined) dynamic network
+        states = held.states[G_STATES]
+        g_errors = [control_matrix_error(take(stacked.system, i).dynamics, true_g, states)
+                    for i in range(len(seeds))]
+    return [{"variant": name, "seed": s, "score": float(scores[i]),
+             "policy_error": float(errors[i]), "g_error": g_errors[i],
+             "steps": info[i]["steps"], "fit_seconds": round(fitted / len(seeds), 2)}
+            for i, s in enumerate(seeds)]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--env", default="Hopper-v5",
+                        help="what the fit is told (a gymnasium id: the user's view)")
+    parser.add_argument("--expert", default="hopper", help="the task whose expert records")
+    parser.add_argument("--seeds", type=_seeds, default=list(range(5)))
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--variants", default=",".join(VARIANTS))
+    parser.add_argument("--out", type=Path, default=Path("runs/user-mix"))
+    args = parser.parse_args()
+    task, expert = get_task(args.env), get_task(args.expert)
+    if expert.env_id != task.env_id:
+        raise SystemExit(f"{args.expert} runs {expert.env_id}, not {task.env_id}")
+    work = args.out / task.name
+    sizes = SIZES[task.env_id]
+    drawn, held = files(expert, work, args.seeds, sizes)
+    expert_returns = evaluate(task.env_id, jax_policy(expert.load_expert()), args.episodes,
+                              task.first_seed())
+    random_returns = evaluate(task.env_id, None, args.episodes, task.first_seed())
+    refs = {"expert": float(expert_returns.mean()), "random": float(random_returns.mean())}
+    print(f"{task.name}: {sizes[0]} optimal pairs, {sizes[1]} sub-optimal; expert "
+          f"{refs['expert']:.0f}, random {refs['random']:.0f}; CPU {_cpu()}", flush=True)
+    table = work / "rows.csv"
+    rows = list(csv.DictReader(table.open())) if table.is_file() else []
+    done = {(r["variant"], int(r["seed"])) for r in rows}
+    cache: dict = {}
+    true_g = simulator_control_matrix(task, held.states[G_STATES], held.controls[G_STATES])
+    for name in args.variants.split(","):
+        if name not in VARIANTS:
+            raise SystemExit(f"unknown variant {name!r}; choose from {', '.join(VARIANTS)}")
+        todo = [s for s in args.seeds if (name, s) not in done]
+        if todo:
+            rows += run_variant(task, name, drawn, held, todo, args.episodes, refs, cache,
+                                true_g)
+            text = io.StringIO()
+            writer = csv.DictWriter(text, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+            atomic_write_text(table, text.getvalue())
+        mine = [r for r in rows if r["variant"] == name and int(r["seed"]) in args.seeds]
+        scores = np.array([float(r["score"]) for r in mine])
+        errors = np.array([float(r["policy_error"]) for r in mine])
+        g = np.array([float(r.get("g_error", "nan") or "nan") for r in mine])
+        print(f"{name:16s} mean {scores.mean():.2f}  per seed "
+              f"{' '.join(f'{s:.2f}' for s in scores)}  policy error {errors.mean():.3f}  "
+              f"G error {np.mean(g):.3f}  ({mine[-1]['fit_seconds']} s a fit)", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,93 @@
+"""The mixed data a user records (issue 30): a noisy expert's episodes labelled optimal, and on
+top of them whole sub-optimal episodes, random-policy ones or a noisier expert's.
+
+The paper's protocol (`GymTask`) makes a share f of N pairs by replacing N f of the expert's
+pairs with the last pairs of falls, and runs IOCfOD and BC on N optimal pairs alone. A user
+has no such choice: the good episodes they recorded are all they have, the bad ones come on
+top, and every method is pointed at the same files. So here N counts the optimal pairs, a
+share f adds round(N f / (1 - f)) sub-optimal pairs of whole episodes to the same N, and the
+sweep runs IOCfOD at every share on IOCfDMQ's own draw (`SweepConfig.shared_draws`): its value
+network reads D+ only, its dynamics every transition, so IOCfDMQ minus IOCfOD at a share is
+what the labels add, and IOCfOD at a share minus IOCfOD at 0 is what the sub-optimal
+transitions add through the dynamics. Fits run on the library's defaults (as `mixioc fit
+--env` does), not on the settings the paper-protocol sweeps were recorded with.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from mixioc.core.errors import MixiocError
+from mixioc.tasks.gym import GymTask, draw
+
+WHOLE_EPISODES = 100_000
+"""A segment no episode reaches: every pair of an episode that fell is kept."""
+
+
+@dataclasses.dataclass(frozen=True)
+class MixedTask(GymTask):
+    """A `GymTask` whose shares add sub-optimal episodes to a fixed set of optimal pairs (the
+    module doc); its sub-optimal pools hold whole episodes that fell (`segment`)."""
+
+    metrics = ("policy_error", "fit_g_error")
+    """Beside the policy error at held-out expert states, each fit's own G (the joint fit's
+    refined one) against the simulator's there (`engine.control_matrix_error`)."""
+
+    def demonstrations(self, data, fraction, n_pairs, seed):
+        return draw(data["pools"].of(seed), n_pairs, fraction, seed, self.sampling, added=True)
+
+    def check_pairs(self, data, needs) -> None:
+        for seed, pool in data["pools"].seeds.items():
+            for n, f in needs:
+                n_sub = int(round(n * f / (1.0 - f)))
+                if n > pool.optimal.n or n_sub > pool.suboptimal.n:
+                    raise MixiocError(
+                        f"{n} optimal pairs at {f:.0%} sub-optimal need {n_sub} sub-optimal "
+                        f"pairs on top; the pools of seed {seed} hold {pool.optimal.n} and "
+                        f"{pool.suboptimal.n} (raise expert_episodes / fall_episodes)")
+
+    def protocol(self, quick: bool = False) -> dict:
+        """N = 300, 1000 and 3000 optimal pairs (about one, three and ten of Hopper's noisy
+        episodes), 5-50% sub-optimal, 10 seeds, 50 test episodes, every value method at every
+        share on one draw, the library's defaults with mini-batches of 512; quick: N = 300
+        and 1000, two mixes, two seeds, 10 episodes."""
+        full = dict(n_pairs=(300, 1000, 3000), suboptimal_fractions=(0.05, 0.1, 0.3, 0.5),
+                    dynamics_fractions=(0.0, 0.05, 0.1, 0.3, 0.5), seeds=tuple(range(10)),
+                    episodes=50, methods=("iocfdmq", "iocfod", "bc", "bc-tuned"),
+                    shared_draws=True, settings="library", fit=(("batch_size", 512),),
+                    comparisons=(("iocfdmq", "iocfod"), ("iocfdmq", "bc"),
+                                 ("iocfdmq", "bc-tuned"), ("iocfod", "iocfod")))
+        full.update(dict(self.sweep))
+        if quick:
+            full.update(n_pairs=(300, 1000), suboptimal_fractions=(0.1, 0.5),
+                        dynamics_fractions=(0.0, 0.1, 0.5), seeds=(0, 1), episodes=10)
+        return full
+
+    def search_protocol(self) -> dict:
+        """Demonstration seeds 1000 and 1001, N = 300 and 1000, 10 validation episodes, the
+        mixed methods at 30% sub-optimal."""
+        return dict(n_pairs=(300, 1000), seeds=(1000, 1001), episodes=10, fractions=(0.3,))
+
+    def ablations(self) -> dict:
+        """`measured`: IOCfDMQ and IOCfOD on the settings the paper-protocol sweeps were
+        recorded with (`engine.MEASURED_SETTINGS`) but for the squashed joint fit, as the
+        library ran them before issue 30. `paper`: the clipped policy on the separately
+        learned G, the library's defaults before issue 30."""
+        before = {"suboptimal_in_normaliser": True, "suboptimal_in_regulariser": True,
+                  "stratified_batches": False}
+        return {"measured": (("iocfdmq", "iocfod"), before),
+                "paper": (("iocfdmq", "iocfod"), {**before, "squashed": False,
+                                                  "joint_dynamics": False})}
+
+
+def mixed_task(base: GymTask, name: str, noise: float, expert_episodes: int,
+               fall_noise=None, fall_episodes: int = 400) -> MixedTask:
+    """`base` with the coverage protocol's noisy expert (action `noise` of the half-width,
+    labelled with its clean control) for the optimal pairs, and whole episodes that fell for
+    the sub-optimal ones: random-policy episodes (`fall_noise` None), or the expert's driven
+    with `fall_noise` of the half-width."""
+    fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(GymTask)}
+    fields.update(task_name=name, coverage_noise=noise, fall_noise=fall_noise,
+                  expert_episodes=expert_episodes, fall_episodes=fall_episodes,
+                  segment=WHOLE_EPISODES, settings_of=name, sweep=())
+    return MixedTask(**fields)
