@@ -9,8 +9,10 @@ program has already run once to make the value fits' systems), a warm call, the 
 per step and the pair-steps per second:
 
 - the dynamic networks (the sweep's `DynamicsConfig`, its own mini-batch of 256);
-- the value networks on a fixed G (the separate fit), mini-batches of 512;
-- the value networks fitted jointly with their dynamic networks (`FitConfig.joint_dynamics`).
+- the value networks on a fixed G (the separate fit), mini-batches of 512 D+ pairs and 512
+  others (`FitConfig.stratified_batches`, the default), and of 512 among all pairs as before;
+- the value networks fitted jointly with their dynamic networks (`FitConfig.joint_dynamics`),
+  both ways. Pair-steps count the rows a step reads (1024 stratified).
 
 The data are random: the cost of a step does not depend on them, only on the sizes.
 
@@ -68,7 +70,8 @@ def main() -> None:
     seeds = list(range(args.fits))
     dynamics_config = DynamicsConfig(steps=args.steps)
     fit = mixioc.FitConfig(batch_size=512, max_steps=args.steps, patience=10**6,
-                           tolerance=0.0, loss_floor=0.0, squashed=True)
+                           tolerance=0.0, loss_floor=0.0, squashed=True, joint_dynamics=False)
+    plain = {"stratified_batches": False}
     bounds = (-np.ones(d_u), np.ones(d_u))
 
     def dynamics():
@@ -82,9 +85,12 @@ def main() -> None:
         return lambda: fit_stack(systems, sets, ["iocfdmq"] * args.fits, seeds,
                                  [config] * args.fits)[0]
 
+    joint = fit.replace(joint_dynamics=True)
     rows = [("dynamic networks", dynamics, 256),
-            ("value networks, fixed G", values(fit), 512),
-            ("value networks, joint with G", values(fit.replace(joint_dynamics=True)), 512)]
+            ("value networks, fixed G", values(fit), 1024),
+            ("value networks, fixed G, unstratified", values(fit.replace(**plain)), 512),
+            ("value networks, joint with G", values(joint), 1024),
+            ("value networks, joint with G, unstratified", values(joint.replace(**plain)), 512)]
     print(f"{args.task} shapes (d_x {d_x}, d_u {d_u}), {args.fits} fits per stack, "
           f"{args.steps} steps, {args.n_pairs} pairs each; {jax.device_count()} CPU device, "
           f"jax {jax.__version__}")

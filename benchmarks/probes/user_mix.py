@@ -22,8 +22,9 @@ a joint fit) against the simulator's at 100 of them, relative (`engine.control_m
         [--seeds 0-4]
         [--episodes 10] [--variants NAME,...] [--out runs/user-mix]
 
-Writes `OUT/TASK/rows.csv` (one row per variant and seed, appended atomically as variants
-finish, so an interrupted run resumes) and prints the table.
+Writes `OUT/ENV/rows.csv` (one row per variant and seed, appended atomically as variants
+finish, so an interrupted run resumes) and `OUT/ENV/meta.json` (the command, the commit,
+whether the library had uncommitted changes, the date and the CPU), and prints the table.
 """
 
 from __future__ import annotations
@@ -31,8 +32,10 @@ from __future__ import annotations
 import argparse
 import csv
 import io
+import json
 import platform
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -50,6 +53,7 @@ from mixioc.experiments.engine import (
     fit_defaults,
     policy_errors,
 )
+from mixioc.experiments.paired import bootstrap_ci
 from mixioc.tasks.base import get_task
 from mixioc.tasks.gym import evaluate, jax_policy, record_episodes
 from mixioc.tasks.mujoco import simulator_control_matrix
@@ -66,6 +70,9 @@ VARIANTS = {
     "iocfod": ("iocfod", "both", {}),
     "iocfdmq": ("iocfdmq", "both", {}),
     "iocfdmq-l0": ("iocfdmq", "both", {"lambda_minus": 0.0}),
+    "iocfdmq-m1": ("iocfdmq", "both", {"margin": 1.0}),
+    "iocfdmq-l0.01-m1": ("iocfdmq", "both", {"lambda_minus": 0.01, "margin": 1.0}),
+    "iocfdmq-l1-m1": ("iocfdmq", "both", {"lambda_minus": 1.0, "margin": 1.0}),
     "iocfod-opt": ("iocfod", "optimal", {}),
     "iocfod-paper": ("iocfod", "both", PAPER),
     "iocfdmq-paper": ("iocfdmq", "both", MEASURED),
@@ -189,6 +196,13 @@ def main() -> None:
     print(f"{task.name}: {sizes[0]} optimal pairs, {sizes[1]} sub-optimal; expert "
           f"{refs['expert']:.0f}, random {refs['random']:.0f}; CPU {_cpu()}", flush=True)
     table = work / "rows.csv"
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                            text=True).stdout.strip()
+    atomic_write_text(work / "meta.json", json.dumps(
+        {"command": " ".join(sys.argv), "commit": commit, "dirty": bool(subprocess.run(
+            ["git", "status", "--porcelain", "mixioc"], capture_output=True,
+            text=True).stdout.strip()), "date": time.strftime("%Y-%m-%d %H:%M"),
+         "cpu": _cpu()}, indent=2) + "\n")
     rows = list(csv.DictReader(table.open())) if table.is_file() else []
     done = {(r["variant"], int(r["seed"])) for r in rows}
     cache: dict = {}
@@ -212,6 +226,36 @@ def main() -> None:
         print(f"{name:16s} mean {scores.mean():.2f}  per seed "
               f"{' '.join(f'{s:.2f}' for s in scores)}  policy error {errors.mean():.3f}  "
               f"G error {np.mean(g):.3f}  ({mine[-1]['fit_seconds']} s a fit)", flush=True)
+    print("\npaired, per seed (mean [95% interval] ahead/behind):")
+    for line in paired_lines(rows, set(args.seeds)):
+        print("  " + line)
+
+
+PAIRS = (("iocfdmq", "iocfod"), ("iocfdmq-l0", "iocfod"), ("iocfdmq-m1", "iocfod"),
+         ("iocfdmq-l0.01-m1", "iocfod"), ("iocfdmq-l1-m1", "iocfod"), ("iocfod", "iocfod-opt"),
+         ("iocfod", "iocfod-paper"), ("iocfdmq", "iocfdmq-paper"), ("iocfdmq", "iocfdmq-before"),
+         ("iocfdmq", "bc"), ("iocfdmq", "bc-tuned"))
+"""The paired differences printed: what the labels add, what the random transitions add
+through the dynamics, the new defaults against the old, IOCfDMQ against BC."""
+
+
+def paired_lines(rows, seeds) -> list[str]:
+    """Per pair of variants both run: the mean paired difference of the scores over the
+    seeds both have, its 95% BCa interval (`bootstrap_ci`), and the seeds ahead / behind."""
+    scores: dict = {}
+    for r in rows:
+        if int(r["seed"]) in seeds:
+            scores.setdefault(r["variant"], {})[int(r["seed"])] = float(r["score"])
+    lines = []
+    for a, b in PAIRS:
+        if a not in scores or b not in scores:
+            continue
+        both = sorted(set(scores[a]) & set(scores[b]))
+        d = np.array([scores[a][s] - scores[b][s] for s in both])
+        low, high = bootstrap_ci(d)
+        lines.append(f"{a} - {b}: {d.mean():+.3f} [{low:+.3f}, {high:+.3f}] "
+                     f"{int(np.sum(d > 0))}/{int(np.sum(d < 0))} of {len(d)} seeds")
+    return lines
 
 
 if __name__ == "__main__":

@@ -34,9 +34,11 @@ def add_parser(commands) -> None:
                     "it. --system NAME fits on a built-in system; --env ENV_ID on a task or any\n"
                     "gymnasium environment: a task with a known model uses it, any other gets\n"
                     "the dynamic network learned from the files' transitions (the model file\n"
-                    "keeps it). The fit starts from the task's sweep settings for the method,\n"
-                    "so its numbers match the sweep's; --set changes any FitConfig field, e.g.\n"
-                    "--set max_steps=2000 --set hidden=32,32. Observations (images, range\n"
+                    "keeps it). The fit starts from the library's defaults (on learned\n"
+                    "dynamics: the squashed policy, V and the dynamics fitted together), the\n"
+                    "task's mini-batch size and its recorded choices for the method; --set\n"
+                    "changes any FitConfig field, e.g. --set max_steps=2000 --set\n"
+                    "hidden=32,32 --set joint_dynamics=false. Observations (images, range\n"
                     "readings) go through --encoder: an encoder is learned from the files'\n"
                     "frames and next frames, and the dynamics and V are fit in its latent.")
     parser.add_argument("demos", metavar="FILE", nargs="+",
@@ -108,7 +110,7 @@ def read_demonstrations(args) -> Demonstrations:
 
 def _builtin_task(name: str):
     """The registered task whose known model is the built-in system `name`, if there is one
-    (its sweep settings are the fit's defaults)."""
+    (its recorded choices are the fit's defaults)."""
     from mixioc.tasks.base import TASKS
 
     return next((t for t in TASKS.values()

@@ -41,8 +41,13 @@ class FitConfig:
     """Weight of the hinge L- (eq. 14). Small by default: a flipped control -u* lies within the
     margin of u* wherever u* is near zero, and there the hinge pulls against the truth (on the
     LQ test 1.0 tripled the gain error); the pendulum searches chose 0.1 too."""
-    margin: float = 1.0
-    """epsilon, the hinge margin, in units of control_scale^2."""
+    margin: float = 0.1
+    """epsilon, the hinge margin, in units of control_scale^2. 0.1 by default: with whole
+    random-policy episodes as D- (issue 30's files, ten draws each) margin 1 put IOCfDMQ
+    0.06 behind IOCfOD on Walker2d-v5 ([-0.13, -0.02]), 0.1 level with it on Walker2d and
+    Hopper-v5 (+0.01 [+0.00, +0.05] and +0.005 [+0.000, +0.013]): a random control near the
+    policy is no evidence against it (RESULTS section 20). The recorded sweeps ran with 1
+    where their search chose none."""
     lambda_value: float = 1e-4
     """lambda, the weight of B = mean (V / output_scale)^2 (eq. 14)."""
     suboptimal_in_regulariser: bool = False

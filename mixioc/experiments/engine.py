@@ -68,10 +68,11 @@ resume."""
 
 MEASURED_SETTINGS = (("squashed", False), ("joint_dynamics", False),
                      ("stratified_batches", False), ("suboptimal_in_normaliser", True),
-                     ("suboptimal_in_regulariser", True))
+                     ("suboptimal_in_regulariser", True), ("margin", 1.0))
 """The settings every sweep protocol recorded before issue 30 ran with, where the library's
 defaults have since changed (to the squashed policy and the joint fit on a learned system,
-and sub-optimal pairs that reach a value fit through L- alone): those protocols keep them,
+sub-optimal pairs that reach a value fit through L- alone, and the hinge's margin 0.1): those
+protocols keep them (a recorded search's choice still overrides them),
 so their tables stand as measured. A protocol whose `settings` is "library" runs on the
 library's defaults instead, as `mixioc fit` does (`fit_defaults`)."""
 

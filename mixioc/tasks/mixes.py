@@ -74,7 +74,7 @@ class MixedTask(GymTask):
         library ran them before issue 30. `paper`: the clipped policy on the separately
         learned G, the library's defaults before issue 30."""
         before = {"suboptimal_in_normaliser": True, "suboptimal_in_regulariser": True,
-                  "stratified_batches": False}
+                  "stratified_batches": False, "margin": 1.0}
         return {"measured": (("iocfdmq", "iocfod"), before),
                 "paper": (("iocfdmq", "iocfod"), {**before, "squashed": False,
                                                   "joint_dynamics": False})}
