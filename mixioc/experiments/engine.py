@@ -836,6 +836,10 @@ def markdown_table(summary: dict) -> str:
             caption = (f"A linear probe's R^2 from each fit's latent to {name[6:]} on held-out "
                        f"observations (fit on half of them, scored on the other half), mean "
                        f"over seeds:")
+        elif name == "fit_g_error":
+            caption = ("Each fit's own G (a joint fit's refined one) against the simulator's at "
+                       "held-out expert states, RMS of ||G_nu - G||_F relative to ||G||_F, "
+                       "mean over seeds (nan: no dynamic network of its own):")
         else:
             caption = (f"{name.replace('_', ' ').capitalize()} at held-out expert states (RMS, "
                        f"control units; the expert's controls' own RMS is "

@@ -33,6 +33,13 @@ class MixedTask(GymTask):
     """Beside the policy error at held-out expert states, each fit's own G (the joint fit's
     refined one) against the simulator's there (`engine.control_matrix_error`)."""
 
+    @property
+    def title(self) -> str:
+        added = ("whole random episodes" if self.fall_noise is None
+                 else f"whole episodes of the expert at noise {self.fall_noise:g}")
+        return (f"{self.name}: learned dynamics, N pairs of the expert at noise "
+                f"{self.coverage_noise:g} and {added} added")
+
     def demonstrations(self, data, fraction, n_pairs, seed):
         return draw(data["pools"].of(seed), n_pairs, fraction, seed, self.sampling, added=True)
 
