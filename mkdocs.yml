@@ -6,6 +6,7 @@ strict: true
 not_in_nav: |
   figures/*.md
   figures/*/*.md
+  results/data/
 nav:
   - Home: index.md
   - Getting started:

@@ -392,7 +392,9 @@ def test_fit_with_an_encoder_saves_a_model_that_reads_observations(tmp_path, cap
     path = tmp_path / "range.npz"
     demos.save(path)
     model_path = tmp_path / "model.npz"
-    quick = ["--set", "max_steps=200", "--encoder-set", "steps=200"]
+    # the encoder is the subject here, not the joint fit (the default on a learned latent)
+    quick = ["--set", "max_steps=200", "--encoder-set", "steps=200", "--set",
+             "joint_dynamics=false"]
     assert main(["fit", str(path), "--env", "pendulum-range", "--out", str(model_path),
                  *quick]) == 0
     assert "in the latent of an encoder learned from them" in capsys.readouterr().out
@@ -476,9 +478,9 @@ def test_a_keypoint_model_is_saved_and_read_back(tmp_path, capsys):
     path, model_path = tmp_path / "clutter.npz", tmp_path / "model.npz"
     demos.save(path)
     assert main(["fit", str(path), "--env", "pendulum-pixels", "--out", str(model_path),
-                 "--set", "max_steps=5", "--encoder-set", "steps=5", "--encoder-set",
-                 "keypoints=2", "--encoder-set", "channels=2", "--encoder-set", "pool=4",
-                 "--encoder-set", "moments=false"]) == 0
+                 "--set", "max_steps=5", "--set", "joint_dynamics=false", "--encoder-set",
+                 "steps=5", "--encoder-set", "keypoints=2", "--encoder-set", "channels=2",
+                 "--encoder-set", "pool=4", "--encoder-set", "moments=false"]) == 0
     capsys.readouterr()
     model = mixioc.load(model_path)
     assert model.encoder.config.keypoints == 2 and model.encoder.points is not None

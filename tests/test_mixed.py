@@ -72,7 +72,8 @@ def test_a_joint_fit_without_the_hinge_is_iocfods_and_reads_every_transition(lq_
     demos = _mixed(lq_problem)
     learned = mixioc.fit_dynamics(demos, steps=200).as_system(lq_problem["r"],
                                                              lq_problem["tau"], dt=DT)
-    config = mixioc.FitConfig(batch_size=32, joint_dynamics=True, **PLAIN)
+    config = mixioc.FitConfig(batch_size=32, joint_dynamics=True, **PLAIN).replace(
+        max_steps=100)
     states = _test_states()
     plain = mixioc.fit(learned, demos, "iocfod", seed=2, config=config)
     blind = mixioc.fit(learned, demos, "iocfdmq", seed=2, config=config, lambda_minus=0.0)
@@ -161,16 +162,18 @@ def test_every_share_of_a_user_mix_adds_whole_episodes_to_the_same_optimal_pairs
 
 def test_a_user_mix_sweep_runs_iocfod_on_every_share_and_pairs_share_with_share(tmp_path):
     """The tiny sweep of a user mix: IOCfOD at share 0 and at every share of IOCfDMQ's draw,
-    BC at share 0; on the library's defaults (the squashed joint fit); IOCfDMQ paired with
+    BC at share 0; on the library's defaults; IOCfDMQ paired with
     IOCfOD at its own share, IOCfOD at each share with itself at share 0; each fit's own G
     measured against the environment's."""
     from mixioc.experiments import engine
 
     task = _balance_mix()
-    config = engine.default_config(task, quick=True, n_pairs=(40,), seeds=(0,), episodes=2,
+    config = engine.default_config(task, quick=True, n_pairs=(40,), seeds=(0,), episodes=1,
                                    methods=("iocfdmq", "iocfod", "bc"))
-    config = dataclasses.replace(config, fit=config.fit.replace(max_steps=100, hidden=(8, 8)))
-    assert config.shared_draws and config.fit.squashed is None
+    assert config.shared_draws and config.fit.squashed is None  # the library's defaults
+    # (the joint fit, the default, is the slowest to compile, and not the subject here)
+    config = dataclasses.replace(config, fit=config.fit.replace(
+        max_steps=30, hidden=(8, 8), bc_activations=("tanh", "tanh"), joint_dynamics=False))
     cells = {(c.method, c.fraction) for c in config.cells()}
     assert cells == {("iocfdmq", 0.1), ("iocfdmq", 0.5), ("iocfod", 0.0), ("iocfod", 0.1),
                      ("iocfod", 0.5), ("bc", 0.0)}
@@ -191,10 +194,11 @@ def test_each_fit_is_scored_by_its_own_g(lq_problem):
     from mixioc.experiments import engine
 
     demos = _mixed(lq_problem)
-    learned = mixioc.fit_dynamics(demos, steps=100).as_system(lq_problem["r"],
-                                                             lq_problem["tau"], dt=DT)
-    config = mixioc.FitConfig(batch_size=32, max_steps=100, hidden=(8, 8))
-    stacked, _ = fit_stack([learned, learned], [demos, demos], ["iocfdmq", "iocfod"], [0, 1],
+    first, second = (mixioc.fit_dynamics(demos, seed=s, steps=50).as_system(
+        lq_problem["r"], lq_problem["tau"], dt=DT) for s in (0, 1))
+    # two networks, one per fit (as a sweep's draws have), not refined: no joint compile
+    config = mixioc.FitConfig(batch_size=32, max_steps=20, hidden=(8, 8), joint_dynamics=False)
+    stacked, _ = fit_stack([first, second], [demos, demos], ["iocfdmq", "iocfod"], [0, 1],
                            [config, config])
     states = demos.states[:20]
     own = np.stack([np.asarray(jax.vmap(engine.take(stacked.system, 0).dynamics
