@@ -599,7 +599,8 @@ def _tabled(config: SweepConfig, learned: dict) -> list[tuple]:
     measures, as (fraction, N, seed, network): a training set of one of its shares (exactly:
     0.126 is not the table's 0.13, though both are written 0.13) at one of its N. Each set
     is a whole draw, the table's draw at that share, so the table need not fit it again. The
-    rows equal those `run_dynamics` would fit where a vmapped fit's digits do not depend on how many fits run beside it, as measured on this
+    rows equal those `run_dynamics` would fit where a vmapped fit's digits do not depend on
+    how many fits run beside it, as measured on this
     project's CPU (tests/test_experiments.py); that is not guaranteed on every backend."""
     shares = {float(f) for f in config.dynamics_fractions}
     chosen: dict = {}
