@@ -79,7 +79,7 @@ def main() -> None:
                                      "[baseline]", old_seconds,
                                      f"this / baseline {seconds / old_seconds:.2f}; results "
                                      + ("identical" if same else "DIFFER")))
-    from mixioc.experiments.engine import RECORDED
+    from mixioc.experiments.protocols import RECORDED
 
     recorded = json.loads(RECORDED.read_text()).get("pendulum", {})
     if "seconds" in recorded:

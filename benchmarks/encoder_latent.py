@@ -48,7 +48,7 @@ import numpy as np
 import mixioc
 from mixioc.core import encoder as enc
 from mixioc.core.trees import stack
-from mixioc.experiments import engine
+from mixioc.experiments.protocols import recorded_hyper
 from mixioc.tasks import observations as obs
 from mixioc.tasks import pendulum
 
@@ -91,7 +91,7 @@ def measure(task, expert, n_pairs, config, seed=0, fraction=0.1) -> dict:
 
     scores = {}
     references = task.references(expert, 50, split="validation")
-    hyper = dict(engine.recorded_hyper(task))
+    hyper = dict(recorded_hyper(task))
     for method in ("iocfdmq", "iocfod"):
         pairs = demos if method == "iocfdmq" else demos.optimal_only()
         own = encoder if method == "iocfdmq" else enc.fit_encoder(pairs, seed=seed,

@@ -35,7 +35,9 @@ from mixioc.cli.common import positive_int
 from mixioc.core.dynamics import fit_dynamics, prediction_error
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import default_cache_dir
-from mixioc.experiments import engine
+from mixioc.experiments.dynamics_table import control_matrix_error
+from mixioc.experiments.protocols import default_config
+from mixioc.experiments.sweep import read_references
 from mixioc.tasks import gym, mujoco
 
 FRACTIONS = {"iocfod": 0.0, "iocfdmq": 0.1, "bc": 0.0}
@@ -70,14 +72,14 @@ def main() -> None:
     args = parser.parse_args()
     if any(n < 1 for n in args.n_pairs):
         raise MixiocError("--n-pairs must be positive")
-    squashed = engine.default_config(args.task, ablation="squashed")
-    plain = engine.default_config(args.task)
+    squashed = default_config(args.task, ablation="squashed")
+    plain = default_config(args.task)
     task = squashed.task
     work = Path(args.work) if args.work else default_cache_dir() / "bench" / task.slug
     seed, split = (1000, "validation") if args.validation else (0, "test")
     data = task.prepare(work, seeds=(seed,))
     test = data["pools"].test_optimal
-    references = engine.read_references(work / "references.json") if split == "test" else None
+    references = read_references(work / "references.json") if split == "test" else None
     if references is None:
         references = task.references(data, args.episodes, split)
     expert, random = references["expert"]["mean"], references["random"]["mean"]
@@ -111,7 +113,7 @@ def main() -> None:
                 error = float(np.sqrt(np.mean((model.policy(test.states) - test.controls) ** 2)))
                 next_error = float(np.mean(prediction_error(learned, test.states, test.controls,
                                                             test.next_states)))
-                g_error = engine.control_matrix_error(learned, truth, test.states)
+                g_error = control_matrix_error(learned, truth, test.states)
                 returns = gym.evaluate(task.env_id, gym.jax_policy(model.policy_fn()),
                                        args.episodes, task.first_seed(split))
                 score = (returns.mean() - random) / (expert - random)

@@ -27,7 +27,8 @@ from mixioc.cli.common import positive_int
 from mixioc.core.dynamics import fit_dynamics
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import default_cache_dir
-from mixioc.experiments import engine
+from mixioc.experiments.protocols import default_config
+from mixioc.experiments.sweep import read_references
 from mixioc.tasks import gym
 
 N_PAIRS = 10_000
@@ -45,14 +46,14 @@ def main() -> None:
                              "folder)")
     parser.add_argument("--episodes", type=positive_int, default=100)
     args = parser.parse_args()
-    squashed = engine.default_config(args.task, ablation="squashed")
-    plain = engine.default_config(args.task)
+    squashed = default_config(args.task, ablation="squashed")
+    plain = default_config(args.task)
     task = squashed.task
     work = Path(args.work) if args.work else default_cache_dir() / "bench" / task.slug
     data = task.prepare(work, seeds=(0,))
     train = gym.draw(data["pools"].of(0), N_PAIRS, 0.0, 0, task.sampling)
     test = data["pools"].test_optimal
-    references = engine.read_references(work / "references.json")
+    references = read_references(work / "references.json")
     if references is None:
         references = task.references(data, args.episodes)
     expert, random = references["expert"]["mean"], references["random"]["mean"]

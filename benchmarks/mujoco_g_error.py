@@ -23,7 +23,7 @@ import numpy as np
 
 from mixioc.core.dynamics import fit_dynamics_many
 from mixioc.core.trees import take
-from mixioc.experiments import engine
+from mixioc.experiments.protocols import default_config
 from mixioc.tasks import get_task, gym, mujoco
 
 N_PAIRS = (120, 1000, 10000)
@@ -35,7 +35,7 @@ def main(tasks=("hopper", "walker2d")) -> None:
     rows = []
     with tempfile.TemporaryDirectory() as folder:
         for task in tasks:
-            config = engine.default_config(task)
+            config = default_config(task)
             pools = config.task.prepare(Path(folder) / task, seeds=SEEDS)["pools"]
             tests = {"optimal": pools.test_optimal, "sub-optimal": pools.test_suboptimal}
             truth = {name: mujoco.simulator_control_matrix(config.task, t.states, t.controls)
@@ -164,7 +164,7 @@ def oracle_control(tasks=("hopper", "walker2d"), episodes: int = 10) -> None:
 
 def _expert_pairs(task: str, folder: Path):
     """(config, task, expert, pools, the sweep's 10^4 optimal pairs of seed 0)."""
-    config = engine.default_config(task)
+    config = default_config(task)
     data = config.task.prepare(folder / task, seeds=(0,))
     pools = data["pools"]
     optimal = gym.draw(pools.of(0), 10_000, 0.0, 0, config.task.sampling)

@@ -18,7 +18,8 @@ import time
 import numpy as np
 
 from mixioc.core.methods import get_method
-from mixioc.experiments import engine
+from mixioc.experiments.blocks import run_block
+from mixioc.experiments.protocols import default_config, default_search
 from mixioc.tasks import PENDULUM
 
 VARIANTS = {
@@ -34,12 +35,12 @@ def score(expert, config, changes: dict) -> tuple[dict, float]:
     """{(method, fraction): {N: mean validation return}} and the seconds spent fitting."""
     by_cell: dict = {}
     seconds = 0.0
-    seeds = engine.default_search(config.task).seeds
+    seeds = default_search(config.task).seeds
     for n_pairs in config.n_pairs:
         cells = [c for c in config.block(n_pairs, seeds)
                  if get_method(c.method).trainer.iterative]  # not the closed-form kernel fit
         fits = [config.fit_config(c.method).replace(**changes) for c in cells]
-        result = engine.run_block(config, expert, cells, "validation", EPISODES, fits)
+        result = run_block(config, expert, cells, "validation", EPISODES, fits)
         seconds += float(result.fit_seconds.sum())
         for cell, value in zip(cells, result.returns.mean(axis=1), strict=True):
             by_cell.setdefault((cell.method, cell.fraction), {}).setdefault(
@@ -50,7 +51,7 @@ def score(expert, config, changes: dict) -> tuple[dict, float]:
 
 
 def main() -> None:
-    config = engine.default_config(PENDULUM, n_pairs=N_PAIRS)
+    config = default_config(PENDULUM, n_pairs=N_PAIRS)
     expert = config.task.prepare(None)
     results = {}
     for name, changes in VARIANTS.items():

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mixioc.core.dynamics import fit_dynamics, increment
-from mixioc.experiments.engine import control_matrix_error
+from mixioc.experiments.dynamics_table import control_matrix_error
 from mixioc.tasks import PENDULUM_LEARNED
 
 SEEDS = (0, 1, 2)

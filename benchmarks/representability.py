@@ -43,7 +43,8 @@ from mixioc.core.errors import MixiocError
 from mixioc.core.fit import compiled_train, jit_train, prepare
 from mixioc.core.io import default_cache_dir
 from mixioc.core.policy import batched_raw_policy
-from mixioc.experiments import engine
+from mixioc.experiments.dynamics_table import control_matrix_error
+from mixioc.experiments.protocols import check_record, default_config
 from mixioc.tasks import gym, mujoco
 
 N_PAIRS = 10_000
@@ -61,8 +62,8 @@ def main() -> None:
                              "task reuses its pools; default the cache folder)")
     args = parser.parse_args()
     if args.hyperparameters is not None:
-        engine.check_record(args.task, args.hyperparameters)
-    config = engine.default_config(args.task, hyperparameters=args.hyperparameters)
+        check_record(args.task, args.hyperparameters)
+    config = default_config(args.task, hyperparameters=args.hyperparameters)
     task = config.task
     work = Path(args.work) if args.work else default_cache_dir() / "bench" / task.slug
     pools = task.prepare(work, seeds=(0,))["pools"]
@@ -74,7 +75,7 @@ def main() -> None:
     truth_test = mujoco.simulator_control_matrix(task, test.states, test.controls)
     print(f"simulator G at {train.n + test.n} states: {time.perf_counter() - started:.0f} s")
     dynamics = fit_dynamics(train, config=config.dynamics, periods=task.periods)
-    g_error = engine.control_matrix_error(dynamics, truth_test, test.states)
+    g_error = control_matrix_error(dynamics, truth_test, test.states)
     print(f"learned G at the held-out expert states: {g_error:.3f} off the simulator's "
           "(RMS of ||G_nu - G||_F relative to ||G||_F, as the dynamics tables)")
     system = dynamics.as_system(task.control_cost, task.tau, task.control_bounds, dt=task.dt)
@@ -149,7 +150,7 @@ def _error(system, value, squashed, states, controls, columns) -> float:
 
 def _rms(residual) -> float:
     """RMS over pairs and control dimensions, as the sweeps' policy-error tables measure it
-    (`mixioc.experiments.engine.policy_errors`)."""
+    (`mixioc.experiments.policy_errors`)."""
     return float(np.sqrt(np.mean(np.square(residual))))
 
 

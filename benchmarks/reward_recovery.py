@@ -15,7 +15,7 @@ import jax
 import numpy as np
 
 import mixioc
-from mixioc.experiments import engine
+from mixioc.experiments.protocols import default_config
 from mixioc.tasks import PENDULUM, pendulum
 
 
@@ -49,7 +49,7 @@ def main() -> None:
         lq_case(np.array([[0.0], [0.0], [1.0]]), "LQ, d_x = 3, d_u = 1 (chain)", rng),
     ]
     expert = PENDULUM.prepare(None)
-    config = engine.default_config(PENDULUM)
+    config = default_config(PENDULUM)
     for method in ("iocfod", "iocfdmq"):
         fraction = 0.0 if method == "iocfod" else 0.05
         demos = PENDULUM.demonstrations(expert, fraction, 800, 0)

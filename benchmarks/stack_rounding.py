@@ -28,7 +28,7 @@ import mixioc
 from mixioc.core import encoder as enc
 from mixioc.core.dynamics import fit_dynamics_many
 from mixioc.core.trees import take
-from mixioc.experiments import engine
+from mixioc.experiments.protocols import default_config
 
 STACKS = (1, 5, 10)
 
@@ -53,7 +53,7 @@ def _encoders(n_pairs, fraction, seed) -> dict[int, np.ndarray]:
 
 def _dynamics(n_pairs, fraction, seed) -> dict[int, np.ndarray]:
     task = mixioc.get_task("pendulum-learned")
-    config = engine.default_config(task)
+    config = default_config(task)
     data = task.prepare(None)
     sets = {s: task.demonstrations(data, fraction, n_pairs, s) for s in range(max(STACKS))}
     states = jax.numpy.asarray(sets[seed].states[:200])

@@ -42,15 +42,17 @@ from mixioc.tasks import (
     record_episodes,
 )
 
-_EXPERIMENTS = ("SearchConfig", "SweepConfig", "default_config", "run_search", "run_sweep")
-"""The engine's entry points, imported on first use (scipy and matplotlib come with it)."""
+_EXPERIMENTS = {"SearchConfig": "config", "SweepConfig": "config",
+                "default_config": "protocols", "run_search": "search", "run_sweep": "sweep"}
+"""The engine's entry points and their modules in `mixioc.experiments`, imported on first use
+(scipy and matplotlib come with them)."""
 
 
 def __getattr__(name: str):
     if name in _EXPERIMENTS:
-        from mixioc.experiments import engine
+        import importlib
 
-        return getattr(engine, name)
+        return getattr(importlib.import_module(f"mixioc.experiments.{_EXPERIMENTS[name]}"), name)
     raise AttributeError(f"module 'mixioc' has no attribute {name!r}")
 
 

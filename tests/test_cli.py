@@ -15,7 +15,6 @@ import pytest
 
 import mixioc
 from mixioc import cli
-from mixioc.experiments import engine
 from mixioc.tasks import PENDULUM
 from mixioc.tasks.pendulum import TEST_KEY
 
@@ -113,7 +112,8 @@ def test_demos_fit_evaluate_round_trip(tmp_path, capsys):
 
 def test_fit_starts_from_the_sweep_settings(small_demos, tmp_path, capsys, monkeypatch):
     chosen = (("iocfdmq", (("lambda_minus", 0.25), ("margin", 2.0))),)
-    monkeypatch.setattr(engine, "chosen_hyper", lambda name, ablation=None, path=None: chosen)
+    monkeypatch.setattr("mixioc.experiments.protocols.chosen_hyper",
+                        lambda name, ablation=None, path=None: chosen)
     model_path = tmp_path / "model.npz"
     status, _, _ = run(capsys, "fit", small_demos, "--system", "pendulum", "--out", model_path,
                        "--set", "max_steps=100", "--set", "hidden=8,8")
@@ -172,7 +172,7 @@ def test_reproduce_writes_results_and_resumes(tmp_path, capsys, monkeypatch):
     def no_refit(*args, **kwargs):
         raise AssertionError("a finished cell was fit again")
 
-    monkeypatch.setattr(engine, "run_block", no_refit)
+    monkeypatch.setattr("mixioc.experiments.sweep.run_block", no_refit)
     status, _, _ = run(capsys, *argv)
     assert status == 0
     assert results.read_bytes() == before and results.stat().st_mtime_ns == stamp

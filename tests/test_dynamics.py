@@ -142,7 +142,7 @@ def test_the_learned_dynamics_pendulum_recovers_g_from_its_own_demonstrations():
     within 25% (relative RMS) of the simulator's one-step G at held-out expert states
     (measured 0.18; 0.08 at the default 3000 steps); read as a plain number, the angle's
     wrap costs several times that (measured 0.97)."""
-    from mixioc.experiments.engine import control_matrix_error
+    from mixioc.experiments.dynamics_table import control_matrix_error
 
     task = pendulum.PendulumTask(learned_dynamics=True)
     expert = task.prepare(None)

@@ -17,8 +17,14 @@ import pytest
 
 import mixioc
 from mixioc.core.methods import METHODS
-from mixioc.experiments import engine, paired
+from mixioc.experiments import blocks, dynamics_table, paired
+from mixioc.experiments.blocks import fit_block
+from mixioc.experiments.config import SearchConfig, SweepConfig
+from mixioc.experiments.dynamics_table import run_dynamics, tabled_networks
 from mixioc.experiments.executors import LocalExecutor
+from mixioc.experiments.protocols import RECORDED, check_record, chosen_hyper, default_config
+from mixioc.experiments.search import _merged_search, run_search, search_order
+from mixioc.experiments.sweep import BASE_COLUMNS, read_references, run_sweep
 from mixioc.tasks import GymTask, PendulumTask
 
 TESTS = Path(__file__).parent
@@ -26,9 +32,9 @@ TINY_FIT = mixioc.FitConfig(max_steps=100, check_every=50)
 
 
 def _tiny(**changes):
-    config = engine.SweepConfig(task=PendulumTask(expert_grid=51), n_pairs=(30, 40),
-                                seeds=(0, 1), suboptimal_fractions=(0.1,), episodes=4,
-                                methods=tuple(METHODS), fit=TINY_FIT)
+    config = SweepConfig(task=PendulumTask(expert_grid=51), n_pairs=(30, 40),
+                         seeds=(0, 1), suboptimal_fractions=(0.1,), episodes=4,
+                         methods=tuple(METHODS), fit=TINY_FIT)
     return dataclasses.replace(config, **changes)
 
 
@@ -42,20 +48,20 @@ def _without_timing(rows):
 
 
 def test_blocks_cover_every_cell_once():
-    config = engine.default_config("pendulum")
+    config = default_config("pendulum")
     cells = config.cells()
     assert len(cells) == len(set(cells)) == 9 * 7 * 5  # 3 mixes x 2 mixed methods + 3, 7 N
     assert [c for n in config.all_pairs() for c in config.block(n)] == cells
-    gym = engine.default_config("hopper")
+    gym = default_config("hopper")
     assert gym.all_pairs() == (40, 60, 80, 100, 120, 300, 1000, 3000, 10000)
     assert len(gym.cells()) == 9 * (4 + 1 + 1) * 5
 
 
 def test_tiny_sweep_writes_its_files_and_resumes(tmp_path, monkeypatch):
     config = _tiny(n_pairs=(30,))
-    summary = engine.run_sweep(config, tmp_path, progress=False)
+    summary = run_sweep(config, tmp_path, progress=False)
     rows = _rows(tmp_path / "results.csv")
-    assert list(rows[0]) == list(engine.BASE_COLUMNS) + ["fit_seconds"]
+    assert list(rows[0]) == list(BASE_COLUMNS) + ["fit_seconds"]
     assert len(rows) == len(config.cells())
     for name in ("fig1_pendulum.png", "paired_pendulum.png", "table.md", "summary.json",
                  "sweep.json"):
@@ -81,15 +87,15 @@ def test_tiny_sweep_writes_its_files_and_resumes(tmp_path, monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError("a finished cell was fitted again")
 
-    monkeypatch.setattr(engine, "run_block", refuse)
-    engine.run_sweep(config, tmp_path, progress=False)
+    monkeypatch.setattr("mixioc.experiments.sweep.run_block", refuse)
+    run_sweep(config, tmp_path, progress=False)
     assert _rows(tmp_path / "results.csv") == rows
 
 
 def test_sweep_refuses_a_folder_of_another_configuration(tmp_path):
-    engine.run_sweep(_tiny(n_pairs=(30,), methods=("bc",)), tmp_path, progress=False)
+    run_sweep(_tiny(n_pairs=(30,), methods=("bc",)), tmp_path, progress=False)
     with pytest.raises(mixioc.MixiocError, match="other settings"):
-        engine.run_sweep(_tiny(n_pairs=(30,), methods=("iocfod",)), tmp_path, progress=False)
+        run_sweep(_tiny(n_pairs=(30,), methods=("iocfod",)), tmp_path, progress=False)
 
 
 def test_methods_of_one_mix_and_seed_share_their_data(monkeypatch):
@@ -103,7 +109,7 @@ def test_methods_of_one_mix_and_seed_share_their_data(monkeypatch):
         return original(self, data, fraction, n_pairs, seed)
 
     monkeypatch.setattr(PendulumTask, "demonstrations", counted)
-    engine.fit_block(config, data, config.block(30), [TINY_FIT] * len(config.block(30)))
+    fit_block(config, data, config.block(30), [TINY_FIT] * len(config.block(30)))
     # iocfdmq and label-blind share (0.1, seed); iocfod and bc share (0.0, seed)
     assert sorted(drawn) == [(0.0, 30, 0), (0.0, 30, 1), (0.1, 30, 0), (0.1, 30, 1)]
 
@@ -116,18 +122,18 @@ sys.path.insert(0, sys.argv[2])
 jax.config.update("jax_compilation_cache_dir", os.environ["MIXIOC_CACHE"] + "/jax")
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
 import envs, mixioc
-from mixioc.experiments import engine
-from mixioc.experiments.executors import LocalExecutor
+from mixioc.experiments.config import SweepConfig
+from mixioc.experiments.sweep import run_sweep
 from mixioc.tasks import GymTask
 task = GymTask(env_id=envs.ENV_ID, expert=sys.argv[2] + "/envs.py:expert", expert_episodes=2,
                fall_episodes=40, test_pairs=20)
-config = engine.SweepConfig(task=task, n_pairs=(40, 60), seeds=(0,), suboptimal_fractions=(0.2,),
-                            episodes=3, methods=("iocfdmq", "iocfod", "bc"),
-                            fit=mixioc.FitConfig(max_steps=100, check_every=50),
-                            dynamics_fractions=(0.0, 0.2),
-                            dynamics=mixioc.DynamicsConfig(steps=100))
+config = SweepConfig(task=task, n_pairs=(40, 60), seeds=(0,), suboptimal_fractions=(0.2,),
+                     episodes=3, methods=("iocfdmq", "iocfod", "bc"),
+                     fit=mixioc.FitConfig(max_steps=100, check_every=50),
+                     dynamics_fractions=(0.0, 0.2),
+                     dynamics=mixioc.DynamicsConfig(steps=100))
 # The run that is killed goes one block at a time, so that the kill falls between the two.
-engine.run_sweep(config, sys.argv[1], progress=False, executor=LocalExecutor(int(sys.argv[3])))
+run_sweep(config, sys.argv[1], progress=False, executor=LocalExecutor(int(sys.argv[3])))
 """
 
 
@@ -161,7 +167,7 @@ def test_sweep_killed_mid_way_resumes_to_the_same_table_as_two_blocks_on_threads
     assert _without_timing(resumed) == _without_timing(uninterrupted)
     assert not list(killed.glob(".*.tmp"))
     # A task without a model: its dynamics are learned and measured too.
-    assert list(resumed[0]) == list(engine.BASE_COLUMNS) + ["policy_error", "fit_seconds"]
+    assert list(resumed[0]) == list(BASE_COLUMNS) + ["policy_error", "fit_seconds"]
     assert all(np.isfinite(float(r["policy_error"])) for r in resumed)
     dynamics = _rows(whole / "dynamics.csv")
     assert len(dynamics) == 2 * 2 and _rows(killed / "dynamics.csv") == dynamics
@@ -180,20 +186,21 @@ def test_blocks_fill_the_dynamics_table_as_it_would_fit_itself(tmp_path, monkeyp
 
     task = GymTask(env_id=envs.ENV_ID, expert=f"{TESTS}/envs.py:expert", expert_episodes=2,
                    fall_episodes=40, test_pairs=20)
-    config = engine.SweepConfig(task=task, n_pairs=(40,), seeds=(0, 1),
-                                suboptimal_fractions=(0.2,), episodes=2,
-                                methods=("iocfdmq", "iocfod"), fit=TINY_FIT,
-                                dynamics_fractions=(0.0, 0.2, 0.5),
-                                dynamics=mixioc.DynamicsConfig(steps=100))
+    config = SweepConfig(task=task, n_pairs=(40,), seeds=(0, 1),
+                         suboptimal_fractions=(0.2,), episodes=2,
+                         methods=("iocfdmq", "iocfod"), fit=TINY_FIT,
+                         dynamics_fractions=(0.0, 0.2, 0.5),
+                         dynamics=mixioc.DynamicsConfig(steps=100))
     fitted = []
-    original = engine.fit_dynamics_many
+    original = blocks.fit_dynamics_many
 
     def counted(sets, seeds, *rest):
         fitted.append((len(sets), sets[0].n))
         return original(sets, seeds, *rest)
 
-    monkeypatch.setattr(engine, "fit_dynamics_many", counted)
-    engine.run_sweep(config, tmp_path / "sweep", progress=False)
+    monkeypatch.setattr(blocks, "fit_dynamics_many", counted)  # a block's networks
+    monkeypatch.setattr(dynamics_table, "fit_dynamics_many", counted)  # the rows left over
+    run_sweep(config, tmp_path / "sweep", progress=False)
     # The block: 2 seeds x (the 20% mix, IOCfOD's optimal pairs); then share 0.5 alone.
     assert fitted == [(4, 40), (2, 40)]
     swept = _rows(tmp_path / "sweep" / "dynamics.csv")
@@ -202,7 +209,7 @@ def test_blocks_fill_the_dynamics_table_as_it_would_fit_itself(tmp_path, monkeyp
     alone = tmp_path / "alone"
     alone.mkdir()
     data = task.prepare(tmp_path / "sweep", seeds=config.seeds)
-    engine.run_dynamics(config, data, alone, progress=False)
+    run_dynamics(config, data, alone, progress=False)
     assert fitted == [(6, 40)]
     assert _rows(alone / "dynamics.csv") == swept
 
@@ -216,8 +223,8 @@ def test_a_block_network_fills_only_the_table_rows_of_its_own_draw():
     learned = {(0.126, 30, 0): "0.126 mix", (0.13, 30, 0): "0.13 mix",
                (0.0, 30, 0): "optimal pairs", (0.5, 30, 1): "another share",
                (0.13, 60, 0): "extended N"}
-    assert engine._tabled(config, learned) == [(0.13, 30, 0, "0.13 mix"),
-                                               (0.0, 30, 0, "optimal pairs")]
+    assert tabled_networks(config, learned) == [(0.13, 30, 0, "0.13 mix"),
+                                        (0.0, 30, 0, "optimal pairs")]
 
 
 def test_each_thread_steps_environments_of_its_own():
@@ -270,11 +277,11 @@ def test_a_search_of_some_methods_builds_on_the_recorded_choices(tmp_path, monke
                                                             ("keep_best", 1.0)))
     monkeypatch.setitem(METHODS, "bc-tuned",
                         dataclasses.replace(METHODS["bc-tuned"], search_grid=grid))
-    protocol = engine.SearchConfig(n_pairs=(30,), seeds=(5,), episodes=3)
-    result = engine.run_search("pendulum", tmp_path / "chosen.json", progress=False,
-                               protocol=protocol, config=_tiny(methods=("bc-tuned",)))
+    protocol = SearchConfig(n_pairs=(30,), seeds=(5,), episodes=3)
+    result = run_search("pendulum", tmp_path / "chosen.json", progress=False,
+                        protocol=protocol, config=_tiny(methods=("bc-tuned",)))
     assert list(result["chosen"]) == ["bc-tuned"] and len(result["table"]) == 2
-    recorded_bc = dict(dict(engine.chosen_hyper("pendulum"))["bc"])
+    recorded_bc = dict(dict(chosen_hyper("pendulum"))["bc"])
     assert result["chosen"]["bc-tuned"]["learning_rate"] == recorded_bc["learning_rate"]
 
 
@@ -287,10 +294,10 @@ def test_search_runs_every_method_and_records_its_choices(tmp_path, monkeypatch)
              "iocfod-kernel": ((("kernel_width", 0.5),), (("kernel_width", 1.0),))}
     for name, grid in small.items():
         monkeypatch.setitem(METHODS, name, dataclasses.replace(METHODS[name], search_grid=grid))
-    protocol = engine.SearchConfig(n_pairs=(30,), seeds=(5,), episodes=3)
+    protocol = SearchConfig(n_pairs=(30,), seeds=(5,), episodes=3)
     path = tmp_path / "chosen.json"
-    result = engine.run_search("pendulum", path, progress=False, protocol=protocol,
-                               config=_tiny())
+    result = run_search("pendulum", path, progress=False, protocol=protocol,
+                        config=_tiny())
     assert set(result["chosen"]) == set(small)
     # every grid point is fit and scored on its own: two learning rates, two scores
     scores = [r["validation_return"] for r in result["table"] if r["method"] == "iocfod"]
@@ -306,15 +313,15 @@ def test_search_runs_every_method_and_records_its_choices(tmp_path, monkeypatch)
     recorded = json.loads(path.read_text())
     assert recorded["pendulum"]["chosen"] == result["chosen"]
     # The record is what reproduce reads back with --hyperparameters.
-    config = engine.default_config("pendulum", hyperparameters=path)
+    config = default_config("pendulum", hyperparameters=path)
     assert config.fit_config("iocfdmq").lambda_minus == result["chosen"]["iocfdmq"][
         "lambda_minus"]
 
     # Under an ablation: only its methods, its settings fixed under every point (so the scores
     # change) but never recorded as choices, and kept apart from the main search.
-    boxed = engine.run_search("pendulum", path, ablation="box-normaliser", progress=False,
-                              protocol=protocol, hyperparameters=path,
-                              config=dataclasses.replace(_tiny(), methods=("iocfdmq", "iocfod")))
+    boxed = run_search("pendulum", path, ablation="box-normaliser", progress=False,
+                       protocol=protocol, hyperparameters=path,
+                       config=dataclasses.replace(_tiny(), methods=("iocfdmq", "iocfod")))
     assert set(boxed["chosen"]) == {"iocfod", "iocfdmq"}
     assert all("state_box" not in row for row in boxed["table"])
     plain = [r["validation_return"] for r in result["table"] if r["method"] == "iocfod"]
@@ -323,16 +330,16 @@ def test_search_runs_every_method_and_records_its_choices(tmp_path, monkeypatch)
     assert recorded["pendulum/box-normaliser"]["chosen"] == boxed["chosen"]
     assert recorded["pendulum"]["chosen"] == result["chosen"]
     # An ablation without IOCfOD builds IOCfDMQ on the main search's IOCfOD choice.
-    hinge = engine.run_search("pendulum", path, ablation="no-hinge", progress=False,
-                              protocol=protocol, hyperparameters=path,
-                              config=dataclasses.replace(_tiny(), methods=("iocfdmq",)))
+    hinge = run_search("pendulum", path, ablation="no-hinge", progress=False,
+                       protocol=protocol, hyperparameters=path,
+                       config=dataclasses.replace(_tiny(), methods=("iocfdmq",)))
     assert set(hinge["chosen"]) == {"iocfdmq"}
     main = result["chosen"]["iocfod"]
     assert {k: hinge["chosen"]["iocfdmq"][k] for k in main} == main
     # A search of one method on top of the main record replaces only that method's part,
     # however many partial records it writes on the way.
-    again = engine.run_search("pendulum", path, progress=False, protocol=protocol,
-                              config=_tiny(methods=("bc",)), command="bc only")
+    again = run_search("pendulum", path, progress=False, protocol=protocol,
+                       config=_tiny(methods=("bc",)), command="bc only")
     merged = json.loads(path.read_text())["pendulum"]
     assert merged["chosen"] == result["chosen"] | again["chosen"]
     assert merged["commands"] == ["mixioc search pendulum", "bc only"]
@@ -350,36 +357,36 @@ def test_a_search_of_some_methods_keeps_the_others_choices():
            "table": [{"method": "bc", "validation_return": 3.0}],
            "seconds": 5.0, "command": "mixioc search x --methods bc",
            "protocol": {"n_pairs": (120,)}}  # a new search's protocol holds tuples
-    merged = engine._merged_search(old, new)
+    merged = _merged_search(old, new)
     assert merged["chosen"] == {"iocfod": {"learning_rate": 0.001}, "bc": {"learning_rate": 0.003}}
     assert [r["validation_return"] for r in merged["table"]] == [1.0, 3.0]
     assert merged["seconds"] == 15.0
     assert merged["commands"] == ["mixioc search x", "mixioc search x --methods bc"]
     # every method searched again, or another protocol: the new record alone
     everything = dict(new, chosen={"iocfod": {}, "bc": {}})
-    assert engine._merged_search(old, everything) is everything
-    assert engine._merged_search(old, dict(new, protocol={"n_pairs": (40,)}))["chosen"] == {
+    assert _merged_search(old, everything) is everything
+    assert _merged_search(old, dict(new, protocol={"n_pairs": (40,)}))["chosen"] == {
         "bc": {"learning_rate": 0.003}}
 
 
 def test_search_never_writes_the_package_record(tmp_path):
-    before = engine.RECORDED.read_bytes()
+    before = RECORDED.read_bytes()
     with pytest.raises(mixioc.MixiocError, match="read-only"):
-        engine.run_search("pendulum", engine.RECORDED, progress=False)
-    assert engine.RECORDED.read_bytes() == before
+        run_search("pendulum", RECORDED, progress=False)
+    assert RECORDED.read_bytes() == before
 
 
 def test_search_order_puts_a_method_after_the_one_it_builds_on():
-    assert engine.search_order(("iocfdmq", "bc", "iocfod")) == ["iocfod", "iocfdmq", "bc"]
-    assert engine.search_order(("iocfdmq",)) == ["iocfdmq"]
+    assert search_order(("iocfdmq", "bc", "iocfod")) == ["iocfod", "iocfdmq", "bc"]
+    assert search_order(("iocfdmq",)) == ["iocfdmq"]
 
 
 def test_ablations_run_only_their_methods_with_only_their_settings_changed():
-    base = engine.default_config("pendulum")
+    base = default_config("pendulum")
     for name, (methods, changed) in PendulumTask().ablations().items():
-        config = engine.default_config("pendulum", ablation=name)
+        config = default_config("pendulum", ablation=name)
         assert config.methods == methods
-        own = dict(engine.chosen_hyper("pendulum", name))  # its own search, if recorded
+        own = dict(chosen_hyper("pendulum", name))  # its own search, if recorded
         for method in methods:
             settings = dict(own.get(method, dict(base.hyper).get(method, ())))
             expected = base.fit.replace(**settings).replace(**changed)
@@ -389,16 +396,16 @@ def test_ablations_run_only_their_methods_with_only_their_settings_changed():
         assert config.label == f"ablation {name}"
         assert dataclasses.replace(config, label="").digest() == config.digest()
     with pytest.raises(mixioc.MixiocError, match="unknown ablation"):
-        engine.default_config("pendulum", ablation="no-such-thing")
+        default_config("pendulum", ablation="no-such-thing")
     with pytest.raises(mixioc.MixiocError, match="unknown ablation"):
-        engine.default_config("hopper", ablation="no-hinge")
-    gym_base = engine.default_config("hopper")
+        default_config("hopper", ablation="no-hinge")
+    gym_base = default_config("hopper")
     # A later FitConfig field stays out of the digest at its default (recorded folders
     # resume), and counts once it is changed.
     assert dataclasses.replace(gym_base, fit=gym_base.fit.replace(
         dynamics_weight=0.2)).digest() != gym_base.digest()
     for name, changed in (("squashed", {"squashed": True}), ("wide", {"hidden": (256, 256)})):
-        config = engine.default_config("hopper", ablation=name)
+        config = default_config("hopper", ablation=name)
         assert config.methods == ("iocfdmq", "iocfod")
         for method in config.methods:
             assert config.fit_config(method) == gym_base.fit_config(method).replace(**changed)
@@ -408,14 +415,14 @@ def test_a_variant_reads_its_own_search_before_the_one_it_takes_settings_from(tm
     path = tmp_path / "chosen.json"
     path.write_text(json.dumps({"hopper": {"chosen": {"iocfod": {"learning_rate": 0.01}}},
                                 "hopper/squashed": {"chosen": {"iocfod": {"margin": 0.5}}}}))
-    coverage = engine.default_config("hopper-coverage", hyperparameters=path)
+    coverage = default_config("hopper-coverage", hyperparameters=path)
     assert coverage.fit_config("iocfod").learning_rate == 0.01  # none of its own: hopper's
-    squashed = engine.default_config("hopper-coverage", ablation="squashed",
-                                     hyperparameters=path)
+    squashed = default_config("hopper-coverage", ablation="squashed",
+                              hyperparameters=path)
     assert squashed.fit_config("iocfod").margin == 0.5 and squashed.fit_config(
         "iocfod").squashed
     # The joint ablation is built on the squashed one: it starts from that one's choices.
-    joint = engine.default_config("hopper-coverage", ablation="joint", hyperparameters=path)
+    joint = default_config("hopper-coverage", ablation="joint", hyperparameters=path)
     assert joint.fit_config("iocfod") == squashed.fit_config("iocfod").replace(
         joint_dynamics=True, dynamics_weight=0.1)
     assert joint.digest() != squashed.digest()
@@ -423,10 +430,10 @@ def test_a_variant_reads_its_own_search_before_the_one_it_takes_settings_from(tm
     recorded["hopper"]["chosen"]["bc"] = {"learning_rate": 0.02}
     recorded["hopper-coverage"] = {"chosen": {"iocfod": {"learning_rate": 0.001}}}
     path.write_text(json.dumps(recorded))
-    coverage = engine.default_config("hopper-coverage", hyperparameters=path)
+    coverage = default_config("hopper-coverage", hyperparameters=path)
     assert coverage.fit_config("iocfod").learning_rate == 0.001  # its own search wins
     assert coverage.fit_config("bc").learning_rate == 0.02  # method by method
-    assert engine.default_config("hopper", hyperparameters=path).fit_config(
+    assert default_config("hopper", hyperparameters=path).fit_config(
         "iocfod").learning_rate == 0.01
 
 
@@ -445,9 +452,9 @@ def test_a_record_without_the_tasks_choices_is_refused(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and "holds no choices for" in err
         assert not out.exists()
-    engine.check_record("walker2d-coverage", path, "squashed")  # its ablation's are there
+    check_record("walker2d-coverage", path, "squashed")  # its ablation's are there
     path.write_text(json.dumps({"walker2d": {"chosen": {"bc": {"learning_rate": 0.01}}}}))
-    engine.check_record("walker2d-coverage", path)  # the task it takes its settings from
+    check_record("walker2d-coverage", path)  # the task it takes its settings from
 
 
 def test_bootstrap_interval_brackets_the_mean_and_handles_few_seeds():
@@ -525,8 +532,8 @@ def test_compare_pairs_an_ablation_with_the_full_method(tmp_path, capsys):
 
     full = _tiny(n_pairs=(30,), methods=("iocfdmq",))
     no_hinge = dataclasses.replace(full, hyper=(("iocfdmq", (("lambda_minus", 0.0),)),))
-    engine.run_sweep(full, tmp_path / "full", progress=False)
-    engine.run_sweep(no_hinge, tmp_path / "no-hinge", progress=False)
+    run_sweep(full, tmp_path / "full", progress=False)
+    run_sweep(no_hinge, tmp_path / "no-hinge", progress=False)
     capsys.readouterr()
     assert main(["compare", str(tmp_path / "full"), str(tmp_path / "no-hinge"), "--method",
                  "iocfdmq", "--json", str(tmp_path / "paired.json")]) == 0
@@ -563,8 +570,8 @@ def test_learned_dynamics_rung_runs_and_pairs_with_the_known_model(tmp_path, cap
     learned = dataclasses.replace(
         known, task=PendulumTask(expert_grid=51, learned_dynamics=True),
         dynamics=mixioc.DynamicsConfig(steps=100), dynamics_fractions=(0.0, 0.1))
-    engine.run_sweep(known, tmp_path / "known", progress=False)
-    summary = engine.run_sweep(learned, tmp_path / "learned", progress=False)
+    run_sweep(known, tmp_path / "known", progress=False)
+    summary = run_sweep(learned, tmp_path / "learned", progress=False)
     rows = _rows(tmp_path / "learned" / "results.csv")
     assert len(rows) == 3 * 2 and all(float(r["policy_error"]) >= 0 for r in rows)
     dynamics = _rows(tmp_path / "learned" / "dynamics.csv")
@@ -587,14 +594,14 @@ def test_learned_dynamics_rung_runs_and_pairs_with_the_known_model(tmp_path, cap
                                      b'{"expert": {"mean": NaN}, "random": {"mean": 0.0}}',
                                      b'{"expert": {"mean": true}, "random": {"mean": 0.0}}'])
 def test_damaged_references_are_not_read(tmp_path, content):
-    # The sweep measures them again (`engine._references`) where this gives None.
+    # The sweep measures them again (`_references`) where this gives None.
     path = tmp_path / "references.json"
     path.write_bytes(content)
-    assert engine.read_references(path) is None
+    assert read_references(path) is None
 
 
 def test_references_are_read_back_and_a_missing_file_is_none(tmp_path):
-    assert engine.read_references(tmp_path / "missing.json") is None
+    assert read_references(tmp_path / "missing.json") is None
     path = tmp_path / "references.json"
     path.write_text('{"expert": {"mean": 3.5, "std": 1.0}, "random": {"mean": -2}}')
-    assert engine.read_references(path)["random"]["mean"] == -2
+    assert read_references(path)["random"]["mean"] == -2

@@ -165,11 +165,11 @@ def test_a_user_mix_sweep_runs_iocfod_on_every_share_and_pairs_share_with_share(
     BC at share 0; on the library's defaults; IOCfDMQ paired with
     IOCfOD at its own share, IOCfOD at each share with itself at share 0; each fit's own G
     measured against the environment's."""
-    from mixioc.experiments import engine
-
+    from mixioc.experiments.protocols import default_config
+    from mixioc.experiments.sweep import run_sweep
     task = _balance_mix()
-    config = engine.default_config(task, quick=True, n_pairs=(40,), seeds=(0,), episodes=1,
-                                   methods=("iocfdmq", "iocfod", "bc"))
+    config = default_config(task, quick=True, n_pairs=(40,), seeds=(0,), episodes=1,
+                            methods=("iocfdmq", "iocfod", "bc"))
     assert config.shared_draws and config.fit.squashed is None  # the library's defaults
     # (the joint fit, the default, is the slowest to compile, and not the subject here)
     config = dataclasses.replace(config, fit=config.fit.replace(
@@ -177,7 +177,7 @@ def test_a_user_mix_sweep_runs_iocfod_on_every_share_and_pairs_share_with_share(
     cells = {(c.method, c.fraction) for c in config.cells()}
     assert cells == {("iocfdmq", 0.1), ("iocfdmq", 0.5), ("iocfod", 0.0), ("iocfod", 0.1),
                      ("iocfod", 0.5), ("bc", 0.0)}
-    summary = engine.run_sweep(config, tmp_path / "sweep", progress=False)
+    summary = run_sweep(config, tmp_path / "sweep", progress=False)
     labels = {line["label"] for line in summary["paired"]}
     assert "IOCfDMQ 90/10 − IOCfOD (net) 90/10" in labels
     assert "IOCfOD (net) 50/50 − IOCfOD (net)" in labels
@@ -188,11 +188,11 @@ def test_a_user_mix_sweep_runs_iocfod_on_every_share_and_pairs_share_with_share(
 
 
 def test_each_fit_is_scored_by_its_own_g(lq_problem):
-    """`engine.fit_g_errors`: a joint fit's refined G against a reference G, per fit of a
+    """`fit_g_errors`: a joint fit's refined G against a reference G, per fit of a
     stack; zero against its own, NaN for a fit without a network of its own (BC)."""
     from mixioc.core.batched import fit_stack
-    from mixioc.experiments import engine
-
+    from mixioc.core.trees import take
+    from mixioc.experiments.blocks import fit_g_errors
     demos = _mixed(lq_problem)
     first, second = (mixioc.fit_dynamics(demos, seed=s, steps=50).as_system(
         lq_problem["r"], lq_problem["tau"], dt=DT) for s in (0, 1))
@@ -201,11 +201,11 @@ def test_each_fit_is_scored_by_its_own_g(lq_problem):
     stacked, _ = fit_stack([first, second], [demos, demos], ["iocfdmq", "iocfod"], [0, 1],
                            [config, config])
     states = demos.states[:20]
-    own = np.stack([np.asarray(jax.vmap(engine.take(stacked.system, 0).dynamics
-                                        .control_matrix)(states.astype(np.float32)))])[0]
+    own = np.stack([np.asarray(jax.vmap(take(stacked.system, 0).dynamics
+                                 .control_matrix)(states.astype(np.float32)))])[0]
     held_out = (mixioc.Demonstrations(states, demos.controls[:20], np.ones(20, bool)), None)
-    errors = engine.fit_g_errors([stacked], (held_out, own))
+    errors = fit_g_errors([stacked], (held_out, own))
     assert errors[0] == pytest.approx(0.0, abs=1e-6) and errors[1] > 1e-4
-    assert np.isnan(engine.fit_g_errors([stacked], (held_out, None))).all()
+    assert np.isnan(fit_g_errors([stacked], (held_out, None))).all()
     clone, _ = fit_stack(lq_problem["system"], [demos], ["bc"], [0], [config])
-    assert np.isnan(engine.fit_g_errors([clone], (held_out, own))).all()
+    assert np.isnan(fit_g_errors([clone], (held_out, own))).all()

@@ -10,7 +10,7 @@ import pytest
 from mixioc.cli import main
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import read_npz
-from mixioc.experiments import engine
+from mixioc.experiments.protocols import default_config
 from mixioc.tasks import actors, get_task, gym, mujoco, stepping
 
 
@@ -330,4 +330,4 @@ def test_the_coverage_protocol_labels_noisy_states_with_the_clean_expert_control
     with pytest.raises(MixiocError, match="coverage_noise"):
         dataclasses.replace(task, coverage_noise=-1.0)
     with pytest.raises(MixiocError, match="does not have: episode"):
-        engine.default_config(dataclasses.replace(task, sweep=(("episode", 5),)))
+        default_config(dataclasses.replace(task, sweep=(("episode", 5),)))

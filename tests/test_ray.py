@@ -19,8 +19,10 @@ import pytest
 
 import mixioc
 from mixioc.core.methods import METHODS
-from mixioc.experiments import engine
+from mixioc.experiments.config import Cell, SearchConfig, SweepConfig
 from mixioc.experiments.executors import BlockFailure, RayExecutor
+from mixioc.experiments.search import search
+from mixioc.experiments.sweep import _cell_key, run_sweep
 from mixioc.tasks import PendulumTask
 
 ray = pytest.importorskip("ray")
@@ -36,10 +38,10 @@ TESTS = Path(__file__).parent
 def _tiny():
     # The kernel baseline at N = 200 solves a system whose rounding follows the BLAS thread
     # count: a worker with Ray's default of one thread would differ from this process.
-    return engine.SweepConfig(task=PendulumTask(expert_grid=51), n_pairs=(30, 200),
-                              seeds=(0,), suboptimal_fractions=(0.1,), episodes=4,
-                              methods=("iocfdmq", "iocfod-kernel"),
-                              fit=mixioc.FitConfig(max_steps=100, check_every=50))
+    return SweepConfig(task=PendulumTask(expert_grid=51), n_pairs=(30, 200),
+                       seeds=(0,), suboptimal_fractions=(0.1,), episodes=4,
+                       methods=("iocfdmq", "iocfod-kernel"),
+                       fit=mixioc.FitConfig(max_steps=100, check_every=50))
 
 
 def _rows(path):
@@ -72,11 +74,13 @@ import jax
 jax.config.update("jax_compilation_cache_dir", sys.argv[3])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
 import test_ray
-from mixioc.experiments import engine
+from mixioc.experiments.config import Cell, SearchConfig, SweepConfig
+from mixioc.experiments.search import search
+from mixioc.experiments.sweep import _cell_key, run_sweep
 from mixioc.experiments.executors import LocalExecutor, RayExecutor
 # One block at a time on Ray too, so that a kill falls between two blocks.
 executor = RayExecutor(workers=1) if sys.argv[4] == "ray" else LocalExecutor()
-engine.run_sweep(test_ray._tiny(), sys.argv[1], progress=False, executor=executor)
+run_sweep(test_ray._tiny(), sys.argv[1], progress=False, executor=executor)
 """
 
 
@@ -142,11 +146,11 @@ def test_a_sweep_on_the_cluster_writes_the_local_table_though_a_worker_is_killed
     with RayExecutor(address=cluster.address) as executor:
         assert ray.cluster_resources()["CPU"] == 2  # two worker nodes, none on the head
         killer.start()
-        engine.run_sweep(_tiny(), tmp_path, progress=False, executor=executor)
+        run_sweep(_tiny(), tmp_path, progress=False, executor=executor)
         killer.join()
     assert killed, "no worker was seen holding a block"
     rows = _rows(tmp_path / "results.csv")
-    keys = [engine._cell_key(r) for r in rows]
+    keys = [_cell_key(r) for r in rows]
     assert len(keys) == len(set(keys)) == len(_tiny().cells())  # complete, none twice
     assert _without_timing(rows) == _without_timing(local_table)
     assert not list(tmp_path.glob(".*.tmp"))
@@ -176,16 +180,16 @@ def test_a_search_on_the_cluster_chooses_as_the_local_one(cluster, compiled, mon
     monkeypatch.setitem(METHODS, "iocfod", dataclasses.replace(METHODS["iocfod"],
                                                                search_grid=grid))
     config = dataclasses.replace(_tiny(), methods=("iocfod",))
-    protocol = engine.SearchConfig(n_pairs=(30, 40), seeds=(5,), episodes=3)
-    local = engine.search(config, protocol, progress=False)
+    protocol = SearchConfig(n_pairs=(30, 40), seeds=(5,), episodes=3)
+    local = search(config, protocol, progress=False)
     with RayExecutor(address=cluster.address) as executor:
-        remote = engine.search(config, protocol, progress=False, executor=executor)
+        remote = search(config, protocol, progress=False, executor=executor)
     assert remote == local
     assert [row["n_pairs"] for row in remote["table"]] == [30, 30, 40, 40]
 
 
 def test_failing_blocks_are_reported_with_their_cells_after_the_others(cluster, compiled):
-    blocks = [[engine.Cell("iocfdmq", 0.1, n, 0), engine.Cell("bc", 0.0, n, 0)]
+    blocks = [[Cell("iocfdmq", 0.1, n, 0), Cell("bc", 0.0, n, 0)]
               for n in (30, 40, 50)]
 
     def raises_at_40(cells):  # nested, so Ray ships it by value

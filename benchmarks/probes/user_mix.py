@@ -16,7 +16,7 @@ A variant is a method, the files it is given, and FitConfig changes on top of th
 defaults (as `mixioc fit --env` applies them; `VARIANTS`). Variants are paired by seed: one
 seed's dynamic network is the same network wherever the same files train it. Beside the
 score: the policy error at the held-out expert states, and the fit's G (the refined one of
-a joint fit) against the simulator's at 100 of them, relative (`engine.control_matrix_error`).
+a joint fit) against the simulator's at 100 of them, relative (`control_matrix_error`).
 
     .venv/bin/python benchmarks/probes/user_mix.py [--env Hopper-v5] [--expert hopper]
         [--seeds 0-4]
@@ -47,13 +47,10 @@ from mixioc.core.dynamics import DynamicsConfig, fit_dynamics_many
 from mixioc.core.io import atomic_write_text
 from mixioc.core.methods import get_method
 from mixioc.core.trees import take
-from mixioc.experiments.engine import (
-    MEASURED_SETTINGS,
-    control_matrix_error,
-    fit_defaults,
-    policy_errors,
-)
+from mixioc.experiments.blocks import policy_errors
+from mixioc.experiments.dynamics_table import control_matrix_error
 from mixioc.experiments.paired import bootstrap_ci
+from mixioc.experiments.protocols import MEASURED_SETTINGS, fit_defaults
 from mixioc.tasks.base import get_task
 from mixioc.tasks.gym import evaluate, jax_policy, record_episodes
 from mixioc.tasks.mujoco import simulator_control_matrix

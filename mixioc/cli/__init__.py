@@ -10,7 +10,7 @@
     mixioc search pendulum --out choices.json
 
 Every sub-command calls functions a user can call from Python (`mixioc.fit`, `mixioc.load`,
-`mixioc.experiments.engine.run_sweep`, ...), with the settings the sweeps use, so a number
+`mixioc.experiments.sweep.run_sweep`, ...), with the settings the sweeps use, so a number
 printed here is the number the sweep would give. Bad input (`mixioc.MixiocError`) prints one
 line `mixioc: error: ...` and exits with status 2; nothing is written unless a command
 succeeds (files are written atomically).

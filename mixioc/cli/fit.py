@@ -24,7 +24,7 @@ from mixioc.core.fit import fit
 from mixioc.core.methods import METHODS, get_method
 from mixioc.core.minari_io import from_minari
 from mixioc.core.system import NominalSystem
-from mixioc.experiments.engine import fit_defaults
+from mixioc.experiments.protocols import fit_defaults
 
 
 def add_parser(commands) -> None:

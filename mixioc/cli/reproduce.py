@@ -18,12 +18,9 @@ from mixioc.cli.common import (
 )
 from mixioc.core.errors import MixiocError
 from mixioc.core.methods import get_method
-from mixioc.experiments.engine import (
-    check_record,
-    default_config,
-    markdown_table,
-    run_sweep,
-)
+from mixioc.experiments.protocols import check_record, default_config
+from mixioc.experiments.report import markdown_table
+from mixioc.experiments.sweep import run_sweep
 from mixioc.tasks import PENDULUM
 
 

@@ -11,7 +11,8 @@ from mixioc.cli.common import (
     task_of,
 )
 from mixioc.core.methods import get_method
-from mixioc.experiments.engine import check_record, default_config, run_search
+from mixioc.experiments.protocols import check_record, default_config
+from mixioc.experiments.search import run_search
 
 
 def add_parser(commands) -> None:

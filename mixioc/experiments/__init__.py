@@ -1,1 +1,13 @@
-"""Experiments: the sweep and search engine over any task, its records and its figures."""
+"""Experiments: the sweep and search engine over any task, one module per concern.
+
+- `config`: what a sweep and a search are (`Cell`, `SweepConfig`, `SearchConfig`);
+- `protocols`: a task's default sweep and search, the recorded choices, what `mixioc fit`
+  starts from;
+- `blocks`: fitting and scoring one block (the cells of one N);
+- `dynamics_table`: the dynamic network's errors (the paper's Fig. 2a);
+- `sweep`: the resumable sweep loop and its files;
+- `report`: summaries and markdown tables;
+- `search`: the hyper-parameter search;
+- `executors` (where blocks run), `records` (tables written atomically), `paired` (paired
+  comparisons over seeds), `plots` (figures).
+"""

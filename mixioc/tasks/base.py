@@ -3,7 +3,7 @@
 A task is a configured, frozen description (a dataclass, so that a sweep's settings, task
 included, can be written down and compared); what it computes once per run (an expert, pools
 of demonstrations) is returned by `prepare` and handed back to its other methods. The
-experiment engine (`mixioc.experiments.engine`) is written against this interface only.
+experiment engine (`mixioc.experiments`) is written against this interface only.
 """
 
 from __future__ import annotations
@@ -189,11 +189,11 @@ class Task(abc.ABC):
                 "dynamics": "dynamics.csv", "dynamics_figure": f"dynamics_{self.slug}.png"}
 
     def protocol(self, quick: bool = False) -> dict:
-        """The task's default sweep, as `mixioc.experiments.engine.SweepConfig` fields."""
+        """The task's default sweep, as `mixioc.experiments.config.SweepConfig` fields."""
         return {}
 
     def search_protocol(self) -> dict:
-        """The task's default search, as `mixioc.experiments.engine.SearchConfig` fields."""
+        """The task's default search, as `mixioc.experiments.config.SearchConfig` fields."""
         return {}
 
     def ablations(self) -> dict[str, tuple]:

@@ -31,7 +31,7 @@ class MixedTask(GymTask):
 
     metrics = ("policy_error", "fit_g_error")
     """Beside the policy error at held-out expert states, each fit's own G (the joint fit's
-    refined one) against the simulator's there (`engine.control_matrix_error`)."""
+    refined one) against the simulator's there (`dynamics_table.control_matrix_error`)."""
 
     @property
     def title(self) -> str:
@@ -77,7 +77,7 @@ class MixedTask(GymTask):
 
     def ablations(self) -> dict:
         """`measured`: IOCfDMQ and IOCfOD on the settings the paper-protocol sweeps were
-        recorded with (`engine.MEASURED_SETTINGS`) but for the squashed joint fit, as the
+        recorded with (`protocols.MEASURED_SETTINGS`) but for the squashed joint fit, as the
         library ran them before issue 30. `paper`: the clipped policy on the separately
         learned G, the library's defaults before issue 30."""
         before = {"suboptimal_in_normaliser": True, "suboptimal_in_regulariser": True,
