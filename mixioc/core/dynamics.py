@@ -408,7 +408,7 @@ def fit_dynamics_many(sets: list[Demonstrations], seeds: list[int],
     """One dynamic network per data set, each set's fit one vmapped program with the other
     sets of its length (so that no set is padded and no fit reads another's data; its last
     digits can still differ from the same fit alone, as a batched program rounds:
-    `benchmarks/stack_rounding.py`); returns them stacked on a leading axis, in the order
+    `benchmarks/probes/stack_rounding.py`); returns them stacked on a leading axis, in the order
     given (`mixioc.core.trees.take` picks one). `periods` as in `fit_dynamics`."""
     config = config or DynamicsConfig()
     if not sets or len(sets) != len(seeds):

@@ -508,7 +508,7 @@ def fit_encoders(sets: list[Demonstrations], seeds: list[int], config: EncoderCo
     program. Returns them stacked on a leading axis in the order given
     (`mixioc.core.trees.take` picks one). A program of another size rounds differently, and
     over a fit's steps that can move a latent by several percent: the same set and seed in
-    a stack of five and of ten gave latents 8% apart (`benchmarks/stack_rounding.py`)."""
+    a stack of five and of ten gave latents 8% apart (`benchmarks/probes/stack_rounding.py`)."""
     config.validate()
     if not sets or len(sets) != len(seeds):
         raise MixiocError("fit_encoders needs one seed per set, and a set")

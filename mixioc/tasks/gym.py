@@ -897,7 +897,7 @@ class GymTask(Task):
         squashed form with V and the dynamic network fitted together
         (`FitConfig.joint_dynamics`, `mixioc.core.joint`), the NLL's weight beta = 0.1
         (chosen on validation episodes of search seed 1000 on Walker2d-coverage, from
-        0.01, 0.1 and 1: `benchmarks/joint_dynamics.py --validation`), on the squashed
+        0.01, 0.1 and 1: `benchmarks/probes/joint_dynamics.py --validation`), on the squashed
         ablation's choices."""
         return {"squashed": (("iocfdmq", "iocfod"), {"squashed": True}),
                 "wide": (("iocfdmq", "iocfod"), {"hidden": (256, 256)}),

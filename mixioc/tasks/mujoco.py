@@ -47,7 +47,7 @@ INVERTED_DOUBLE_PENDULUM = GymTask(env_id="InvertedDoublePendulum-v5",
 # The coverage protocol (issue 12): the expert driven with action noise (a fraction of the
 # action box's half-width) labelled with its clean control, and sub-optimal pairs from the
 # falls of the expert driven with more noise, near its path. The levels are read off 10
-# probe episodes (`benchmarks/noise_probe.py`): the balancing experts keep the pole up at
+# probe episodes (`benchmarks/probes/noise_probe.py`): the balancing experts keep the pole up at
 # their coverage noise (InvertedPendulum: all 1000 steps at 0.3, 127 steps at 0.5; IDP: all
 # at 0.15, 232 steps at 0.2) and fall at their fall noise; Hopper at 0.3 falls after about
 # 380 steps, Walker2d survives it. The pools hold N = 10^4 optimal pairs and the largest

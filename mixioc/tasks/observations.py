@@ -185,7 +185,7 @@ def true_state_features(states) -> np.ndarray:
 def default_encoder(sensor: str, size: int = 32) -> EncoderConfig:
     """The encoder of a sensor's task: for images, each frame's moments and its mean
     intensity (pooled to one pixel); range readings as they are; three numbers per frame
-    code. Chosen on validation data (`benchmarks/encoder_latent.py --configs all`, seeds 1000
+    code. Chosen on validation data (`benchmarks/probes/encoder_latent.py --configs all`, seeds 1000
     and 1001): the moments alone beat 4 x 4 thumbnails (pooling 8, the choice before them)
     with or without the moments beside, and 2 numbers per frame or other prediction
     weights. Images with clutter: 8 learned keypoints, the decoder rebuilding 8 x 8

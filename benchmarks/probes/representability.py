@@ -18,7 +18,7 @@ pairs (in-distribution) and at the held-out expert states.
 With the simulator's G the value scale is sized for that G (as `data_scales` sizes it for a
 system's), so that both sources start alike.
 
-    .venv/bin/python benchmarks/representability.py [TASK] [--hyperparameters FILE]
+    .venv/bin/python benchmarks/probes/representability.py [TASK] [--hyperparameters FILE]
         [--work DIR]   (default: hopper-coverage, the package's recorded choices)
 
 The held-out states are the task's test pool of expert pairs; G there comes from the same

@@ -10,7 +10,7 @@ the held-out expert states and its normalised score over the sweep's test episod
 
 One seed: a probe, not a sweep. The settings are the squashed ablation's recorded choices.
 
-    .venv/bin/python benchmarks/long_fits.py [TASK] [--work DIR] [--episodes E]
+    .venv/bin/python benchmarks/probes/long_fits.py [TASK] [--work DIR] [--episodes E]
         (default: walker2d-coverage, its sweep's 100 test episodes)
 """
 

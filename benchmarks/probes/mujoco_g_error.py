@@ -5,7 +5,7 @@ For each task, N and sub-optimal share, fits the dynamic network on the sweep's 
 of gymnasium's step at the demonstrated control) on the held-out optimal and sub-optimal pairs.
 Prints the relative Frobenius error ||G_nu - G_sim|| / ||G_sim||, averaged over test states.
 
-    .venv/bin/python benchmarks/mujoco_g_error.py [TASK ...]   (default: hopper walker2d)
+    .venv/bin/python benchmarks/probes/mujoco_g_error.py [TASK ...]   (default: hopper walker2d)
 
 The balancing tasks of the model-free ladder (inverted-pendulum, inverted-double-pendulum and
 their -coverage variants) work too: their MuJoCo state is rebuilt from the observation.

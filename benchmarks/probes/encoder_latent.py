@@ -22,16 +22,18 @@ the IOCfDMQ and IOCfOD fits' normalised score on 50 validation episodes (the sea
 the recorded pendulum settings; IOCfOD's encoder and dynamics learn from its optimal pairs
 alone, as in a sweep).
 
-    .venv/bin/python benchmarks/encoder_latent.py [--n-pairs 400] [--seed 1000] [--pools 2,4,8]
+    .venv/bin/python benchmarks/probes/encoder_latent.py [--n-pairs 400] [--seed 1000] \
+        [--pools 2,4,8]
 
 With `--configs NAME,...` it compares named image encoders (`pixel_configs`: pooled pixels,
 with or without the frames' moments; `keypoint_configs`: learned keypoints) at each N of
 `--n-pairs` (a list) and each seed of `--seeds`, a row per draw and one with their means, on
 the plain images or (`--scene clutter`) on those with a disc of clutter in every frame:
 
-    .venv/bin/python benchmarks/encoder_latent.py --configs all --n-pairs 400,800 \
+    .venv/bin/python benchmarks/probes/encoder_latent.py --configs all --n-pairs 400,800 \
         --seeds 1000,1001
-    .venv/bin/python benchmarks/encoder_latent.py --scene clutter --n-pairs 800 --seeds 1000 \
+    .venv/bin/python benchmarks/probes/encoder_latent.py --scene clutter --n-pairs 800 \
+        --seeds 1000 \
         --configs "moments,keypoints,keypoints without prediction"
 """
 

@@ -5,7 +5,7 @@ R = diag(0.5, 1), tau = 5; 600 states from N(0, I), 10% of them with the flipped
 +K x labelled sub-optimal. The fitted gain is the least-squares linear fit of each policy on
 500 fresh states.
 
-    .venv/bin/python benchmarks/lq_gains.py
+    .venv/bin/python benchmarks/probes/lq_gains.py
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The model-free ladder (issue 12): every rung's default sweep (five seeds), each resumable, with
-# its wall time in OUT/times.tsv; then `benchmarks/ladder.py OUT` prints the one table.
-# Usage: benchmarks/ladder.sh [OUT]
+# its wall time in OUT/times.tsv; then `benchmarks/probes/ladder.py OUT` prints the one table.
+# Usage: benchmarks/probes/ladder.sh [OUT]
 set -euo pipefail
 out=${1:-runs/ladder}
 mixioc=${MIXIOC:-.venv/bin/mixioc}
@@ -28,4 +28,4 @@ run walker2d-coverage-bc-tuned walker2d-coverage --methods bc,bc-tuned
 # V and the dynamic network fitted together (squashed form, beta 0.1), on the same draws.
 run hopper-coverage-joint hopper-coverage --ablation joint
 run walker2d-coverage-joint walker2d-coverage --ablation joint
-.venv/bin/python benchmarks/ladder.py "$out"
+.venv/bin/python benchmarks/probes/ladder.py "$out"

@@ -10,7 +10,7 @@ the largest difference between the two. Where there is one (at some sizes), comp
 `control_columns` would move the fits' last digits, and no recorded table would be
 reproduced bit for bit. The first row's eager call also carries one-off warm-up.
 
-    .venv/bin/python benchmarks/eager_columns.py
+    .venv/bin/python benchmarks/probes/eager_columns.py
 """
 
 from __future__ import annotations

@@ -16,9 +16,9 @@ for an ablation's rung (IOC only) its base task's folders. The rungs and their c
     mixioc reproduce hopper-coverage --ablation joint --out runs/ladder/hopper-coverage-joint
     mixioc reproduce walker2d-coverage --ablation joint
         (--out runs/ladder/walker2d-coverage-joint)
-    (benchmarks/ladder.sh runs them all, timed into runs/ladder/times.tsv)
+    (benchmarks/probes/ladder.sh runs them all, timed into runs/ladder/times.tsv)
 
-    .venv/bin/python benchmarks/ladder.py [runs/ladder]
+    .venv/bin/python benchmarks/probes/ladder.py [runs/ladder]
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ For each task and noise level (a fraction of the action box's half-width), runs 
 with Gaussian action noise on 10 episodes (reset seeds 500-509, no sweep or test seed) and
 prints the mean episode length, how many fell and the mean return.
 
-    .venv/bin/python benchmarks/noise_probe.py [TASK ...]
+    .venv/bin/python benchmarks/probes/noise_probe.py [TASK ...]
 """
 
 from __future__ import annotations

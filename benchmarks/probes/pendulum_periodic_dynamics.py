@@ -8,7 +8,7 @@ task's held-out pairs, the learned one-step G against the simulator's (relative 
 ||G_nu - G||_F) and the next-state errors, with the transitions of the training set that cross
 the wrap.
 
-    .venv/bin/python benchmarks/pendulum_periodic_dynamics.py
+    .venv/bin/python benchmarks/probes/pendulum_periodic_dynamics.py
 """
 
 from __future__ import annotations

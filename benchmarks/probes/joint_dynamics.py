@@ -17,7 +17,7 @@ With `--validation` it draws from the first search seed (1000) and scores on val
 episodes instead, which is how beta may be chosen without looking at the test episodes; the
 policy and dynamics errors are still measured at the held-out test pool's expert states.
 
-    .venv/bin/python benchmarks/joint_dynamics.py [TASK] [--n-pairs N,...] [--weights B,...]
+    .venv/bin/python benchmarks/probes/joint_dynamics.py [TASK] [--n-pairs N,...] [--weights B,...]
         [--work DIR] [--episodes E] [--validation]
         (default: walker2d-coverage, N = 10^4, beta = 0.01, 0.1, 1, 100 test episodes)
 """

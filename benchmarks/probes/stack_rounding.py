@@ -12,7 +12,7 @@ entry, on the set's own first 200 pairs.
 With `--timing`, it also prints what fitting each encoder alone would cost: the ten sets'
 encoders as one stack and one after another, each compiled first.
 
-    .venv/bin/python benchmarks/stack_rounding.py [--n-pairs N] [--fraction F] [--seed S]
+    .venv/bin/python benchmarks/probes/stack_rounding.py [--n-pairs N] [--fraction F] [--seed S]
                                                   [--timing]
 """
 

@@ -8,7 +8,7 @@ demonstration seeds (1000, 1001), 50 episodes from the validation starts, at the
 hyper-parameters, and prints the mean validation return per method and mix with the seconds
 each variant's fits took.
 
-    .venv/bin/python benchmarks/pendulum_levers.py
+    .venv/bin/python benchmarks/probes/pendulum_levers.py
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ G^T grad h = 0 fits the demonstrations equally, and q inherits h's freedom. The 
 on fresh states, the correlation of the recovered q with the true one and the R^2 of the best
 affine map from recovered to true (q is only defined up to scale with the policy).
 
-    .venv/bin/python benchmarks/reward_recovery.py
+    .venv/bin/python benchmarks/probes/reward_recovery.py
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The sweeps RESULTS' verdicts rest on, at ten seeds (0-9) on the paired design of issue 11:
 # each `mixioc reproduce` resumes where it stopped, so running this again finishes what an
-# interrupted run left. Wall times go to OUT/times.tsv. Usage: benchmarks/paired_verdicts.sh [OUT]
+# interrupted run left. Wall times go to OUT/times.tsv. Usage: benchmarks/probes/paired_verdicts.sh [OUT]
 set -euo pipefail
 out=${1:-runs/verdicts}
 mixioc=${MIXIOC:-.venv/bin/mixioc}
