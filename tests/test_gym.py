@@ -39,8 +39,19 @@ def assert_refused(status, err, *words):
         assert word in lines[0], lines[0]
 
 
-def test_an_unknown_environment_becomes_a_task_without_registering():
-    task = get_task(envs.ENV_ID)
+def test_an_unknown_environment_becomes_a_task_without_registering(caplog):
+    with caplog.at_level("INFO", logger="mixioc.tasks"):
+        task = get_task(envs.ENV_ID)
+    assert [r.getMessage() for r in caplog.records] == [
+        f"{envs.ENV_ID} is no registered task: the environment as gymnasium makes it, with no "
+        "expert and the identity control cost"]
+    caplog.clear()
+    with caplog.at_level("INFO", logger="mixioc.tasks"):
+        assert get_task("Hopper-v5").env_id == "Hopper-v5"
+    assert "(the registered hopper, hopper-coverage" in caplog.records[0].getMessage()
+    with caplog.at_level("INFO", logger="mixioc.tasks"):
+        get_task("hopper")  # a registered task is said nothing of
+    assert len(caplog.records) == 1
     assert (task.state_dim, task.control_dim, task.dt, task.episode_steps) == (2, 1, 0.05, 100)
     np.testing.assert_array_equal(task.control_cost, np.eye(1))
     assert task.system() is None and not task.has_expert()
@@ -88,9 +99,11 @@ def test_record_fit_save_load_evaluate_with_learned_dynamics(tmp_path, capsys):
     assert run(capsys, "record", envs.ENV_ID, "--policy", f"{POLICIES}:push_right",
                "--episodes", 8, "--seed", 100, "--label", "suboptimal", "--out", bad,
                "--no-progress")[0] == 0
-    status, out, _ = run(capsys, "fit", good, bad, "--env", envs.ENV_ID, "--method", "iocfdmq",
-                         "--out", model_path, "--set", "max_steps=1500")
+    status, out, err = run(capsys, "fit", good, bad, "--env", envs.ENV_ID, "--method",
+                           "iocfdmq", "--out", model_path, "--set", "max_steps=1500")
     assert status == 0 and "dynamics learned from the files" in out, out
+    # the note that the id named no registered task, said once, after the command's output
+    assert err.count(f"mixioc: note: {envs.ENV_ID} is no registered task") == 1, err
     model = mixioc.load(model_path)  # no system given: the file holds the learned dynamics
     assert isinstance(model.system, mixioc.LearnedSystem)
     assert model.metadata["env_id"] == envs.ENV_ID

@@ -56,3 +56,30 @@ def test_the_check_sees_every_spelling():
     allowed = imported_modules("from mixioc.core import fit\nfrom . import losses\n"
                                "from .methods import bc", "mixioc.core")
     assert not any(forbidden(n, LAYERS["core"]) for n in allowed), allowed
+
+
+def test_the_task_modules_import_each_other_without_a_circle():
+    """`mixioc.tasks`' modules, as a graph of who imports whom (every spelling, lazily inside
+    functions too), has no cycle: the registry lists the tasks, the MuJoCo module fills
+    GymTask's hook for the simulator's G."""
+    graph = {}
+    for source in sorted((PACKAGE / "tasks").glob("*.py")):
+        if source.stem == "__init__":
+            continue
+        names = imported_modules(source.read_text(), "mixioc.tasks")
+        graph[source.stem] = {n.split(".")[2] for n in names
+                              if n.startswith("mixioc.tasks.") and n.split(".")[2] != source.stem}
+    done, active = set(), []
+
+    def visit(node):
+        assert node not in active, f"import circle: {' -> '.join([*active, node])}"
+        if node in done:
+            return
+        active.append(node)
+        for nxt in sorted(graph.get(node, ())):
+            visit(nxt)
+        active.pop()
+        done.add(node)
+
+    for node in sorted(graph):
+        visit(node)

@@ -51,9 +51,9 @@ from mixioc.experiments.blocks import policy_errors
 from mixioc.experiments.dynamics_table import control_matrix_error
 from mixioc.experiments.paired import bootstrap_ci
 from mixioc.experiments.protocols import MEASURED_SETTINGS, fit_defaults
-from mixioc.tasks.base import get_task
 from mixioc.tasks.gym import evaluate, jax_policy, record_episodes
 from mixioc.tasks.mujoco import simulator_control_matrix
+from mixioc.tasks.registry import get_task
 
 PAPER = {"squashed": False, "joint_dynamics": False}
 """The clipped policy on the separately learned G: the library's defaults before issue 30."""

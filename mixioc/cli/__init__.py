@@ -19,6 +19,7 @@ succeeds (files are written atomically).
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import sys
 
@@ -74,8 +75,43 @@ def enable_compilation_cache() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
+class _Notes(logging.Handler):
+    """The library's notes (INFO on the 'mixioc' loggers: a plain task built for an
+    environment id, for one), kept while a command runs: printed one line each on standard
+    error after it succeeds, dropped when it fails, so that bad input still reads as one
+    line."""
+
+    def __init__(self):
+        super().__init__(logging.INFO)
+        self.kept: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if record.getMessage() not in self.kept:
+            self.kept.append(record.getMessage())
+
+    def flush_to_stderr(self, print_them: bool) -> None:
+        for line in self.kept if print_them else ():
+            print(f"mixioc: note: {line}", file=sys.stderr)
+        self.kept = []
+
+
+_NOTES = _Notes()
+
+
+def _keep_notes() -> None:
+    """Collect the library's notes while a command runs (one handler, however often main
+    runs in one process)."""
+    logger = logging.getLogger("mixioc")
+    if logger.getEffectiveLevel() > logging.INFO:
+        logger.setLevel(logging.INFO)
+    if _NOTES not in logger.handlers:
+        logger.addHandler(_NOTES)
+    _NOTES.kept = []
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command line `argv` (default `sys.argv[1:]`); returns the exit status."""
+    _keep_notes()
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -83,8 +119,11 @@ def main(argv: list[str] | None = None) -> int:
         return stop.code if isinstance(stop.code, int) else 2
     try:
         enable_compilation_cache()
-        return args.run(args)
+        status = args.run(args)
+        _NOTES.flush_to_stderr(status == 0)
+        return status
     except (MixiocError, OSError) as error:  # OSError: an unwritable --out, for one
+        _NOTES.flush_to_stderr(False)
         print(f"mixioc: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -11,7 +11,7 @@ from mixioc.cli.common import HelpFormatter, positive_int, seed, task_of
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_text
 from mixioc.core.model import load
-from mixioc.tasks.base import TASKS
+from mixioc.tasks.registry import TASKS
 
 
 def add_parser(commands) -> None:

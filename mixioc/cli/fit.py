@@ -111,7 +111,7 @@ def read_demonstrations(args) -> Demonstrations:
 def _builtin_task(name: str):
     """The registered task whose known model is the built-in system `name`, if there is one
     (its recorded choices are the fit's defaults)."""
-    from mixioc.tasks.base import TASKS
+    from mixioc.tasks.registry import TASKS
 
     return next((t for t in TASKS.values()
                  if t.system() is not None and t.system().name == name), None)

@@ -4,8 +4,8 @@ environment, its transitions written as a demonstration file."""
 from __future__ import annotations
 
 from mixioc.cli.common import HelpFormatter, non_negative, positive_int, seed
-from mixioc.tasks.base import TASKS
 from mixioc.tasks.gym import GymTask, check_environment, load_function, record_episodes
+from mixioc.tasks.registry import TASKS
 
 
 def add_parser(commands) -> None:

@@ -17,7 +17,7 @@ from mixioc.core.config import FitConfig
 from mixioc.core.errors import MixiocError
 from mixioc.core.methods import METHODS, get_method
 from mixioc.experiments.config import SearchConfig, SweepConfig
-from mixioc.tasks.base import get_task
+from mixioc.tasks.registry import get_task
 
 RECORDED = Path(__file__).with_name("hyperparameters.json")
 """The package's recorded search choices (read-only), keyed by task name (and ablation):

@@ -1,18 +1,16 @@
 """Tasks: what an experiment runs on. `Task` is the interface; the registry `TASKS` holds the
 paper's (the pendulum, bounded and unbounded, and MuJoCo Hopper and Walker2d), the pendulum
 seen through a camera or range sensors (`pendulum-pixels`, `pendulum-range`), the model-free
-ladder's (InvertedPendulum-v5, InvertedDoublePendulum-v5), and any other
-gymnasium environment id works through `get_task` without registering anything."""
+ladder's (InvertedPendulum-v5, InvertedDoublePendulum-v5), in one place
+(`mixioc.tasks.registry`); any other gymnasium environment id works through `get_task`
+without registering anything."""
 
-from mixioc.tasks.base import SPLITS, TASKS, Task, get_task
+from mixioc.tasks.base import SPLITS, Task
 from mixioc.tasks.gym import GymTask, record_episodes, run_episodes
-from mixioc.tasks.mujoco import HOPPER, MUJOCO_TASKS, WALKER2D
+from mixioc.tasks.mujoco import HOPPER, WALKER2D
 from mixioc.tasks.observations import PENDULUM_PIXELS, PENDULUM_RANGE, ObservedPendulumTask
 from mixioc.tasks.pendulum import PENDULUM, PENDULUM_LEARNED, PENDULUM_UNBOUNDED, PendulumTask
-
-TASKS.update({task.name: task for task in (PENDULUM, PENDULUM_UNBOUNDED, PENDULUM_LEARNED,
-                                           PENDULUM_PIXELS, PENDULUM_RANGE)})
-TASKS.update(MUJOCO_TASKS)
+from mixioc.tasks.registry import TASKS, get_task
 
 __all__ = ["HOPPER", "PENDULUM", "PENDULUM_LEARNED", "PENDULUM_PIXELS", "PENDULUM_RANGE",
            "PENDULUM_UNBOUNDED", "SPLITS", "TASKS", "WALKER2D", "GymTask", "ObservedPendulumTask",

@@ -1,4 +1,5 @@
-"""The `Task` interface: what an experiment needs of a task, and the registry of tasks.
+"""The `Task` interface: what an experiment needs of a task (the registry is
+`mixioc.tasks.registry`).
 
 A task is a configured, frozen description (a dataclass, so that a sweep's settings, task
 included, can be written down and compared); what it computes once per run (an expert, pools
@@ -217,21 +218,3 @@ class Task(abc.ABC):
     def check_split(self, split: str) -> None:
         if split not in SPLITS:
             raise MixiocError(f"split must be one of {SPLITS}, got {split!r}")
-
-
-TASKS: dict[str, Task] = {}
-"""Registered tasks by name; `mixioc.tasks` fills it with the paper's. Register your own by
-adding an entry; any gymnasium id works without one (see `get_task`)."""
-
-
-def get_task(name: str) -> Task:
-    """The registered task of that name, or, for any other gymnasium environment id (also
-    'module:Env-v0', which imports the module that registers it), a `GymTask` of it."""
-    if isinstance(name, Task):
-        return name
-    if name in TASKS:
-        return TASKS[name]
-    from mixioc.tasks.gym import GymTask, check_environment
-
-    check_environment(name, known=sorted(TASKS))
-    return GymTask(env_id=name)

@@ -133,6 +133,13 @@ def check_environment(env_id: str, known=()) -> EnvSpec:
     return env_spec(env_id)
 
 
+SIMULATOR_G: dict[str, Callable] = {}
+"""The hook for a simulator's own one-step G: per environment id, a function (task, states,
+controls) -> dx_{t+1}/du, (n, d_x, d_u), against which a learned G is measured
+(`GymTask.true_control_matrix`). `mixioc.tasks.mujoco` fills it for the MuJoCo environments
+whose state their observation gives back; a user may add their own simulator's."""
+
+
 _ENV_POOLS = threading.local()
 
 
@@ -820,18 +827,13 @@ class GymTask(Task):
 
     @property
     def dynamics_metrics(self) -> tuple[str, ...]:
-        """The learned G's error where the simulator's G can be had (MuJoCo tasks whose
-        state the observation gives back)."""
-        from mixioc.tasks.mujoco import MUJOCO_STATES
-
-        return ("g_error",) if self.env_id in MUJOCO_STATES else ()
+        """The learned G's error where the simulator's G can be had (`SIMULATOR_G`)."""
+        return ("g_error",) if self.env_id in SIMULATOR_G else ()
 
     def true_control_matrix(self, data, states, controls):
-        from mixioc.tasks.mujoco import simulator_control_matrix
-
-        if not self.dynamics_metrics:
+        if self.env_id not in SIMULATOR_G:
             return None
-        return simulator_control_matrix(self, states, controls)
+        return SIMULATOR_G[self.env_id](self, states, controls)
 
     def held_out(self, data):
         pools = data["pools"]

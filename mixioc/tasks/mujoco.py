@@ -11,7 +11,7 @@ import dataclasses
 import numpy as np
 
 from mixioc.core.errors import MixiocError
-from mixioc.tasks.gym import GymTask, env_spec, environments
+from mixioc.tasks.gym import SIMULATOR_G, GymTask, env_spec, environments
 from mixioc.tasks.mixes import mixed_task
 
 TAU = 0.8
@@ -125,3 +125,6 @@ def simulator_control_matrix(task: GymTask, states, controls, eps: float = 0.05,
                 ends.append(env.step(pushed)[0])
             out[i, :, j] = (ends[0] - ends[1]) / (2 * eps)
     return out
+
+
+SIMULATOR_G.update(dict.fromkeys(MUJOCO_STATES, simulator_control_matrix))
