@@ -83,3 +83,14 @@ def test_the_task_modules_import_each_other_without_a_circle():
 
     for node in sorted(graph):
         visit(node)
+
+
+def test_running_episodes_does_not_import_the_fitting_code():
+    """The tasks' rollouts (gym, the pendulum) call many fits' policies as one through
+    `mixioc.core.chain`, never through the fitting modules."""
+    fitting = ("mixioc.core.fit", "mixioc.core.batched")
+    for name in ("gym", "pendulum", "chain"):
+        source = PACKAGE / ("core" if name == "chain" else "tasks") / f"{name}.py"
+        package = "mixioc.core" if name == "chain" else "mixioc.tasks"
+        imported = imported_modules(source.read_text(), package)
+        assert not [n for n in imported if n in fitting], (name, imported)

@@ -14,7 +14,8 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from mixioc.core.batched import PolicyChain, fit_stack
+from mixioc.core.batched import fit_stack
+from mixioc.core.chain import PolicyChain
 from mixioc.core.config import FitConfig
 from mixioc.core.data import Demonstrations
 from mixioc.core.dynamics import fit_dynamics_many

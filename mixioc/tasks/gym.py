@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from mixioc.core.batched import PolicyChain, policy_count
+from mixioc.core.chain import PolicyChain, policy_count
 from mixioc.core.data import Demonstrations
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_text

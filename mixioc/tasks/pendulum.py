@@ -28,8 +28,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mixioc.core.batched import episode_returns, policy_count
 from mixioc.core.builtin import PENDULUM_DT, pendulum_system
+from mixioc.core.chain import episode_returns, policy_count
 from mixioc.core.data import Demonstrations
 from mixioc.core.errors import MixiocError
 from mixioc.core.hjb import HJBSolution, solve_hjb
