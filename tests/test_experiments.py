@@ -28,7 +28,9 @@ from mixioc.experiments.sweep import BASE_COLUMNS, read_references, run_sweep
 from mixioc.tasks import GymTask, PendulumTask
 
 TESTS = Path(__file__).parent
-TINY_FIT = mixioc.FitConfig(max_steps=100, check_every=50)
+TINY_FIT = mixioc.FitConfig(max_steps=100, check_every=50, joint_dynamics=False)
+"""The engine's tests' fits: tiny, and on a learned system not the joint fit (the default
+there, and the slowest to compile; tests/test_mixed.py and test_joint.py test it)."""
 
 
 def _tiny(**changes):
@@ -123,13 +125,15 @@ jax.config.update("jax_compilation_cache_dir", os.environ["MIXIOC_CACHE"] + "/ja
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
 import envs, mixioc
 from mixioc.experiments.config import SweepConfig
+from mixioc.experiments.executors import LocalExecutor
 from mixioc.experiments.sweep import run_sweep
 from mixioc.tasks import GymTask
 task = GymTask(env_id=envs.ENV_ID, expert=sys.argv[2] + "/envs.py:expert", expert_episodes=2,
                fall_episodes=40, test_pairs=20)
 config = SweepConfig(task=task, n_pairs=(40, 60), seeds=(0,), suboptimal_fractions=(0.2,),
                      episodes=3, methods=("iocfdmq", "iocfod", "bc"),
-                     fit=mixioc.FitConfig(max_steps=100, check_every=50),
+                     fit=mixioc.FitConfig(max_steps=100, check_every=50,
+                                          joint_dynamics=False),
                      dynamics_fractions=(0.0, 0.2),
                      dynamics=mixioc.DynamicsConfig(steps=100))
 # The run that is killed goes one block at a time, so that the kill falls between the two.

@@ -167,19 +167,24 @@ def test_a_user_mix_sweep_runs_iocfod_on_every_share_and_pairs_share_with_share(
     measured against the environment's."""
     from mixioc.experiments.protocols import default_config
     from mixioc.experiments.sweep import run_sweep
+
     task = _balance_mix()
     config = default_config(task, quick=True, n_pairs=(40,), seeds=(0,), episodes=1,
                             methods=("iocfdmq", "iocfod", "bc"))
     assert config.shared_draws and config.fit.squashed is None  # the library's defaults
-    # (the joint fit, the default, is the slowest to compile, and not the subject here)
-    config = dataclasses.replace(config, fit=config.fit.replace(
-        max_steps=30, hidden=(8, 8), bc_activations=("tanh", "tanh"), joint_dynamics=False))
+    assert config.suboptimal_fractions == (0.1, 0.5)
+    # One share is enough to pair share with share; tiny fits and dynamic networks (the
+    # joint fit, the default, is the slowest to compile, and not the subject here).
+    config = dataclasses.replace(
+        config, suboptimal_fractions=(0.5,), dynamics_fractions=(0.0, 0.5),
+        dynamics=mixioc.DynamicsConfig(steps=100), fit=config.fit.replace(
+            max_steps=30, hidden=(8, 8), bc_activations=("tanh", "tanh"),
+            joint_dynamics=False))
     cells = {(c.method, c.fraction) for c in config.cells()}
-    assert cells == {("iocfdmq", 0.1), ("iocfdmq", 0.5), ("iocfod", 0.0), ("iocfod", 0.1),
-                     ("iocfod", 0.5), ("bc", 0.0)}
+    assert cells == {("iocfdmq", 0.5), ("iocfod", 0.0), ("iocfod", 0.5), ("bc", 0.0)}
     summary = run_sweep(config, tmp_path / "sweep", progress=False)
     labels = {line["label"] for line in summary["paired"]}
-    assert "IOCfDMQ 90/10 − IOCfOD (net) 90/10" in labels
+    assert "IOCfDMQ 50/50 − IOCfOD (net) 50/50" in labels
     assert "IOCfOD (net) 50/50 − IOCfOD (net)" in labels
     assert "IOCfDMQ 50/50 − BC" in labels
     text = (tmp_path / "sweep" / "returns.csv").read_text()

@@ -74,10 +74,8 @@ import jax
 jax.config.update("jax_compilation_cache_dir", sys.argv[3])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
 import test_ray
-from mixioc.experiments.config import Cell, SearchConfig, SweepConfig
-from mixioc.experiments.search import search
-from mixioc.experiments.sweep import _cell_key, run_sweep
 from mixioc.experiments.executors import LocalExecutor, RayExecutor
+from mixioc.experiments.sweep import run_sweep
 # One block at a time on Ray too, so that a kill falls between two blocks.
 executor = RayExecutor(workers=1) if sys.argv[4] == "ray" else LocalExecutor()
 run_sweep(test_ray._tiny(), sys.argv[1], progress=False, executor=executor)
