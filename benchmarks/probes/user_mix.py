@@ -10,16 +10,19 @@ the CLI learns it), all seeds in one vmapped program, and scores each fit over t
 normalised by the expert and the random policy on the same episodes. The fit is told
 the gymnasium id alone (`--env Hopper-v5`, not the task `hopper`), as a user's is, so it
 starts from FitConfig's defaults and the identity R. It also reports the
-policy error at 3 clean expert episodes (seeds 5000...) held out from everything.
+policy error at 3 clean expert episodes (seeds 5000...) held out from everything, and the
+share of each fit's sub-optimal pairs that its hinge still reaches (`hinge_active`).
+`--optimal-episodes 2 --random-episodes 300` is the issue's few-optimal case.
 
 A variant is a method, the files it is given, and FitConfig changes on top of the library's
 defaults (as `mixioc fit --env` applies them; `VARIANTS`). Variants are paired by seed: one
 seed's dynamic network is the same network wherever the same files train it. Beside the
 score: the policy error at the held-out expert states, and the fit's G (the refined one of
-a joint fit) against the simulator's at 100 of them, relative (`control_matrix_error`).
+a joint fit) against the simulator's at 100 of them, relative
+(`dynamics_table.control_matrix_error`).
 
     .venv/bin/python benchmarks/probes/user_mix.py [--env Hopper-v5] [--expert hopper]
-        [--seeds 0-4]
+        [--seeds 0-4] [--optimal-episodes 10] [--random-episodes 100]
         [--episodes 10] [--variants NAME,...] [--out runs/user-mix]
 
 Writes `OUT/ENV/rows.csv` (one row per variant and seed, appended atomically as variants
@@ -39,9 +42,11 @@ import sys
 import time
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
 from mixioc.core.batched import fit_stack
+from mixioc.core.chain import PolicyChain
 from mixioc.core.data import Demonstrations
 from mixioc.core.dynamics import DynamicsConfig, fit_dynamics_many
 from mixioc.core.io import atomic_write_text
@@ -68,6 +73,7 @@ VARIANTS = {
     "iocfdmq": ("iocfdmq", "both", {}),
     "iocfdmq-l0": ("iocfdmq", "both", {"lambda_minus": 0.0}),
     "iocfdmq-m1": ("iocfdmq", "both", {"margin": 1.0}),
+    "iocfdmq-l1": ("iocfdmq", "both", {"lambda_minus": 1.0}),
     "iocfdmq-l0.01-m1": ("iocfdmq", "both", {"lambda_minus": 0.01, "margin": 1.0}),
     "iocfdmq-l1-m1": ("iocfdmq", "both", {"lambda_minus": 1.0, "margin": 1.0}),
     "iocfod-opt": ("iocfod", "optimal", {}),
@@ -107,10 +113,12 @@ G_STATES = slice(0, None, 30)
 """The held-out expert states at which G is compared with the simulator's (every 30th)."""
 
 
-def files(expert_task, work: Path, seeds, sizes) -> tuple[dict, Demonstrations]:
+def files(expert_task, work: Path, seeds, sizes, counts=(10, 100)) -> tuple[dict, Demonstrations]:
     """({seed: (optimal, sub-optimal)}, held-out clean expert), recorded once into `work`:
-    seed s records 10 noisy expert episodes from reset seed 1000 + 10 s and 100 random ones
-    from 2000 + 100 s (seed 0's are issue 30's optimal file and seeds), both trimmed."""
+    seed s records `counts` = (K, M) noisy expert episodes from reset seed 1000 + 10 s and
+    random ones from 2000 + 100 s (at (10, 100), seed 0's are issue 30's optimal file and
+    seeds; fewer expert episodes are the first of the same), both trimmed to `sizes`, or with
+    `sizes` None to the fewest pairs any seed recorded (rounded down to 10)."""
     work.mkdir(parents=True, exist_ok=True)
     expert = jax_policy(expert_task.load_expert())
     env = expert_task.env_id
@@ -121,13 +129,21 @@ def files(expert_task, work: Path, seeds, sizes) -> tuple[dict, Demonstrations]:
         return Demonstrations.load(path)
 
     held = kept(work / "held.npz", lambda: record_episodes(env, expert, 3, seed=5000))
-    drawn = {}
+    k, m = counts
+    tag = ("", "") if counts == (10, 100) else (str(k), str(m))
+    recorded = {}
     for s in seeds:
-        opt = kept(work / f"opt-{s}.npz", lambda s=s: record_episodes(
-            env, expert, 10, seed=1000 + 10 * s, optimal=True, noise=0.3))
-        sub = kept(work / f"sub-{s}.npz", lambda s=s: record_episodes(
-            env, None, 100, seed=2000 + 100 * s, optimal=False))
-        n_opt, n_sub = sizes
+        opt = kept(work / f"opt{tag[0]}-{s}.npz", lambda s=s: record_episodes(
+            env, expert, k, seed=1000 + 10 * s, optimal=True, noise=0.3))
+        sub = kept(work / f"sub{tag[1]}-{s}.npz", lambda s=s: record_episodes(
+            env, None, m, seed=2000 + 100 * s, optimal=False))
+        recorded[s] = (opt, sub)
+    if sizes is None:
+        sizes = tuple(10 * (min(pair[i].n for pair in recorded.values()) // 10)
+                      for i in (0, 1))
+    n_opt, n_sub = sizes
+    drawn = {}
+    for s, (opt, sub) in recorded.items():
         if opt.n < n_opt or sub.n < n_sub:
             raise SystemExit(f"seed {s}: {opt.n} optimal, {sub.n} sub-optimal pairs recorded; "
                              f"the probe keeps {n_opt} and {n_sub}")
@@ -159,6 +175,9 @@ def run_variant(task, name, drawn, held, seeds, episodes, refs, dynamics_cache, 
     returns = task.evaluate(None, [stacked], episodes)
     scores = (returns.mean(axis=1) - refs["random"]) / (refs["expert"] - refs["random"])
     errors = policy_errors([stacked], held)
+    active = [float("nan")] * len(seeds)
+    if which == "both" and method != "bc":  # where the hinge still pulls at the fit's end
+        active = hinge_active([stacked], [drawn[s] for s in seeds], config.margin)
     g_errors = [float("nan")] * len(seeds)
     if stacked.per_fit:  # each fit's own (learned, perhaps refined) dynamic network
         states = held.states[G_STATES]
@@ -166,8 +185,25 @@ def run_variant(task, name, drawn, held, seeds, episodes, refs, dynamics_cache, 
                     for i in range(len(seeds))]
     return [{"variant": name, "seed": s, "score": float(scores[i]),
              "policy_error": float(errors[i]), "g_error": g_errors[i],
+             "hinge_active": float(active[i]),
              "steps": info[i]["steps"], "fit_seconds": round(fitted / len(seeds), 2)}
             for i, s in enumerate(seeds)]
+
+
+def hinge_active(policies, drawn, margin: float) -> list[float]:
+    """Per fit, the share of its sub-optimal pairs within the hinge's margin of its policy:
+    ||u - pi(x)||^2 / c^2 < margin, with pi the control the closed loop applies (the squashed
+    policy's L- distance) and c the RMS optimal control (the fit's control scale, from D+).
+    A share near zero means L- no longer pulls at the fit: its D- is spent."""
+    states = np.concatenate([sub.states for _, sub in drawn])
+    controls = np.asarray(PolicyChain(tuple(policies))(jnp.asarray(states, jnp.float32)))
+    shares, start = [], 0
+    for opt, sub in drawn:
+        scale2 = float(np.mean(np.square(opt.controls)))
+        distance = np.sum((controls[start:start + sub.n] - sub.controls) ** 2, axis=-1) / scale2
+        shares.append(float(np.mean(distance < margin)))
+        start += sub.n
+    return shares
 
 
 def main() -> None:
@@ -177,6 +213,10 @@ def main() -> None:
     parser.add_argument("--expert", default="hopper", help="the task whose expert records")
     parser.add_argument("--seeds", type=_seeds, default=list(range(5)))
     parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--optimal-episodes", type=int, default=10,
+                        help="noisy expert episodes per draw (the first of the 10)")
+    parser.add_argument("--random-episodes", type=int, default=100,
+                        help="random-policy episodes per draw")
     parser.add_argument("--variants", default=",".join(VARIANTS))
     parser.add_argument("--out", type=Path, default=Path("runs/user-mix"))
     args = parser.parse_args()
@@ -184,8 +224,10 @@ def main() -> None:
     if expert.env_id != task.env_id:
         raise SystemExit(f"{args.expert} runs {expert.env_id}, not {task.env_id}")
     work = args.out / task.name
-    sizes = SIZES[task.env_id]
-    drawn, held = files(expert, work, args.seeds, sizes)
+    counts = (args.optimal_episodes, args.random_episodes)
+    sizes = SIZES[task.env_id] if counts == (10, 100) else None
+    drawn, held = files(expert, work, args.seeds, sizes, counts)
+    sizes = (next(iter(drawn.values()))[0].n, next(iter(drawn.values()))[1].n)
     expert_returns = evaluate(task.env_id, jax_policy(expert.load_expert()), args.episodes,
                               task.first_seed())
     random_returns = evaluate(task.env_id, None, args.episodes, task.first_seed())
@@ -212,7 +254,8 @@ def main() -> None:
             rows += run_variant(task, name, drawn, held, todo, args.episodes, refs, cache,
                                 true_g)
             text = io.StringIO()
-            writer = csv.DictWriter(text, fieldnames=list(rows[0]))
+            writer = csv.DictWriter(text, fieldnames=list(dict.fromkeys(
+                key for row in rows for key in row)))
             writer.writeheader()
             writer.writerows(rows)
             atomic_write_text(table, text.getvalue())
@@ -220,15 +263,18 @@ def main() -> None:
         scores = np.array([float(r["score"]) for r in mine])
         errors = np.array([float(r["policy_error"]) for r in mine])
         g = np.array([float(r.get("g_error", "nan") or "nan") for r in mine])
+        hinge = np.array([float(r.get("hinge_active", "nan") or "nan") for r in mine])
         print(f"{name:16s} mean {scores.mean():.2f}  per seed "
               f"{' '.join(f'{s:.2f}' for s in scores)}  policy error {errors.mean():.3f}  "
-              f"G error {np.mean(g):.3f}  ({mine[-1]['fit_seconds']} s a fit)", flush=True)
+              f"G error {np.mean(g):.3f}  D- within margin {np.mean(hinge):.3f}  "
+              f"({mine[-1]['fit_seconds']} s a fit)", flush=True)
     print("\npaired, per seed (mean [95% interval] ahead/behind):")
     for line in paired_lines(rows, set(args.seeds)):
         print("  " + line)
 
 
 PAIRS = (("iocfdmq", "iocfod"), ("iocfdmq-l0", "iocfod"), ("iocfdmq-m1", "iocfod"),
+         ("iocfdmq-l1", "iocfod"),
          ("iocfdmq-l0.01-m1", "iocfod"), ("iocfdmq-l1-m1", "iocfod"), ("iocfod", "iocfod-opt"),
          ("iocfod", "iocfod-paper"), ("iocfdmq", "iocfdmq-paper"), ("iocfdmq", "iocfdmq-before"),
          ("iocfdmq", "bc"), ("iocfdmq", "bc-tuned"))
