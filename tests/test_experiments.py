@@ -12,12 +12,13 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
 import mixioc
 from mixioc.core.methods import METHODS
-from mixioc.experiments import blocks, dynamics_table, paired
+from mixioc.experiments import dynamics_table, fitting, paired
 from mixioc.experiments.blocks import fit_block
 from mixioc.experiments.config import SearchConfig, SweepConfig
 from mixioc.experiments.dynamics_table import run_dynamics, tabled_networks
@@ -98,6 +99,39 @@ def test_sweep_refuses_a_folder_of_another_configuration(tmp_path):
     run_sweep(_tiny(n_pairs=(30,), methods=("bc",)), tmp_path, progress=False)
     with pytest.raises(mixioc.MixiocError, match="other settings"):
         run_sweep(_tiny(n_pairs=(30,), methods=("iocfod",)), tmp_path, progress=False)
+
+
+def test_one_place_chooses_every_fits_system():
+    """`fitting.fit_systems`, which `mixioc fit` and the sweeps' blocks both call: the known
+    model; R, tau and the bounds for a method that never reads G (with the user's R where
+    given, never over a known model's own); else a dynamic network per set, the same one
+    learned one by one as `fit_dynamics` learns it."""
+    from mixioc.core.system import NominalSystem
+    from mixioc.experiments.fitting import fit_systems
+
+    rng = np.random.default_rng(0)
+    states = rng.normal(size=(40, 2))
+    controls = rng.uniform(-1, 1, size=(40, 1))
+    demos = mixioc.Demonstrations(states, controls, np.ones(40, bool),
+                                  next_states=states + 0.05 * rng.normal(size=(40, 2)))
+    known = PendulumTask(expert_grid=51)
+    systems, models = fit_systems(known, "iocfdmq", [demos, demos], [0, 1])
+    assert systems == [known.system()] * 2 and models == []
+    with pytest.raises(mixioc.MixiocError, match="known model with its own R"):
+        fit_systems(known, "iocfod", [demos], [0], control_cost=np.eye(1))
+    learned = PendulumTask(expert_grid=51, learned_dynamics=True)
+    (nominal,), _ = fit_systems(learned, "bc", [demos], [0])
+    assert nominal == learned.nominal_system()
+    (costly,), _ = fit_systems(learned, "bc", [demos], [0], control_cost=np.eye(1) * 3)
+    assert isinstance(costly, NominalSystem)
+    np.testing.assert_array_equal(costly.control_cost, np.eye(1) * 3)
+    config = mixioc.DynamicsConfig(steps=20)
+    (system,), (model,) = fit_systems(learned, "iocfod", [demos], [0], config, stacked=False)
+    alone = mixioc.fit_dynamics(demos, seed=0, config=config, periods=learned.periods)
+    for a, b in zip(jax.tree_util.tree_leaves(model), jax.tree_util.tree_leaves(alone),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert isinstance(system, mixioc.LearnedSystem) and system.name == learned.name
 
 
 def test_methods_of_one_mix_and_seed_share_their_data(monkeypatch):
@@ -196,13 +230,13 @@ def test_blocks_fill_the_dynamics_table_as_it_would_fit_itself(tmp_path, monkeyp
                          dynamics_fractions=(0.0, 0.2, 0.5),
                          dynamics=mixioc.DynamicsConfig(steps=100))
     fitted = []
-    original = blocks.fit_dynamics_many
+    original = fitting.fit_dynamics_many
 
     def counted(sets, seeds, *rest):
         fitted.append((len(sets), sets[0].n))
         return original(sets, seeds, *rest)
 
-    monkeypatch.setattr(blocks, "fit_dynamics_many", counted)  # a block's networks
+    monkeypatch.setattr(fitting, "fit_dynamics_many", counted)  # a block's networks
     monkeypatch.setattr(dynamics_table, "fit_dynamics_many", counted)  # the rows left over
     run_sweep(config, tmp_path / "sweep", progress=False)
     # The block: 2 seeds x (the 20% mix, IOCfOD's optimal pairs); then share 0.5 alone.

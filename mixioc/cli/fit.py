@@ -17,13 +17,13 @@ from mixioc.cli.common import (
 from mixioc.core.builtin import SYSTEMS
 from mixioc.core.config import FitConfig
 from mixioc.core.data import Demonstrations
-from mixioc.core.dynamics import DynamicsConfig, LearnedSystem, fit_dynamics
-from mixioc.core.encoder import EncoderConfig, check_observations, encoded, fit_encoder
+from mixioc.core.dynamics import LearnedSystem
+from mixioc.core.encoder import EncoderConfig, check_observations
 from mixioc.core.errors import MixiocError
 from mixioc.core.fit import fit
 from mixioc.core.methods import METHODS, get_method
 from mixioc.core.minari_io import from_minari
-from mixioc.core.system import NominalSystem
+from mixioc.experiments.fitting import fit_model
 from mixioc.experiments.protocols import fit_defaults
 
 
@@ -117,25 +117,6 @@ def _builtin_task(name: str):
                  if t.system() is not None and t.system().name == name), None)
 
 
-def _system_for(task, demos: Demonstrations, method, cost_text: str | None, seed: int,
-                latent: bool = False):
-    """The task's known model; else, for a method that reads G, the dynamic network learned
-    from every transition of the files; else (behaviour cloning) R, tau and the bounds. In
-    an encoder's `latent` no model is known and no coordinate is periodic."""
-    known = None if latent else task.system()
-    if known is not None:
-        if cost_text is not None:
-            raise MixiocError(f"--control-cost: {task.name} has a known model with its own R")
-        return known
-    cost = control_cost(cost_text, task.control_dim, task.control_cost)
-    periods = () if latent else task.periods
-    if not method.trainer.reads_dynamics:
-        return NominalSystem(demos.state_dim, cost, task.tau, task.control_bounds,
-                             name=task.name, periods=periods)
-    dynamics = fit_dynamics(demos, seed=seed, config=DynamicsConfig(), periods=periods)
-    return dynamics.as_system(cost, task.tau, task.control_bounds, dt=task.dt, name=task.name)
-
-
 def _encoder_config(args, task) -> EncoderConfig | None:
     """The observations' layout (--encoder, --frames, or an observed task's own) and the
     encoder's settings (--encoder-set on top)."""
@@ -200,25 +181,19 @@ def run(args) -> int:
     recorded = demos.metadata.get("seed")
     fit_seed = args.seed if args.seed is not None else (
         recorded if isinstance(recorded, int) else 0)
-    encoder = None
     if args.system is not None:
-        system = SYSTEMS[args.system]()
+        model = fit(SYSTEMS[args.system](), demos, method.name, seed=fit_seed, config=config,
+                    progress=args.progress)
     else:
-        if encoder_config is not None:
-            if demos.next_states is None:
-                raise MixiocError("--encoder learns from frames and the next frames: the files "
-                                  "need next states (record them with transitions)")
-            encoder = fit_encoder(demos, seed=fit_seed, config=encoder_config)
-            demos = encoded(encoder, demos)
-        system = _system_for(task, demos, method, args.control_cost, fit_seed,
-                             latent=encoder is not None)
-    model = fit(system, demos, method.name, seed=fit_seed, config=config,
-                progress=args.progress)
-    model.encoder = encoder
-    if args.env is not None:
-        model.metadata["task"] = task.name
-        if getattr(task, "env_id", None):
-            model.metadata["env_id"] = task.env_id
+        cost = None
+        if args.control_cost is not None:
+            if task.system() is not None and encoder_config is None:
+                raise MixiocError(f"--control-cost: {task.name} has a known model with its "
+                                  "own R")
+            cost = control_cost(args.control_cost, task.control_dim, task.control_cost)
+        model = fit_model(task, demos, method, fit_seed, config, cost, encoder_config,
+                          progress=args.progress)
+    system, encoder = model.system, model.encoder
     model.save(args.out)
     info = model.info
     loss = f", loss {info['loss']:.4g}" if "loss" in info else ""

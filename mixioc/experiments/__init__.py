@@ -3,6 +3,8 @@
 - `config`: what a sweep and a search are (`Cell`, `SweepConfig`, `SearchConfig`);
 - `protocols`: a task's default sweep and search, the recorded choices, what `mixioc fit`
   starts from;
+- `fitting`: from demonstrations and a task to a model, the system chosen in one place
+  (`mixioc fit` and the blocks alike), and the order a fit's settings are resolved in;
 - `blocks`: fitting and scoring one block (the cells of one N);
 - `dynamics_table`: the dynamic network's errors (the paper's Fig. 2a);
 - `sweep`: the resumable sweep loop and its files;

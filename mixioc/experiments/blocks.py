@@ -18,7 +18,6 @@ from mixioc.core.batched import fit_stack
 from mixioc.core.chain import PolicyChain
 from mixioc.core.config import FitConfig
 from mixioc.core.data import Demonstrations
-from mixioc.core.dynamics import fit_dynamics_many
 from mixioc.core.encoder import EncodedPolicy, encode, encoded, fit_encoders, probe_r2
 from mixioc.core.methods import get_method
 from mixioc.core.trees import stack, take
@@ -29,6 +28,7 @@ from mixioc.experiments.dynamics_table import (
     dynamics_rows,
     tabled_networks,
 )
+from mixioc.experiments.fitting import fit_systems
 from mixioc.tasks.base import Task
 
 
@@ -54,18 +54,14 @@ def _demonstrations(task: Task, data, cells: list[Cell]) -> dict:
     return drawn
 
 
-def _systems(task: Task, config: SweepConfig, cells: list[Cell], demos: list[Demonstrations],
-             reads_dynamics: bool):
-    """The system of every fit: the known one, the nominal one (for methods that never read
-    G), or, for a task without a model, one learned from every transition of each fit's
-    draw, good and bad, whichever method fits it (as `mixioc fit --env` learns one from every
-    transition of its files). Returns (the systems, the learned dynamic networks by draw
-    (fraction, N, seed); empty where none was learned)."""
-    known = task.system()
-    if not reads_dynamics:
-        return task.nominal_system(), {}
-    if known is not None:
-        return known, {}
+def _systems(task: Task, config: SweepConfig, cells: list[Cell], demos: list[Demonstrations]):
+    """The system of every fit of one trainer (`fitting.fit_systems`, which `mixioc fit`
+    uses too): the known one, the nominal one (for methods that never read G), or, for a task
+    without a model, one learned from every transition of each fit's draw, good and bad,
+    whichever method fits it, all of a block's draws in one vmapped program. (An observed
+    task has no known model and no periodic coordinate, so its latent needs no flag here.)
+    Returns (one system shared by every fit, or one per fit; the learned dynamic networks by
+    draw (fraction, N, seed), empty where none was learned)."""
     sets: dict = {}
     index = []
     for cell, d in zip(cells, demos, strict=True):
@@ -73,11 +69,11 @@ def _systems(task: Task, config: SweepConfig, cells: list[Cell], demos: list[Dem
         if key not in sets:
             sets[key] = d
         index.append(list(sets).index(key))
-    models = fit_dynamics_many(list(sets.values()), [key[2] for key in sets], config.dynamics,
-                               task.periods)
-    learned = {key: take(models, i) for i, key in enumerate(sets)}
-    systems = [model.as_system(task.control_cost, task.tau, task.control_bounds, dt=task.dt)
-               for model in learned.values()]
+    systems, models = fit_systems(task, cells[0].method, list(sets.values()),
+                                  [key[2] for key in sets], config.dynamics)
+    if not models:  # known, or nominal: one system for every fit
+        return systems[0], {}
+    learned = dict(zip(sets, models, strict=True))
     return [systems[i] for i in index], learned
 
 
@@ -121,11 +117,10 @@ def fit_block(config: SweepConfig, data, cells: list[Cell], configs: list[FitCon
         size = method.training_pairs(demos[position]).n if method.trainer.iterative else 0
         by_trainer.setdefault((method.trainer, size), []).append(position)
     policies, order, seconds, learned = [], [], [], {}
-    for (trainer, _), positions in by_trainer.items():
+    for positions in by_trainer.values():
         group = [cells[i] for i in positions]
         started = time.perf_counter()
-        systems, models = _systems(task, config, group, [demos[i] for i in positions],
-                                   trainer.reads_dynamics)
+        systems, models = _systems(task, config, group, [demos[i] for i in positions])
         learned.update(models)
         learning = time.perf_counter() - started
         stacked, info = fit_stack(systems, [demos[i] for i in positions],
