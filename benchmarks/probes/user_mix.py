@@ -176,7 +176,8 @@ def run_variant(task, name, drawn, held, seeds, episodes, refs, dynamics_cache, 
     scores = (returns.mean(axis=1) - refs["random"]) / (refs["expert"] - refs["random"])
     errors = policy_errors([stacked], held)
     active = [float("nan")] * len(seeds)
-    if which == "both" and method != "bc":  # where the hinge still pulls at the fit's end
+    if which == "both" and get_method(method).trainer.reads_dynamics:  # the IOC fits: where
+        # the hinge still pulls at the fit's end (for IOCfOD, where it would)
         active = hinge_active([stacked], [drawn[s] for s in seeds], config.margin)
     g_errors = [float("nan")] * len(seeds)
     if stacked.per_fit:  # each fit's own (learned, perhaps refined) dynamic network
