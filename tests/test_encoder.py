@@ -353,12 +353,14 @@ def test_bad_encoder_settings_are_refused():
 
 
 def test_observed_tasks_pair_with_the_state_task():
+    from mixioc.experiments.task_protocols import sweep_protocol
+
     learned = mixioc.get_task("pendulum-learned")
     for name in ("pendulum-pixels", "pendulum-range"):
         task = mixioc.get_task(name)
         assert task.draws() == learned.draws()  # `mixioc compare` pairs them seed by seed
         assert task.state_dim == task.encoder_config.latent_dim and task.periods == ()
-        assert task.protocol()["dynamics_fractions"] == ()
+        assert sweep_protocol(task)["dynamics_fractions"] == ()
     # settings added later stay out of a sweep's fingerprint at their defaults (older folders
     # resume), and are in it where a task sets them
     assert '"keypoints"' not in mixioc.get_task("pendulum-pixels").fingerprint()

@@ -420,8 +420,10 @@ def test_search_order_puts_a_method_after_the_one_it_builds_on():
 
 
 def test_ablations_run_only_their_methods_with_only_their_settings_changed():
+    from mixioc.experiments.task_protocols import ablations
+
     base = default_config("pendulum")
-    for name, (methods, changed) in PendulumTask().ablations().items():
+    for name, (methods, changed) in ablations(PendulumTask()).items():
         config = default_config("pendulum", ablation=name)
         assert config.methods == methods
         own = dict(chosen_hyper("pendulum", name))  # its own search, if recorded

@@ -292,6 +292,8 @@ def test_the_coverage_protocol_labels_noisy_states_with_the_clean_expert_control
     """DART-style pools: the expert driven with action noise, every visited state labelled
     with the expert's own control and the executed one kept for the dynamics; sub-optimal
     pairs are the noisier expert's last pairs before its falls, labelled with what it did."""
+    from mixioc.experiments.task_protocols import settings_key
+
     task = dataclasses.replace(get_task("inverted-pendulum-coverage"), expert_episodes=2,
                                fall_episodes=6)
     expert = task.load_expert()
@@ -326,7 +328,7 @@ def test_the_coverage_protocol_labels_noisy_states_with_the_clean_expert_control
     np.testing.assert_array_equal(mixed.executed_controls[30:], mixed.controls[30:])
     assert task._pool_digest(0) != dataclasses.replace(task, coverage_noise=0.0,
                                                        fall_noise=None)._pool_digest(0)
-    assert task.hyperparameter_key == "inverted-pendulum"
+    assert settings_key(task) == "inverted-pendulum"
     with pytest.raises(MixiocError, match="coverage_noise"):
         dataclasses.replace(task, coverage_noise=-1.0)
     with pytest.raises(MixiocError, match="does not have: episode"):

@@ -243,9 +243,11 @@ def test_seeds_and_the_search_never_share_a_pair(tmp_path):
 
 
 def test_the_learned_dynamics_variant_draws_the_known_tasks_pairs(expert):
+    from mixioc.experiments.task_protocols import settings_key
+
     known, learned = pendulum.PendulumTask(), pendulum.PendulumTask(learned_dynamics=True)
     assert learned.system() is None and known.system() is not None
-    assert learned.name == "pendulum-learned" and learned.hyperparameter_key == "pendulum"
+    assert learned.name == "pendulum-learned" and settings_key(learned) == "pendulum"
     assert learned.draws() == known.draws()
     a, b = (task.demonstrations(expert, 0.1, 100, 3) for task in (known, learned))
     for field in ("states", "controls", "next_states", "optimal"):

@@ -21,6 +21,7 @@ from mixioc.core.methods import get_method
 from mixioc.experiments.protocols import check_record, default_config
 from mixioc.experiments.report import markdown_table
 from mixioc.experiments.sweep import run_sweep
+from mixioc.experiments.task_protocols import outputs as task_outputs
 from mixioc.tasks import PENDULUM
 
 
@@ -104,7 +105,7 @@ def run(args) -> int:
     with executor_of(args) as executor:
         summary = run_sweep(config, out, progress=not args.no_progress, executor=executor)
     print(markdown_table(summary))
-    outputs = config.task.outputs
+    outputs = task_outputs(config.task)
     names = [outputs["returns"], outputs["returns_figure"], "table.md"]
     if summary["paired"]:
         names.insert(2, outputs["paired_figure"])

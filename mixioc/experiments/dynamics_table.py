@@ -16,6 +16,7 @@ from mixioc.core.dynamics import fit_dynamics_many, prediction_error
 from mixioc.core.trees import take
 from mixioc.experiments.config import SweepConfig, share_key
 from mixioc.experiments.records import ResultTable
+from mixioc.experiments.task_protocols import outputs
 from mixioc.tasks.base import Task
 
 DYNAMICS_COLUMNS = ("task", "suboptimal_fraction", "n_pairs", "seed", "error_optimal",
@@ -103,7 +104,7 @@ def run_dynamics(config: SweepConfig, data, out: Path, progress: bool = True,
     reference = reference or dynamics_reference(config, data)
     if reference is None:
         return []
-    table = ResultTable(out / task.outputs["dynamics"], dynamics_columns(task), dynamics_key)
+    table = ResultTable(out / outputs(task)["dynamics"], dynamics_columns(task), dynamics_key)
     bar = tqdm(total=len(config.n_pairs), desc=f"{task.name} dynamics", unit="N",
                disable=not progress)
     for n in config.n_pairs:

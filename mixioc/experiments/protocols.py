@@ -17,6 +17,12 @@ from mixioc.core.config import FitConfig
 from mixioc.core.errors import MixiocError
 from mixioc.core.methods import METHODS, get_method
 from mixioc.experiments.config import SearchConfig, SweepConfig
+from mixioc.experiments.task_protocols import (
+    ablations,
+    search_protocol,
+    settings_key,
+    sweep_protocol,
+)
 from mixioc.tasks.registry import get_task
 
 RECORDED = Path(__file__).with_name("hyperparameters.json")
@@ -54,20 +60,20 @@ def chosen_hyper(task_name: str, ablation: str | None = None, path=None) -> tupl
 def recorded_hyper(task, ablation: str | None = None, path=None) -> tuple:
     """A task's recorded choices (`chosen_hyper`), method by method: a method's choice from
     the task's own search when one is recorded under its name, else from the task it takes
-    its settings from (`Task.hyperparameter_key`)."""
+    its settings from (`task_protocols.settings_key`)."""
     own = dict(chosen_hyper(task.name, ablation, path))
-    if task.hyperparameter_key == task.name:
+    if settings_key(task) == task.name:
         return tuple(sorted(own.items()))
-    base = dict(chosen_hyper(task.hyperparameter_key, ablation, path))
+    base = dict(chosen_hyper(settings_key(task), ablation, path))
     return tuple(sorted((base | own).items()))
 
 
 def check_record(task, path, ablation: str | None = None) -> None:
     """Refuse a hyper-parameter file that holds no choices for `task`: none under its name or
-    the one it takes its settings from (`Task.hyperparameter_key`), with or without
+    the one it takes its settings from (`task_protocols.settings_key`), with or without
     `ablation`. Read as it stands, it would leave every method on FitConfig's defaults."""
     task = get_task(task)
-    names = dict.fromkeys((task.name, task.hyperparameter_key))
+    names = dict.fromkeys((task.name, settings_key(task)))
     variants = dict.fromkeys((None, ablation))
     if any(chosen_hyper(name, variant, path) for name in names for variant in variants):
         return
@@ -89,15 +95,16 @@ def _inherited(hyper: tuple) -> tuple:
 
 def default_config(task, quick: bool = False, ablation: str | None = None,
                    hyperparameters=None, **changes) -> SweepConfig:
-    """The task's own protocol (`Task.protocol`), full or quick, on the recorded search
-    choices (or those in the file `hyperparameters`), with `changes` to SweepConfig fields.
+    """The task's own protocol (`task_protocols.sweep_protocol`), full or quick, on the
+    recorded search choices (or those in the file `hyperparameters`), with `changes` to
+    SweepConfig fields.
 
-    An `ablation` (a key of `Task.ablations()`) runs only its methods, with its settings
-    changed, on the hyper-parameters of its own search when one is recorded, else on the main
-    search's.
+    An `ablation` (a key of `task_protocols.ablations(task)`) runs only its methods, with its
+    settings changed, on the hyper-parameters of its own search when one is recorded, else on
+    the main search's.
     """
     task = get_task(task)
-    protocol = dict(task.protocol(quick))
+    protocol = dict(sweep_protocol(task, quick))
     task_changes = dict(protocol.pop("task", ()))
     if task_changes:
         task = dataclasses.replace(task, **task_changes)
@@ -114,12 +121,12 @@ def default_config(task, quick: bool = False, ablation: str | None = None,
     hyper = _inherited(recorded_hyper(task, path=hyperparameters))
     config = SweepConfig(task=task, fit=fit, hyper=hyper, **protocol)
     if ablation is not None:
-        ablations = task.ablations()
-        if ablation not in ablations:
-            known = ", ".join(ablations) or "none"
+        named = ablations(task)
+        if ablation not in named:
+            known = ", ".join(named) or "none"
             raise MixiocError(f"unknown ablation {ablation!r} for {task.name}; choose from "
                               f"{known}")
-        methods, changed, *based_on = ablations[ablation]
+        methods, changed, *based_on = named[ablation]
         # An ablation built on another (joint on squashed) starts from that one's choices.
         own = dict(recorded_hyper(task, based_on[0], path=hyperparameters)) if based_on else {}
         own.update(recorded_hyper(task, ablation, path=hyperparameters))
@@ -138,11 +145,11 @@ def fit_defaults(task, method) -> FitConfig:
     `MEASURED_SETTINGS`), the task protocol's own fit settings (a mini-batch size), and the
     task's recorded search choices for the method."""
     task = get_task(task)
-    own = dict(dict(task.protocol()).get("fit", ()))
+    own = dict(dict(sweep_protocol(task)).get("fit", ()))
     hyper = dict(_inherited(recorded_hyper(task)))
     return FitConfig().replace(**own).replace(**dict(hyper.get(get_method(method).name, ())))
 
 
 def default_search(task) -> SearchConfig:
-    """The task's own search protocol (`Task.search_protocol`)."""
-    return SearchConfig(**get_task(task).search_protocol())
+    """The task's own search protocol (`task_protocols.search_protocol`)."""
+    return SearchConfig(**search_protocol(get_task(task)))

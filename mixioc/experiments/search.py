@@ -22,6 +22,7 @@ from mixioc.experiments.blocks import BlockResult, run_block
 from mixioc.experiments.config import Cell, SearchConfig, SweepConfig
 from mixioc.experiments.executors import Executor, LocalExecutor
 from mixioc.experiments.protocols import RECORDED, default_config, default_search, recorded_hyper
+from mixioc.experiments.task_protocols import ablations
 
 
 def search_order(methods) -> list[str]:
@@ -120,7 +121,7 @@ def run_search(task, path, quick: bool = False, ablation: str | None = None,
     base = config or default_config(task, quick, ablation, hyperparameters)
     config = dataclasses.replace(base, hyper=())
     name = config.task.name
-    fixed = config.task.ablations()[ablation][1] if ablation else {}
+    fixed = ablations(config.task)[ablation][1] if ablation else {}
     prior = {m: dict(v) for m, v in recorded_hyper(config.task, path=hyperparameters)}
     key = name + (f"/{ablation}" if ablation else "")
     protocol = protocol or default_search(config.task)

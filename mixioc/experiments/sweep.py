@@ -28,6 +28,7 @@ from mixioc.experiments.dynamics_table import (
 from mixioc.experiments.executors import Executor, LocalExecutor
 from mixioc.experiments.records import ResultTable, claim, read_rows
 from mixioc.experiments.report import markdown_table, summarise
+from mixioc.experiments.task_protocols import outputs
 from mixioc.tasks.base import Task
 
 BASE_COLUMNS = ("method", "suboptimal_fraction", "n_pairs", "seed", "average_return",
@@ -85,6 +86,7 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
     and fitted afresh (`run_dynamics`) only where none did, so no set is fitted twice."""
     config.validate()
     task = config.task
+    files = outputs(task)
     out = Path(out_dir)
     claim(out, config.digest(), {"config": dataclasses.asdict(config), "draws": task.draws()})
     data = task.prepare(out, progress, seeds=config.seeds)
@@ -94,9 +96,9 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
     reference = dynamics_reference(config, data)
     dynamics = None
     if reference is not None:
-        dynamics = ResultTable(out / task.outputs["dynamics"], dynamics_columns(task),
+        dynamics = ResultTable(out / files["dynamics"], dynamics_columns(task),
                                dynamics_key)
-    table = ResultTable(out / task.outputs["returns"], result_columns(task), _cell_key)
+    table = ResultTable(out / files["returns"], result_columns(task), _cell_key)
     spread = refs["expert"]["mean"] - refs["random"]["mean"]
     blocks = []
     # Largest N first: its block takes longest, so with blocks running side by side
@@ -133,11 +135,11 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
         plot_returns,
     )
 
-    plot_returns(summary, out / task.outputs["returns_figure"], config.panels)
+    plot_returns(summary, out / files["returns_figure"], config.panels)
     if summary["paired"]:
-        plot_paired(summary, out / task.outputs["paired_figure"])
+        plot_paired(summary, out / files["paired_figure"])
     if summary["dynamics"]:
-        plot_dynamics_error(summary, out / task.outputs["dynamics_figure"])
+        plot_dynamics_error(summary, out / files["dynamics_figure"])
     return summary
 
 

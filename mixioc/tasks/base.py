@@ -82,13 +82,6 @@ class Task(abc.ABC):
     """Per state dimension its period (0 for none; empty: none is periodic), for a dynamic
     network learned on the task's states (an angle enters it as (cos, sin))."""
 
-    @property
-    def hyperparameter_key(self) -> str:
-        """The key of the recorded search choices the task falls back on when none is recorded
-        under its own name (`mixioc search` writes them under the name): by default its own
-        name; a variant that shares another task's data and settings may read that task's."""
-        return self.name
-
     def draws(self) -> dict:
         """What a sweep's demonstrations and test episodes depend on. Two sweeps whose tasks
         give the same draws pair seed by seed (`mixioc compare`), even if the tasks differ in
@@ -179,28 +172,6 @@ class Task(abc.ABC):
         """The name as a file name: anything but letters, digits, '.', '_' and '-' becomes
         '-' (a gymnasium id such as 'mixioc-test/Balance-v0' holds a '/')."""
         return re.sub(r"[^A-Za-z0-9._-]+", "-", self.name)
-
-    @property
-    def outputs(self) -> dict[str, str]:
-        """File names of a sweep's outputs: the returns table and figure, the paired
-        comparisons' figure, and (tasks that learn their dynamics) the dynamics table and
-        figure."""
-        return {"returns": "results.csv", "returns_figure": f"returns_{self.slug}.png",
-                "paired_figure": f"paired_{self.slug}.png",
-                "dynamics": "dynamics.csv", "dynamics_figure": f"dynamics_{self.slug}.png"}
-
-    def protocol(self, quick: bool = False) -> dict:
-        """The task's default sweep, as `mixioc.experiments.config.SweepConfig` fields."""
-        return {}
-
-    def search_protocol(self) -> dict:
-        """The task's default search, as `mixioc.experiments.config.SearchConfig` fields."""
-        return {}
-
-    def ablations(self) -> dict[str, tuple]:
-        """Named variants: name -> (the methods rerun, the FitConfig settings changed), or
-        (methods, settings, the ablation whose recorded choices it starts from)."""
-        return {}
 
     @abc.abstractmethod
     def first_seed(self, split: str = "test") -> int:

@@ -635,10 +635,6 @@ class GymTask(Task):
         return self.task_name or self.env_id
 
     @property
-    def hyperparameter_key(self) -> str:
-        return self.settings_of or self.name
-
-    @property
     def title(self) -> str:
         if self.coverage_noise or self.fall_noise is not None:
             falls = ("random falls" if self.fall_noise is None
@@ -862,46 +858,3 @@ class GymTask(Task):
     def fingerprint(self) -> str:
         return actors.expert_fingerprint(self.expert) or ""
 
-    @property
-    def outputs(self) -> dict[str, str]:
-        return {**super().outputs, "returns": "returns.csv",
-                "returns_figure": f"fig2b_{self.slug}.png",
-                "dynamics": "dynamics.csv", "dynamics_figure": f"fig2a_{self.slug}.png"}
-
-    def protocol(self, quick: bool = False) -> dict:
-        """Fig. 2: the paper's N = 40 ... 120 (dynamics error and returns) and N up to 10^4
-        (returns), 0-50% sub-optimal, 5 seeds, 100 test episodes, mini-batches of 512; quick:
-        N = 40, 120 and 1000, two mixes, two seeds, 10 episodes, smaller pools. The task's
-        `sweep` changes the full protocol."""
-        full = dict(n_pairs=(40, 60, 80, 100, 120), extended_pairs=(300, 1000, 3000, 10000),
-                    dynamics_fractions=(0.0, 0.1, 0.3, 0.5),
-                    suboptimal_fractions=(0.05, 0.1, 0.3, 0.5), seeds=(0, 1, 2, 3, 4),
-                    episodes=100, methods=("iocfdmq", "iocfod", "bc"),
-                    fit=(("batch_size", 512),))
-        full.update(dict(self.sweep))
-        if quick:
-            full.update(n_pairs=(40, 120), extended_pairs=(1000,), dynamics_fractions=(0.0, 0.3),
-                        suboptimal_fractions=(0.1, 0.3), seeds=(0, 1), episodes=10,
-                        task=(("expert_episodes", max(4, self.expert_episodes // 3)),
-                              ("fall_episodes", 500)))
-        return full
-
-    def search_protocol(self) -> dict:
-        """Demonstration seeds 1000 and 1001, N = 120 and 1000, 10 validation episodes, the
-        mixed methods at 10% sub-optimal."""
-        return dict(n_pairs=(120, 1000), seeds=(1000, 1001), episodes=10, fractions=(0.1,))
-
-    def ablations(self) -> dict:
-        """IOCfDMQ and IOCfOD with one change each. `squashed`: the squashed policy
-        m + b tanh((phi - m) / b) and its matching loss instead of the clip
-        (`FitConfig.squashed`); an RL expert's actor squashes its actions the same way.
-        `wide`: a (256, 256) value network instead of the paper's (64, 64). `joint`: the
-        squashed form with V and the dynamic network fitted together
-        (`FitConfig.joint_dynamics`, `mixioc.core.joint`), the NLL's weight beta = 0.1
-        (chosen on validation episodes of search seed 1000 on Walker2d-coverage, from
-        0.01, 0.1 and 1: `benchmarks/probes/joint_dynamics.py --validation`), on the squashed
-        ablation's choices."""
-        return {"squashed": (("iocfdmq", "iocfod"), {"squashed": True}),
-                "wide": (("iocfdmq", "iocfod"), {"hidden": (256, 256)}),
-                "joint": (("iocfdmq", "iocfod"), {"squashed": True, "joint_dynamics": True,
-                                                  "dynamics_weight": 0.1}, "squashed")}

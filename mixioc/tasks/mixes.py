@@ -53,39 +53,6 @@ class MixedTask(GymTask):
                         f"pairs on top; the pools of seed {seed} hold {pool.optimal.n} and "
                         f"{pool.suboptimal.n} (raise expert_episodes / fall_episodes)")
 
-    def protocol(self, quick: bool = False) -> dict:
-        """N = 300, 1000 and 3000 optimal pairs (about one, three and ten of Hopper's noisy
-        episodes), 5-50% sub-optimal, 10 seeds, 50 test episodes, every value method at every
-        share on one draw, the library's defaults with mini-batches of 512; quick: N = 300
-        and 1000, two mixes, two seeds, 10 episodes."""
-        full = dict(n_pairs=(300, 1000, 3000), suboptimal_fractions=(0.05, 0.1, 0.3, 0.5),
-                    dynamics_fractions=(0.0, 0.05, 0.1, 0.3, 0.5), seeds=tuple(range(10)),
-                    episodes=50, methods=("iocfdmq", "iocfod", "bc", "bc-tuned"),
-                    shared_draws=True, settings="library", fit=(("batch_size", 512),),
-                    comparisons=(("iocfdmq", "iocfod"), ("iocfdmq", "bc"),
-                                 ("iocfdmq", "bc-tuned"), ("iocfod", "iocfod")))
-        full.update(dict(self.sweep))
-        if quick:
-            full.update(n_pairs=(300, 1000), suboptimal_fractions=(0.1, 0.5),
-                        dynamics_fractions=(0.0, 0.1, 0.5), seeds=(0, 1), episodes=10)
-        return full
-
-    def search_protocol(self) -> dict:
-        """Demonstration seeds 1000 and 1001, N = 300 and 1000, 10 validation episodes, the
-        mixed methods at 30% sub-optimal."""
-        return dict(n_pairs=(300, 1000), seeds=(1000, 1001), episodes=10, fractions=(0.3,))
-
-    def ablations(self) -> dict:
-        """`measured`: IOCfDMQ and IOCfOD on the settings the paper-protocol sweeps were
-        recorded with (`protocols.MEASURED_SETTINGS`) but for the squashed joint fit, as the
-        library ran them before issue 30. `paper`: the clipped policy on the separately
-        learned G, the library's defaults before issue 30."""
-        before = {"suboptimal_in_normaliser": True, "suboptimal_in_regulariser": True,
-                  "stratified_batches": False, "margin": 1.0}
-        return {"measured": (("iocfdmq", "iocfod"), before),
-                "paper": (("iocfdmq", "iocfod"), {**before, "squashed": False,
-                                                  "joint_dynamics": False})}
-
 
 def mixed_task(base: GymTask, name: str, noise: float, expert_episodes: int,
                fall_noise=None, fall_episodes: int = 400) -> MixedTask:

@@ -35,7 +35,7 @@ from mixioc.core.builtin import PENDULUM_DT
 from mixioc.core.data import Demonstrations
 from mixioc.core.encoder import EncoderConfig
 from mixioc.core.errors import MixiocError
-from mixioc.tasks.pendulum import JOINT_ABLATION, PendulumTask
+from mixioc.tasks.pendulum import PendulumTask
 
 FRAMES = 2
 """Frames per observation: now and one step ago."""
@@ -303,16 +303,6 @@ class ObservedPendulumTask(PendulumTask):
     def evaluate(self, expert, policies, episodes, split="test", seed=None) -> np.ndarray:
         return super().evaluate(expert, [ObservingPolicy(p, self.sensor, self.size)
                                          for p in policies], episodes, split, seed)
-
-    def protocol(self, quick: bool = False) -> dict:
-        """`pendulum-learned`'s, without the dynamics table (its errors would be in each
-        fit's own latent coordinates, which do not compare)."""
-        return {**super().protocol(quick), "dynamics_fractions": ()}
-
-    def ablations(self) -> dict:
-        """`joint` only: V and the latent dynamic network fitted together (the encoder
-        stays as it was learned)."""
-        return dict(JOINT_ABLATION)
 
 
 PENDULUM_PIXELS = ObservedPendulumTask(sensor="pixels")

@@ -392,11 +392,6 @@ class PendulumTask(Task):
     def dynamics_metrics(self) -> tuple[str, ...]:
         return ("g_error",) if self.learned_dynamics else ()
 
-    @property
-    def hyperparameter_key(self) -> str:
-        """The known-model task's recorded choices: the learned variant differs only in G."""
-        return "pendulum" if self.bounded else "pendulum-unbounded"
-
     def draws(self) -> dict:
         """The known and the learned variant draw the same pairs and test episodes."""
         return dict(bounded=self.bounded, mode=self.mode, expert_grid=self.expert_grid)
@@ -479,64 +474,6 @@ class PendulumTask(Task):
             rewards = rollout(stacked, np.tile(starts, (count, 1)), bounded=self.bounded).rewards
             out.append(episode_returns(rewards, count))
         return np.concatenate(out)
-
-    def protocol(self, quick: bool = False) -> dict:
-        """Fig. 1: N = 25 ... 1600, 5 seeds, the paper's three mixes, every method, 100 test
-        episodes; quick: N = 50, 200, 400, the 90/10 mix, two seeds, 50 episodes."""
-        panels = (("the paper's comparison", ("iocfdmq", "iocfod", "iocfod-kernel")),
-                  ("ignoring labels or the model", ("iocfod", "label-blind", "bc")))
-        full = dict(n_pairs=(25, 50, 100, 200, 400, 800, 1600), seeds=(0, 1, 2, 3, 4),
-                    suboptimal_fractions=(0.05, 0.1, 0.3),
-                    methods=("iocfdmq", "iocfod", "iocfod-kernel", "label-blind", "bc"),
-                    episodes=100, panels=panels)
-        if self.learned_dynamics:
-            # IOCfOD-kernel and label-blind answer questions of the known model (Fig. 1);
-            # the rung adds the dynamics' error on held-out pairs, per training mix.
-            full.update(methods=("iocfdmq", "iocfod", "bc"), panels=(),
-                        dynamics_fractions=(0.0, 0.1, 0.3))
-        if quick:
-            full.update(n_pairs=(50, 200, 400), seeds=(0, 1), episodes=50,
-                        suboptimal_fractions=(0.1,))
-            if self.learned_dynamics:
-                full.update(dynamics_fractions=(0.0, 0.1))
-        return full
-
-    @property
-    def outputs(self) -> dict[str, str]:
-        if self.learned_dynamics:
-            return {**super().outputs, "returns_figure": f"returns_{self.slug}.png",
-                    "dynamics_figure": f"dynamics_{self.slug}.png"}
-        return {**super().outputs, "returns_figure": "fig1_pendulum.png"}
-
-    def search_protocol(self) -> dict:
-        """Demonstration seeds 1000 and 1001, N = 50, 200, 800, 50 validation episodes, every
-        mix of the sweep."""
-        return dict(n_pairs=(50, 200, 800), seeds=(1000, 1001), episodes=50, fractions=None)
-
-    def ablations(self) -> dict:
-        """IOCfDMQ with parts switched off, to tell which part of it the sub-optimal pairs
-        help through (the hinge L-, their states in B, their states in the input
-        normalisation), the paper's unsaturated loss instead of the clipped-policy one,
-        both methods normalised by the known state box instead of their data (does IOCfOD gain
-        what the sub-optimal states give the normaliser without any sub-optimal pair?), and,
-        with bounded torque, both with the squashed policy and its matching loss; with F and
-        G learned, both with V and the dynamic network fitted together (`joint`, the NLL's
-        weight 0.1 as on the gymnasium tasks; `mixioc.core.joint`)."""
-        return {
-            "no-hinge": (("iocfdmq",), {"lambda_minus": 0.0}),
-            "no-hinge-optimal-regulariser": (("iocfdmq",), {"lambda_minus": 0.0,
-                                                            "suboptimal_in_regulariser": False}),
-            "no-hinge-optimal-normaliser": (("iocfdmq",), {"lambda_minus": 0.0,
-                                                           "suboptimal_in_normaliser": False}),
-            "raw-loss": (("iocfdmq", "iocfod"), {"saturated": False}),
-            "box-normaliser": (("iocfdmq", "iocfod"), {"state_box": STATE_BOX}),
-        } | ({"squashed": (("iocfdmq", "iocfod"), {"squashed": True})} if self.bounded else {}
-             ) | (JOINT_ABLATION if self.learned_dynamics else {})
-
-
-JOINT_ABLATION = {"joint": (("iocfdmq", "iocfod"), {"joint_dynamics": True,
-                                                    "dynamics_weight": 0.1})}
-"""V and the dynamic network fitted together, in the task's own policy form."""
 
 
 PENDULUM = PendulumTask(bounded=True)
