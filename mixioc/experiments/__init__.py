@@ -1,7 +1,9 @@
 """Experiments: the sweep and search engine over any task, one module per concern.
 
 - `config`: what a sweep and a search are (`Cell`, `SweepConfig`, `SearchConfig`);
-- `protocols`: a task's default sweep and search, the recorded choices, what `mixioc fit`
+- `task_protocols`: each kind of task's default sweep, search, ablations and file names
+  (a `Task` describes the environment alone);
+- `protocols`: the configurations built from them, the recorded choices, what `mixioc fit`
   starts from;
 - `fitting`: from demonstrations and a task to a model, the system chosen in one place
   (`mixioc fit` and the blocks alike), and the order a fit's settings are resolved in;
