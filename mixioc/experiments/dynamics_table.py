@@ -92,19 +92,25 @@ def tabled_networks(config: SweepConfig, learned: dict) -> list[tuple]:
     return list(chosen.values())
 
 
+def open_table(task: Task, out: Path) -> ResultTable:
+    """A sweep folder's dynamics table, as it stands (rows already measured are kept)."""
+    return ResultTable(out / outputs(task)["dynamics"], dynamics_columns(task), dynamics_key)
+
+
 def run_dynamics(config: SweepConfig, data, out: Path, progress: bool = True,
-                 reference=None) -> list[dict]:
+                 reference=None, table: ResultTable | None = None) -> list[dict]:
     """The dynamic network's next-state error on held-out optimal and sub-optimal pairs,
     per (N, training mix, seed) (the paper's Fig. 2a), and where the task knows the true G
     (`dynamics_metrics` 'g_error'), the learned G's relative error at the held-out expert
-    states; resumable like the returns. `run_sweep` fills most of the table from the
-    blocks' own networks; this fits the rows still missing (`reference`: a
+    states; resumable like the returns. Every row is made by `dynamics_rows`: `run_sweep`
+    adds those of the blocks' own networks to the table (`table`, opened once by
+    `open_table`), and this fits the networks of the rows still missing (`reference`: a
     `dynamics_reference` already made)."""
     task = config.task
     reference = reference or dynamics_reference(config, data)
     if reference is None:
         return []
-    table = ResultTable(out / outputs(task)["dynamics"], dynamics_columns(task), dynamics_key)
+    table = table if table is not None else open_table(task, out)
     bar = tqdm(total=len(config.n_pairs), desc=f"{task.name} dynamics", unit="N",
                disable=not progress)
     for n in config.n_pairs:

@@ -20,9 +20,8 @@ from mixioc.core.io import atomic_write_text
 from mixioc.experiments.blocks import BlockResult, run_block
 from mixioc.experiments.config import SweepConfig, share_key
 from mixioc.experiments.dynamics_table import (
-    dynamics_columns,
-    dynamics_key,
     dynamics_reference,
+    open_table,
     run_dynamics,
 )
 from mixioc.experiments.executors import Executor, LocalExecutor
@@ -94,10 +93,7 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
                      + [(c.n_pairs, c.fraction) for c in config.cells()])
     refs = _references(task, data, config, out)
     reference = dynamics_reference(config, data)
-    dynamics = None
-    if reference is not None:
-        dynamics = ResultTable(out / files["dynamics"], dynamics_columns(task),
-                               dynamics_key)
+    dynamics = open_table(task, out) if reference is not None else None
     table = ResultTable(out / files["returns"], result_columns(task), _cell_key)
     spread = refs["expert"]["mean"] - refs["random"]["mean"]
     blocks = []
@@ -122,7 +118,7 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
                 dynamics.add(result.dynamics)
             bar.update(len(block))
     bar.close()
-    measured = run_dynamics(config, data, out, progress, reference)
+    measured = run_dynamics(config, data, out, progress, reference, dynamics)
     summary = summarise(table.rows, refs, config, measured)
     if "policy_error" in task.metrics:
         held_out = task.held_out(data)
