@@ -23,7 +23,14 @@ from mixioc.experiments.blocks import fit_block
 from mixioc.experiments.config import SearchConfig, SweepConfig
 from mixioc.experiments.dynamics_table import run_dynamics, tabled_networks
 from mixioc.experiments.executors import LocalExecutor
-from mixioc.experiments.protocols import RECORDED, check_record, chosen_hyper, default_config
+from mixioc.experiments.protocols import (
+    RECORDED,
+    check_record,
+    chosen_hyper,
+    default_config,
+    default_search,
+    fit_defaults,
+)
 from mixioc.experiments.search import _merged_search, run_search, search_order
 from mixioc.experiments.sweep import BASE_COLUMNS, read_references, run_sweep
 from mixioc.tasks import GymTask, PendulumTask
@@ -417,6 +424,22 @@ def test_search_never_writes_the_package_record(tmp_path):
 def test_search_order_puts_a_method_after_the_one_it_builds_on():
     assert search_order(("iocfdmq", "bc", "iocfod")) == ["iocfod", "iocfdmq", "bc"]
     assert search_order(("iocfdmq",)) == ["iocfdmq"]
+
+
+def test_a_task_class_that_still_defines_its_protocol_is_refused():
+    """Task's protocol members moved to `task_protocols`; a user's task class that still
+    defines one would have it silently ignored, so it is refused in one line."""
+
+    @dataclasses.dataclass(frozen=True)
+    class Old(PendulumTask):
+        def protocol(self, quick=False):
+            return {"seeds": (7,)}
+
+    for make in (lambda: default_config(Old()), lambda: fit_defaults(Old(), "bc"),
+                 lambda: default_search(Old())):
+        with pytest.raises(mixioc.MixiocError, match="Old defines protocol, which Task no "
+                                                     "longer reads"):
+            make()
 
 
 def test_ablations_run_only_their_methods_with_only_their_settings_changed():

@@ -150,7 +150,7 @@ def _error(system, value, squashed, states, controls, columns) -> float:
 
 def _rms(residual) -> float:
     """RMS over pairs and control dimensions, as the sweeps' policy-error tables measure it
-    (`mixioc.experiments.policy_errors`)."""
+    (`mixioc.experiments.blocks.policy_errors`)."""
     return float(np.sqrt(np.mean(np.square(residual))))
 
 

@@ -98,20 +98,30 @@ class _Notes(logging.Handler):
 _NOTES = _Notes()
 
 
-def _keep_notes() -> None:
+def _keep_notes() -> int:
     """Collect the library's notes while a command runs (one handler, however often main
-    runs in one process)."""
+    runs in one process); returns the 'mixioc' logger's level before, which `main` puts
+    back when the command ends."""
     logger = logging.getLogger("mixioc")
+    before = logger.level
     if logger.getEffectiveLevel() > logging.INFO:
         logger.setLevel(logging.INFO)
     if _NOTES not in logger.handlers:
         logger.addHandler(_NOTES)
     _NOTES.kept = []
+    return before
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command line `argv` (default `sys.argv[1:]`); returns the exit status."""
-    _keep_notes()
+    level = _keep_notes()
+    try:
+        return _run(argv)
+    finally:
+        logging.getLogger("mixioc").setLevel(level)
+
+
+def _run(argv: list[str] | None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

@@ -77,7 +77,7 @@ def dynamics_rows(task: Task, reference, measured) -> list[dict]:
 
 
 def tabled_networks(config: SweepConfig, learned: dict) -> list[tuple]:
-    """Of the dynamic networks a block learned (`_systems`' keys), those the dynamics table
+    """Of the dynamic networks a block learned (`blocks._systems`' keys), those the dynamics table
     measures, as (fraction, N, seed, network): a training set of one of its shares (exactly:
     0.126 is not the table's 0.13, though both are written 0.13) at one of its N. Each set
     is a whole draw, the table's draw at that share, so the table need not fit it again. The

@@ -93,6 +93,23 @@ def _inherited(hyper: tuple) -> tuple:
     return tuple(sorted(chosen.items()))
 
 
+OLD_TASK_MEMBERS = ("protocol", "search_protocol", "ablations", "outputs",
+                    "hyperparameter_key")
+"""The protocol members `Task` had before they moved to `task_protocols`: a task class that
+still defines one is refused, rather than having its protocol silently ignored."""
+
+
+def check_task_protocol(task) -> None:
+    """Refuse, in one line, a task whose class still defines a protocol member `Task` no
+    longer reads (`OLD_TASK_MEMBERS`): its protocol belongs in `task_protocols`."""
+    old = [name for name in OLD_TASK_MEMBERS if hasattr(type(task), name)]
+    if old:
+        raise MixiocError(
+            f"{type(task).__name__} defines {', '.join(old)}, which Task no longer reads: "
+            "register them with mixioc.experiments.task_protocols (sweep_protocol, "
+            "search_protocol, ablations, outputs, settings_key .register)")
+
+
 def default_config(task, quick: bool = False, ablation: str | None = None,
                    hyperparameters=None, **changes) -> SweepConfig:
     """The task's own protocol (`task_protocols.sweep_protocol`), full or quick, on the
@@ -104,6 +121,7 @@ def default_config(task, quick: bool = False, ablation: str | None = None,
     the main search's.
     """
     task = get_task(task)
+    check_task_protocol(task)
     protocol = dict(sweep_protocol(task, quick))
     task_changes = dict(protocol.pop("task", ()))
     if task_changes:
@@ -145,6 +163,7 @@ def fit_defaults(task, method) -> FitConfig:
     `MEASURED_SETTINGS`), the task protocol's own fit settings (a mini-batch size), and the
     task's recorded search choices for the method."""
     task = get_task(task)
+    check_task_protocol(task)
     own = dict(dict(sweep_protocol(task)).get("fit", ()))
     hyper = dict(_inherited(recorded_hyper(task)))
     return FitConfig().replace(**own).replace(**dict(hyper.get(get_method(method).name, ())))
@@ -152,4 +171,6 @@ def fit_defaults(task, method) -> FitConfig:
 
 def default_search(task) -> SearchConfig:
     """The task's own search protocol (`task_protocols.search_protocol`)."""
-    return SearchConfig(**search_protocol(get_task(task)))
+    task = get_task(task)
+    check_task_protocol(task)
+    return SearchConfig(**search_protocol(task))

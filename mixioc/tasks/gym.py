@@ -606,7 +606,8 @@ class GymTask(Task):
     """The task whose recorded search choices this one uses (default its own name): a
     protocol variant keeps its base task's hyper-parameters."""
     sweep: tuple[tuple[str, Any], ...] = ()
-    """Changes to the full default sweep (`protocol`), as (SweepConfig field, value) pairs:
+    """Changes to the full default sweep (`mixioc.experiments.task_protocols.sweep_protocol`),
+    as (SweepConfig field, value) pairs:
     a task whose good episodes run long may take fewer test episodes, for example."""
 
     metrics = ("policy_error",)
