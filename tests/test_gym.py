@@ -88,6 +88,18 @@ def test_record_keeps_clean_and_executed_controls(tmp_path, capsys):
     np.testing.assert_allclose(env.step(executed[20])[0], shaken.next_states[20])
     assert not np.allclose(env.step(shaken.controls[20])[0], shaken.next_states[20])
 
+    # Labelled sub-optimal, the same noisy episodes demonstrate what was done: the executed
+    # control is the one the hinge keeps the policy away from, not the expert's own.
+    worse = tmp_path / "worse.npz"
+    status, _, _ = run(capsys, "record", envs.ENV_ID, "--policy", f"{POLICIES}:numpy_expert",
+                       "--episodes", 3, "--seed", 5, "--label", "suboptimal", "--noise", 0.5,
+                       "--out", worse, "--no-progress")
+    assert status == 0
+    bad = mixioc.Demonstrations.load(worse)
+    assert not bad.optimal.any() and bad.executed_controls is None
+    np.testing.assert_array_equal(bad.states, shaken.states)
+    np.testing.assert_array_equal(bad.controls, executed)
+
 
 @pytest.mark.slow
 def test_record_fit_save_load_evaluate_with_learned_dynamics(tmp_path, capsys):

@@ -16,9 +16,10 @@ def add_parser(commands) -> None:
                     "(n, d_u) out) in a gymnasium environment with Box spaces and write every\n"
                     "transition, with next states, episode ids and one quality label, as a\n"
                     "demonstration file. With --noise STD the environment is driven by the\n"
-                    "function's control plus Gaussian noise (clipped to the action box); the\n"
-                    "file keeps the clean control as the demonstrated one and the executed one\n"
-                    "for learning the dynamics.")
+                    "function's control plus Gaussian noise (clipped to the action box). With\n"
+                    "--label optimal the file keeps the clean control as the demonstrated one\n"
+                    "and the executed one for learning the dynamics; with --label suboptimal\n"
+                    "the executed control is the demonstrated one (what was done).")
     parser.add_argument("env", metavar="ENV_ID",
                         help="a gymnasium id, or MODULE:ENV_ID to import the module that "
                              "registers it")

@@ -366,8 +366,11 @@ def record_episodes(env_id: str, policy: Callable, episodes: int, seed: int = 0,
     reset with seeds seed, seed + 1, ... and return every transition, labelled `optimal`.
 
     With `noise`, the environment is driven by the policy's control plus Gaussian noise of
-    that standard deviation (clipped to the action box); the demonstrated control is the
-    policy's own (clipped to the box), the executed one is kept as `executed_controls`.
+    that standard deviation (clipped to the action box). An optimal pair's demonstrated
+    control is the policy's own (clipped to the box: DART's labelling), with the executed one
+    kept as `executed_controls`; a sub-optimal pair's is the executed one, what was done (as
+    the sweeps' noisy falls are labelled), since the hinge L- reads it as the control to
+    stay away from.
     Episode ids are the reset seeds; the episodes that terminated are listed in
     `metadata["terminated_episodes"]`.
     """
@@ -378,6 +381,8 @@ def record_episodes(env_id: str, policy: Callable, episodes: int, seed: int = 0,
     seeds = np.arange(int(seed), int(seed) + int(episodes))
     run = run_episodes(env_id, policy, seeds, max_steps=max_steps, record=True,
                        random_key=int(seed), action_noise=float(noise), progress=progress)
+    if not optimal:  # the executed control is the demonstrated one
+        run = run._replace(clean_controls=None)
     metadata = {"env_id": env_id, "label": "optimal" if optimal else "suboptimal",
                 "noise": float(noise), "seed": int(seed), "episodes": int(episodes),
                 "returns": run.returns.tolist(),
