@@ -12,7 +12,8 @@ the gymnasium id alone (`--env Hopper-v5`, not the task `hopper`), as a user's i
 starts from FitConfig's defaults and the identity R. It also reports the
 policy error at 3 clean expert episodes (seeds 5000...) held out from everything, and the
 share of each fit's sub-optimal pairs that its hinge still reaches (`hinge_active`).
-`--optimal-episodes 2 --random-episodes 300` is the issue's few-optimal case.
+`--optimal-episodes 2 --random-episodes 300` is the issue's few-optimal case; with
+`--sub-expert-noise 1.0` its sub-optimal episodes are a noisier expert's.
 
 A variant is a method, the files it is given, and FitConfig changes on top of the library's
 defaults (as `mixioc fit --env` applies them; `VARIANTS`). Variants are paired by seed: one
@@ -113,12 +114,16 @@ G_STATES = slice(0, None, 30)
 """The held-out expert states at which G is compared with the simulator's (every 30th)."""
 
 
-def files(expert_task, work: Path, seeds, sizes, counts=(10, 100)) -> tuple[dict, Demonstrations]:
+def files(expert_task, work: Path, seeds, sizes, counts=(10, 100),
+          sub_noise: float | None = None) -> tuple[dict, Demonstrations]:
     """({seed: (optimal, sub-optimal)}, held-out clean expert), recorded once into `work`:
     seed s records `counts` = (K, M) noisy expert episodes from reset seed 1000 + 10 s and
     random ones from 2000 + 100 s (at (10, 100), seed 0's are issue 30's optimal file and
     seeds; fewer expert episodes are the first of the same), both trimmed to `sizes`, or with
-    `sizes` None to the fewest pairs any seed recorded (rounded down to 10)."""
+    `sizes` None to the fewest pairs any seed recorded (rounded down to 10). With
+    `sub_noise`, the sub-optimal episodes are the expert's driven with that action noise
+    (labelled with the executed controls, as `mixioc record --label suboptimal --noise`
+    labels them) instead of uniformly random ones."""
     work.mkdir(parents=True, exist_ok=True)
     expert = jax_policy(expert_task.load_expert())
     env = expert_task.env_id
@@ -131,12 +136,15 @@ def files(expert_task, work: Path, seeds, sizes, counts=(10, 100)) -> tuple[dict
     held = kept(work / "held.npz", lambda: record_episodes(env, expert, 3, seed=5000))
     k, m = counts
     tag = ("", "") if counts == (10, 100) else (str(k), str(m))
+    if sub_noise is not None:
+        tag = (tag[0], f"{m}-noise{sub_noise:g}")
     recorded = {}
     for s in seeds:
         opt = kept(work / f"opt{tag[0]}-{s}.npz", lambda s=s: record_episodes(
             env, expert, k, seed=1000 + 10 * s, optimal=True, noise=0.3))
         sub = kept(work / f"sub{tag[1]}-{s}.npz", lambda s=s: record_episodes(
-            env, None, m, seed=2000 + 100 * s, optimal=False))
+            env, None if sub_noise is None else expert, m, seed=2000 + 100 * s,
+            optimal=False, noise=sub_noise or 0.0))
         recorded[s] = (opt, sub)
     if sizes is None:
         sizes = tuple(10 * (min(pair[i].n for pair in recorded.values()) // 10)
@@ -217,7 +225,9 @@ def main() -> None:
     parser.add_argument("--optimal-episodes", type=int, default=10,
                         help="noisy expert episodes per draw (the first of the 10)")
     parser.add_argument("--random-episodes", type=int, default=100,
-                        help="random-policy episodes per draw")
+                        help="sub-optimal episodes per draw (random-policy ones by default)")
+    parser.add_argument("--sub-expert-noise", type=float, default=None, metavar="STD",
+                        help="the sub-optimal episodes are the expert's at this action noise")
     parser.add_argument("--variants", default=",".join(VARIANTS))
     parser.add_argument("--out", type=Path, default=Path("runs/user-mix"))
     args = parser.parse_args()
@@ -226,8 +236,8 @@ def main() -> None:
         raise SystemExit(f"{args.expert} runs {expert.env_id}, not {task.env_id}")
     work = args.out / task.name
     counts = (args.optimal_episodes, args.random_episodes)
-    sizes = SIZES[task.env_id] if counts == (10, 100) else None
-    drawn, held = files(expert, work, args.seeds, sizes, counts)
+    sizes = SIZES[task.env_id] if counts == (10, 100) and args.sub_expert_noise is None else None
+    drawn, held = files(expert, work, args.seeds, sizes, counts, args.sub_expert_noise)
     sizes = (next(iter(drawn.values()))[0].n, next(iter(drawn.values()))[1].n)
     expert_returns = evaluate(task.env_id, jax_policy(expert.load_expert()), args.episodes,
                               task.first_seed())
