@@ -54,14 +54,15 @@ def test_joint_loss_is_eq14_plus_the_shifted_nll_and_its_gradient_matches_finite
     batch = make_batch(system, demos, "iocfod", 1.3, joint=True)
     hyper = {**mixioc.FitConfig().hyper(), "dynamics_weight": jnp.float32(0.7)}
     config = mixioc.FitConfig()
-    total, parts = joint_loss(VALUE_TRAINER, value, system, batch, hyper, config)
+    settings = config.traced(hyper)
+    total, parts = joint_loss(VALUE_TRAINER, value, system, batch, settings)
     # beta (NLL - NLL_min): NLL_min = MIN_LOG_VARIANCE d_x / 2 = -8 * 3 / 2 = -12
     nll = system.dynamics.negative_log_likelihood(batch.transitions)
     np.testing.assert_allclose(parts["nll"], nll, rtol=1e-6)
     np.testing.assert_allclose(total, parts["ioc"] + 0.7 * (nll - 0.5 * MIN_LOG_VARIANCE * 3),
                                rtol=1e-5)
     separate = VALUE_TRAINER.loss(value, system, make_batch(system, demos, "iocfod", 1.3),
-                                  hyper, config)[0]
+                                  settings)[0]
     np.testing.assert_allclose(parts["ioc"], separate, rtol=1e-5)  # eq. 14 on the same G
     arrays, static = eqx.partition((value.net, system.dynamics.net), eqx.is_inexact_array)
     flat, unravel = ravel_pytree(arrays)
@@ -70,7 +71,7 @@ def test_joint_loss_is_eq14_plus_the_shifted_nll_and_its_gradient_matches_finite
         value_net, dynamics_net = eqx.combine(unravel(parameters), static)
         candidate = eqx.tree_at(lambda m: m.net, value, value_net)
         learned = eqx.tree_at(lambda s: s.dynamics.net, system, dynamics_net)
-        return joint_loss(VALUE_TRAINER, candidate, learned, batch, hyper, config)[0]
+        return joint_loss(VALUE_TRAINER, candidate, learned, batch, settings)[0]
 
     _, dynamics_gradient = unravel(jax.grad(loss)(flat))
     leaves = jax.tree_util.tree_leaves(eqx.filter(dynamics_gradient, eqx.is_inexact_array))

@@ -148,6 +148,12 @@ class FitConfig:
         """The traced hyper-parameters (HYPER_PARAMETERS) as float32 scalars."""
         return {name: jnp.float32(getattr(self, name)) for name in HYPER_PARAMETERS}
 
+    def traced(self, hyper: dict) -> FitConfig:
+        """This config with its hyper-parameters (HYPER_PARAMETERS) taken from `hyper` (the
+        traced scalars of a compiled fit): the one settings object a loss reads, static
+        choices (saturated, squashed, ...) and traced weights alike."""
+        return dataclasses.replace(self, **{name: hyper[name] for name in HYPER_PARAMETERS})
+
     def static(self) -> FitConfig:
         """What a compiled fit is specialised on: every traced hyper-parameter zeroed, and
         the state box (which shapes only the input map, built outside the compiled fit)

@@ -288,9 +288,10 @@ def make_train(system: AbstractSystem, config: FitConfig, method="iocfdmq",
             return assemble(eqx.combine(p, static))
 
         def loss_fn(candidate, seen, hyper):
+            settings = config.traced(hyper)  # the one object the loss reads
             if joint:
-                return joint_loss(trainer, *candidate, seen, hyper, config)
-            return trainer.loss(candidate, system, seen, hyper, config)
+                return joint_loss(trainer, *candidate, seen, settings)
+            return trainer.loss(candidate, system, seen, settings)
 
         # The sampling key is folded from the seed's key, which initialises the model as it
         # did before mini-batches existed.

@@ -62,13 +62,13 @@ def joint_parts(value, system: LearnedSystem):
     return trainable, rebuild
 
 
-def joint_loss(trainer, value, system: LearnedSystem, batch: Batch, hyper, config):
+def joint_loss(trainer, value, system: LearnedSystem, batch: Batch, settings):
     """L_IOC under the system's current G, plus beta (NLL - NLL_min) (module doc). Returns
     (total, parts): the IOC loss's parts, 'ioc' (its total) and 'nll' (the raw NLL, in the
     dynamic network's normalised units)."""
     pairs = Batch(batch.states, batch.controls, batch.positive_weight, batch.negative_weight,
                   batch.control_scale, control_columns(system, batch.states))
-    ioc, parts = trainer.loss(value, system, pairs, hyper, config)
+    ioc, parts = trainer.loss(value, system, pairs, settings)
     nll = system.dynamics.negative_log_likelihood(batch.transitions)
     floor = 0.5 * MIN_LOG_VARIANCE * system.state_dim
-    return ioc + hyper["dynamics_weight"] * (nll - floor), {**parts, "ioc": ioc, "nll": nll}
+    return ioc + settings.dynamics_weight * (nll - floor), {**parts, "ioc": ioc, "nll": nll}

@@ -33,7 +33,8 @@ class Trainer:
     initial: Callable | None = None
     """(key, input_map, output_scale, system, config) -> the untrained model."""
     loss: Callable | None = None
-    """(model, system, batch, hyper, config) -> (scalar loss, dict of its parts): pure."""
+    """(model, system, batch, settings) -> (scalar loss, dict of its parts): pure; `settings`
+    is the fit's `FitConfig` with its traced hyper-parameters (`FitConfig.traced`)."""
     solve: Callable | None = None
     """(system, pairs, key, config, input_map, control_scale) -> the fitted model."""
     weight_decay: bool = False

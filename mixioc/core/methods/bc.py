@@ -25,11 +25,11 @@ def initial_policy(key, input_map, output_scale, system, config):
                      config.bc_activations)
 
 
-def cloning_loss(model, system, batch, hyper, config):
+def cloning_loss(model, system, batch, settings):
     return behaviour_cloning_loss(model, batch)
 
 
-def held_out_cloning_loss(model, system, batch, hyper, config):
+def held_out_cloning_loss(model, system, batch, settings):
     """The cloning loss on the training pairs (D+ weights), and as its 'validation' part the
     same loss on the held-out pairs (the D- weights of `HeldOutCloning`), without gradient;
     with no held-out pair the training loss stands in."""

@@ -18,11 +18,11 @@ def initial_value(key, input_map, output_scale, system, config):
     return MLPValue(input_map, output_scale, key, config.hidden, config.activations)
 
 
-def value_loss(model, system, batch, hyper, config):
+def value_loss(model, system, batch, settings):
     """Eq. 14 with the batch's D+ / D- weights (see `mixioc.core.losses.iocfdmq_loss`)."""
-    return iocfdmq_loss(model, system, batch, hyper["lambda_minus"], hyper["margin"],
-                        hyper["lambda_value"], config.saturated,
-                        config.suboptimal_in_regulariser, config.squashed)
+    return iocfdmq_loss(model, system, batch, settings.lambda_minus, settings.margin,
+                        settings.lambda_value, settings.saturated,
+                        settings.suboptimal_in_regulariser, settings.squashed)
 
 
 VALUE_TRAINER = Trainer("value", "value", initial=initial_value, loss=value_loss)
