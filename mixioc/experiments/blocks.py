@@ -54,6 +54,20 @@ def _demonstrations(task: Task, data, cells: list[Cell]) -> dict:
     return drawn
 
 
+def _draws(cells: list[Cell], demos: list[Demonstrations]) -> tuple[dict, list[int]]:
+    """The cells' distinct draws, {(fraction, N, seed): demonstrations} in first-seen order,
+    and for each cell the position of its draw there: what is learned once per draw (a
+    dynamic network, an encoder) is learned from these."""
+    sets: dict = {}
+    index = []
+    for cell, d in zip(cells, demos, strict=True):
+        key = (cell.fraction, cell.n_pairs, cell.seed)
+        if key not in sets:
+            sets[key] = d
+        index.append(list(sets).index(key))
+    return sets, index
+
+
 def _systems(task: Task, config: SweepConfig, cells: list[Cell], demos: list[Demonstrations]):
     """The system of every fit of one trainer (`fitting.fit_systems`, which `mixioc fit`
     uses too): the known one, the nominal one (for methods that never read G), or, for a task
@@ -62,13 +76,7 @@ def _systems(task: Task, config: SweepConfig, cells: list[Cell], demos: list[Dem
     task has no known model and no periodic coordinate, so its latent needs no flag here.)
     Returns (one system shared by every fit, or one per fit; the learned dynamic networks by
     draw (fraction, N, seed), empty where none was learned)."""
-    sets: dict = {}
-    index = []
-    for cell, d in zip(cells, demos, strict=True):
-        key = (cell.fraction, cell.n_pairs, cell.seed)
-        if key not in sets:
-            sets[key] = d
-        index.append(list(sets).index(key))
+    sets, index = _draws(cells, demos)
     systems, models = fit_systems(task, cells[0].method, list(sets.values()),
                                   [key[2] for key in sets], config.dynamics)
     if not models:  # known, or nominal: one system for every fit
@@ -85,13 +93,7 @@ def _encoded(task: Task, cells: list[Cell], drawn: dict):
     demos = [drawn[(c.fraction, c.n_pairs, c.seed)] for c in cells]
     if task.encoder_config is None:
         return demos, None
-    sets: dict = {}
-    index = []
-    for cell, d in zip(cells, demos, strict=True):
-        key = (cell.fraction, cell.n_pairs, cell.seed)
-        if key not in sets:
-            sets[key] = d
-        index.append(list(sets).index(key))
+    sets, index = _draws(cells, demos)
     stacked = fit_encoders(list(sets.values()), [key[2] for key in sets], task.encoder_config)
     encoders = [take(stacked, i) for i in range(len(sets))]
     latent: dict = {}  # a search repeats a cell at every grid point: encode its pairs once
