@@ -10,9 +10,9 @@ import pytest
 
 import mixioc
 from mixioc.core import dynamics as dyn
-from mixioc.core import fit as fitting
 from mixioc.core.builtin import PENDULUM_DT as DT
 from mixioc.core.dynamics import fit_dynamics_many
+from mixioc.core.programs import built
 from mixioc.tasks import pendulum
 
 
@@ -105,10 +105,10 @@ def test_learned_system_fits_a_policy_and_shares_the_compiled_fit():
     inside = demos.subset(np.flatnonzero(np.abs(demos.states[:, 0]) < 2.5))
     models = []
     for system in systems:
-        before = len(fitting._TRAIN_CACHE)
+        before = built("fit")
         models.append(mixioc.fit(system, inside, "iocfdmq", seed=0, max_steps=800,
                                  periodic_features=False))
-        grew = len(fitting._TRAIN_CACHE) - before
+        grew = built("fit") - before
     assert grew == 0  # the second learned system shares the first one's compiled fit
     reference = mixioc.fit(true_system, inside, "iocfdmq", seed=0, max_steps=800,
                            periodic_features=False)

@@ -20,19 +20,16 @@ from mixioc.core.errors import MixiocError
 from mixioc.core.fit import compiled_train, prepare, refined_system
 from mixioc.core.methods import get_method
 from mixioc.core.model import ModelPolicy
+from mixioc.core.programs import built_once
 from mixioc.core.system import AbstractSystem
 from mixioc.core.trees import stack
-
-_STACKED_RUNS: dict = {}
 
 
 def _stacked_run(train, joint: bool = False):
     """The vmapped, compiled train function; a joint fit's batches carry dynamic networks,
     whose non-array fields (activations) `eqx.filter_vmap` passes through unmapped."""
-    if (train, joint) not in _STACKED_RUNS:
-        _STACKED_RUNS[train, joint] = eqx.filter_jit(
-            eqx.filter_vmap(train) if joint else jax.vmap(train))
-    return _STACKED_RUNS[train, joint]
+    return built_once("stack", (train, joint), lambda: eqx.filter_jit(
+        eqx.filter_vmap(train) if joint else jax.vmap(train)))
 
 
 class StackedPolicy(eqx.Module):

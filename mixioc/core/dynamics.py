@@ -33,6 +33,7 @@ from mixioc.core.data import Demonstrations
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_npz, read_npz
 from mixioc.core.minibatch import minibatch_descent
+from mixioc.core.programs import built_once
 from mixioc.core.system import AbstractSystem, system_fields
 from mixioc.core.trees import stack, stacked_by_size
 
@@ -355,18 +356,13 @@ def make_train(state_dim: int, control_dim: int, config: DynamicsConfig, periods
     return train
 
 
-_TRAIN_CACHE: dict = {}
-
-
 def compiled_train(state_dim: int, control_dim: int, config: DynamicsConfig, periods=()):
     """The jitted `make_train` for these sizes, settings and periods, built once per
     process."""
     periods = check_periods(periods, state_dim)
-    cache_key = (state_dim, control_dim, config, periods)
-    if cache_key not in _TRAIN_CACHE:
-        _TRAIN_CACHE[cache_key] = eqx.filter_jit(make_train(state_dim, control_dim, config,
-                                                            periods))
-    return _TRAIN_CACHE[cache_key]
+    return built_once("dynamics", (state_dim, control_dim, config, periods),
+                      lambda: eqx.filter_jit(make_train(state_dim, control_dim, config,
+                                                        periods)))
 
 
 def fit_dynamics(demos: Demonstrations, seed: int = 0, config: DynamicsConfig | None = None,

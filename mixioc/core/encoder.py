@@ -59,6 +59,7 @@ import optax
 from mixioc.core.data import Demonstrations
 from mixioc.core.errors import MixiocError
 from mixioc.core.minibatch import minibatch_descent
+from mixioc.core.programs import built_once
 from mixioc.core.trees import stack, stacked_by_size, take
 
 
@@ -491,14 +492,9 @@ def make_train(config: EncoderConfig, control_dim: int):
     return train
 
 
-_TRAIN_CACHE: dict = {}
-
-
 def _compiled(config: EncoderConfig, control_dim: int):
-    if (config, control_dim) not in _TRAIN_CACHE:
-        _TRAIN_CACHE[config, control_dim] = eqx.filter_jit(eqx.filter_vmap(
-            make_train(config, control_dim)))
-    return _TRAIN_CACHE[config, control_dim]
+    return built_once("encoder", (config, control_dim), lambda: eqx.filter_jit(
+        eqx.filter_vmap(make_train(config, control_dim))))
 
 
 def fit_encoders(sets: list[Demonstrations], seeds: list[int], config: EncoderConfig

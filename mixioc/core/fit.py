@@ -30,6 +30,7 @@ from mixioc.core.losses import Batch
 from mixioc.core.methods import METHODS, Method, get_method
 from mixioc.core.model import FittedModel
 from mixioc.core.policy import control_columns
+from mixioc.core.programs import built_once
 from mixioc.core.system import AbstractSystem
 from mixioc.core.trees import take
 from mixioc.core.value import InputMap, box_input_map, make_input_map
@@ -311,9 +312,6 @@ def make_train(system: AbstractSystem, config: FitConfig, method="iocfdmq",
     return train
 
 
-_TRAIN_CACHE: dict = {}
-
-
 def compiled_train(system: AbstractSystem, config: FitConfig, method, progress: bool = False):
     """The train function of `make_train`, built once per (what training reads of the system,
     the static config, the trainer): repeated fits, every method of one trainer, and every
@@ -325,11 +323,9 @@ def compiled_train(system: AbstractSystem, config: FitConfig, method, progress: 
     trainer = get_method(method).trainer
     # A joint fit reads G / dt from the network it refines, so dt is part of what it reads.
     joint_dt = getattr(system, "dt", None) if config.joint_dynamics else None
-    cache_key = (system.training_signature, joint_dt, config.static(), trainer, bool(progress))
-    if cache_key not in _TRAIN_CACHE:
-        _TRAIN_CACHE[cache_key] = make_train(system, config.static(), method,
-                                             _report_progress if progress else None)
-    return _TRAIN_CACHE[cache_key]
+    key = (system.training_signature, joint_dt, config.static(), trainer, bool(progress))
+    return built_once("fit", key, lambda: make_train(system, config.static(), method,
+                                                      _report_progress if progress else None))
 
 
 @eqx.filter_jit
