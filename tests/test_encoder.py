@@ -367,7 +367,10 @@ def test_observed_tasks_pair_with_the_state_task():
     assert '"keypoints": 8' in obs.PENDULUM_CLUTTER.fingerprint()
 
 
-@pytest.mark.parametrize("name", ["pendulum-range", "pendulum-pixels"])
+# One sensor end to end (the images' encoder is the cheaper one to train); the range
+# readings' encoder and its fits are tested through `mixioc fit`
+# (test_fit_with_an_encoder_saves_a_model_that_reads_observations).
+@pytest.mark.parametrize("name", ["pendulum-pixels"])
 def test_reproduce_an_observed_task(name, tmp_path, capsys):
     from mixioc.cli import main
 
@@ -473,17 +476,22 @@ def test_fit_with_an_encoder_saves_a_model_that_reads_observations(tmp_path, cap
         mixioc.load(tmp_path / "broken.npz")
 
 
-def test_a_keypoint_model_is_saved_and_read_back(tmp_path, capsys):
-    from mixioc.cli import main
+def test_a_keypoint_model_is_saved_and_read_back(tmp_path):
+    """Through the library path `mixioc fit` runs (`fitting.fit_model`), on tiny budgets;
+    `--encoder-set keypoints=8` reaching the encoder's settings, and `mixioc fit` with an
+    encoder end to end, are tested above."""
+    from mixioc.experiments.fitting import fit_model
+    from mixioc.experiments.protocols import fit_defaults
 
     _, _, demos = _observed_pairs("clutter", n=30, fraction=0.1)
-    path, model_path = tmp_path / "clutter.npz", tmp_path / "model.npz"
-    demos.save(path)
-    assert main(["fit", str(path), "--env", "pendulum-pixels", "--out", str(model_path),
-                 "--set", "max_steps=5", "--set", "joint_dynamics=false", "--encoder-set",
-                 "steps=5", "--encoder-set", "keypoints=2", "--encoder-set", "channels=2",
-                 "--encoder-set", "pool=4", "--encoder-set", "moments=false"]) == 0
-    capsys.readouterr()
+    task = mixioc.get_task("pendulum-pixels")
+    encoder = dataclasses.replace(task.encoder_config, steps=5, keypoints=2, channels=2,
+                                  pool=4, moments=False)
+    encoder.validate()
+    config = fit_defaults(task, "iocfdmq").replace(max_steps=5, joint_dynamics=False)
+    model_path = tmp_path / "model.npz"
+    fit_model(task, demos, "iocfdmq", 0, config, encoder=encoder,
+              dynamics=mixioc.DynamicsConfig(steps=20)).save(model_path)
     model = mixioc.load(model_path)
     assert model.encoder.config.keypoints == 2 and model.encoder.points is not None
     observations = demos.states[:5]
