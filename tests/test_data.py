@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -53,6 +55,29 @@ def test_round_trip_is_bit_exact(tmp_path):
     for name in ("states", "controls", "optimal", "episode_ids", "next_states"):
         np.testing.assert_array_equal(getattr(back, name), getattr(demos, name))
     assert back.metadata == {"task": "test"}
+
+
+def test_unlabelled_pairs_survive_a_round_trip_and_concatenation_and_are_checked(tmp_path):
+    demos = _demos()
+    pool = dataclasses.replace(demos, optimal=np.zeros(demos.n, bool),
+                               unlabelled=np.arange(demos.n) % 2 == 0)
+    pool.save(tmp_path / "pool.npz")
+    back = mixioc.Demonstrations.load(tmp_path / "pool.npz")
+    np.testing.assert_array_equal(back.unlabelled, pool.unlabelled)
+    np.testing.assert_array_equal(back.labelled_suboptimal, ~pool.unlabelled)
+    both = mixioc.Demonstrations.concatenate([demos, pool])
+    np.testing.assert_array_equal(both.unlabelled, np.r_[np.zeros(demos.n, bool),
+                                                         pool.unlabelled])
+    assert both.subset(np.arange(demos.n, 2 * demos.n)).unlabelled.tolist() == \
+        pool.unlabelled.tolist()
+    assert mixioc.Demonstrations.concatenate([demos, demos]).unlabelled is None
+    assert both.relabelled_optimal().unlabelled is None
+    with pytest.raises(MixiocError, match="both optimal and unlabelled"):
+        dataclasses.replace(demos, unlabelled=np.ones(demos.n, bool))
+    with pytest.raises(MixiocError, match="unlabelled must be a boolean array"):
+        dataclasses.replace(pool, unlabelled=np.ones(demos.n))
+    with pytest.raises(MixiocError, match="to_minari cannot store unlabelled pairs"):
+        mixioc.to_minari(pool, "mixioc-test/unlabelled-v0")
 
 
 def test_truncated_file_refused_and_original_kept(tmp_path):

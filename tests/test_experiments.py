@@ -41,10 +41,16 @@ TINY_FIT = mixioc.FitConfig(max_steps=100, check_every=50, joint_dynamics=False)
 there, and the slowest to compile; tests/test_mixed.py and test_joint.py test it)."""
 
 
+ENGINE_METHODS = ("iocfdmq", "iocfod", "iocfod-kernel", "label-blind", "bc", "bc-tuned")
+"""The methods the engine's tests run: one of each trainer the paper's protocols use (the
+discriminator-weighted ones, whose fits are the slowest to compile, are tested in
+tests/test_weighted.py)."""
+
+
 def _tiny(**changes):
     config = SweepConfig(task=PendulumTask(expert_grid=51), n_pairs=(30, 40),
                          seeds=(0, 1), suboptimal_fractions=(0.1,), episodes=4,
-                         methods=tuple(METHODS), fit=TINY_FIT)
+                         methods=ENGINE_METHODS, fit=TINY_FIT)
     return dataclasses.replace(config, **changes)
 
 

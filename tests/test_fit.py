@@ -117,7 +117,7 @@ def test_fit_trains_only_the_network_not_its_normalisers(lq_problem, lq_demos):
 
 def test_bad_network_settings_refused(lq_problem, lq_demos):
     with pytest.raises(MixiocError, match="unknown activation"):
-        mixioc.fit(lq_problem["system"], lq_demos, activations=("relu", "tanh"))
+        mixioc.fit(lq_problem["system"], lq_demos, activations=("swish", "tanh"))
     with pytest.raises(MixiocError, match="one of activations per layer"):
         mixioc.fit(lq_problem["system"], lq_demos, hidden=(32,))
     with pytest.raises(MixiocError, match="learning_rate must be positive"):

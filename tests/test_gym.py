@@ -100,6 +100,16 @@ def test_record_keeps_clean_and_executed_controls(tmp_path, capsys):
     np.testing.assert_array_equal(bad.states, shaken.states)
     np.testing.assert_array_equal(bad.controls, executed)
 
+    # Unlabelled (a pool nobody judged): what was done, marked so that no hinge reads it.
+    pool = tmp_path / "pool.npz"
+    assert run(capsys, "record", envs.ENV_ID, "--policy", f"{POLICIES}:numpy_expert",
+               "--episodes", 3, "--seed", 5, "--label", "unlabelled", "--noise", 0.5,
+               "--out", pool, "--no-progress")[0] == 0
+    pooled = mixioc.Demonstrations.load(pool)
+    assert pooled.unlabelled.all() and not pooled.optimal.any()
+    assert not pooled.labelled_suboptimal.any() and pooled.metadata["label"] == "unlabelled"
+    np.testing.assert_array_equal(pooled.controls, executed)
+
 
 @pytest.mark.slow
 def test_record_fit_save_load_evaluate_with_learned_dynamics(tmp_path, capsys):

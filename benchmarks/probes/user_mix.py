@@ -77,6 +77,8 @@ VARIANTS = {
     "iocfdmq-l1": ("iocfdmq", "both", {"lambda_minus": 1.0}),
     "iocfdmq-l0.01-m1": ("iocfdmq", "both", {"lambda_minus": 0.01, "margin": 1.0}),
     "iocfdmq-l1-m1": ("iocfdmq", "both", {"lambda_minus": 1.0, "margin": 1.0}),
+    "dwbc": ("dwbc", "both", {}),
+    "iswbc": ("iswbc", "both", {}),
     "iocfod-opt": ("iocfod", "optimal", {}),
     "iocfod-paper": ("iocfod", "both", PAPER),
     "iocfdmq-paper": ("iocfdmq", "both", MEASURED),
@@ -288,9 +290,12 @@ PAIRS = (("iocfdmq", "iocfod"), ("iocfdmq-l0", "iocfod"), ("iocfdmq-m1", "iocfod
          ("iocfdmq-l1", "iocfod"),
          ("iocfdmq-l0.01-m1", "iocfod"), ("iocfdmq-l1-m1", "iocfod"), ("iocfod", "iocfod-opt"),
          ("iocfod", "iocfod-paper"), ("iocfdmq", "iocfdmq-paper"), ("iocfdmq", "iocfdmq-before"),
-         ("iocfdmq", "bc"), ("iocfdmq", "bc-tuned"))
+         ("iocfdmq", "bc"), ("iocfdmq", "bc-tuned"), ("iocfdmq", "dwbc"), ("iocfdmq", "iswbc"),
+         ("iocfod", "dwbc"), ("iocfod", "iswbc"), ("dwbc", "bc"), ("iswbc", "bc"))
 """The paired differences printed: what the labels add, what the random transitions add
-through the dynamics, the new defaults against the old, IOCfDMQ against BC."""
+through the dynamics, the new defaults against the old, IOCfDMQ against BC, and both IOC
+methods against the discriminator-weighted cloning that a practitioner would pick for mixed
+data (DWBC, ISW-BC: issue 32)."""
 
 
 def paired_lines(rows, seeds) -> list[str]:

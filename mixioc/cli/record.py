@@ -3,6 +3,10 @@ environment, its transitions written as a demonstration file."""
 
 from __future__ import annotations
 
+import dataclasses
+
+import numpy as np
+
 from mixioc.cli.common import HelpFormatter, non_negative, positive_int, seed
 from mixioc.tasks.gym import GymTask, check_environment, load_function, record_episodes
 from mixioc.tasks.registry import TASKS
@@ -19,7 +23,10 @@ def add_parser(commands) -> None:
                     "function's control plus Gaussian noise (clipped to the action box). With\n"
                     "--label optimal the file keeps the clean control as the demonstrated one\n"
                     "and the executed one for learning the dynamics; with --label suboptimal\n"
-                    "the executed control is the demonstrated one (what was done).")
+                    "or unlabelled the executed control is the demonstrated one (what was\n"
+                    "done). Unlabelled pairs (a pool whose quality nobody judged) train every\n"
+                    "method's dynamics and DWBC's and ISW-BC's discriminators, never\n"
+                    "IOCfDMQ's hinge.")
     parser.add_argument("env", metavar="ENV_ID",
                         help="a gymnasium id, or MODULE:ENV_ID to import the module that "
                              "registers it")
@@ -28,7 +35,8 @@ def add_parser(commands) -> None:
     parser.add_argument("--episodes", type=positive_int, required=True, metavar="K")
     parser.add_argument("--seed", type=seed, default=0,
                         help="the first episode's reset seed (then seed + 1, ...)")
-    parser.add_argument("--label", choices=("optimal", "suboptimal"), required=True,
+    parser.add_argument("--label", choices=("optimal", "suboptimal", "unlabelled"),
+                        required=True,
                         help="the quality of every recorded pair")
     parser.add_argument("--noise", type=non_negative, default=0.0, metavar="STD",
                         help="Gaussian action noise added to the executed controls")
@@ -47,6 +55,9 @@ def run(args) -> int:
     demos = record_episodes(env_id, policy, args.episodes, args.seed,
                             optimal=args.label == "optimal", noise=args.noise,
                             max_steps=args.max_steps, progress=not args.no_progress)
+    if args.label == "unlabelled":
+        demos = dataclasses.replace(demos, unlabelled=np.ones(demos.n, bool),
+                                    metadata={**demos.metadata, "label": "unlabelled"})
     demos.save(args.out)
     returns = demos.metadata["returns"]
     fell = len(demos.metadata["terminated_episodes"])

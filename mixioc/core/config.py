@@ -12,7 +12,8 @@ from mixioc.core.errors import MixiocError
 from mixioc.core.value import ACTIVATIONS
 
 HYPER_PARAMETERS = ("learning_rate", "lambda_minus", "margin", "lambda_value", "output_gain",
-                    "weight_decay", "keep_best", "dynamics_weight")
+                    "weight_decay", "keep_best", "dynamics_weight", "dwbc_alpha", "dwbc_eta",
+                    "iswbc_penalty")
 """The fields of FitConfig that a compiled fit takes as traced inputs (and so can vmap over)."""
 
 
@@ -112,6 +113,13 @@ class FitConfig:
     dynamics_weight: float = 0.1
     """beta, the weight of the dynamics NLL in a joint fit: large keeps the separately
     learned G, 0 leaves G to the policy loss alone."""
+    dwbc_alpha: float = 7.5
+    """DWBC: alpha, the weight of its plain cloning term on D+ (the official default)."""
+    dwbc_eta: float = 0.5
+    """DWBC: eta, the positive-unlabelled prior, the share of expert pairs assumed among the
+    other pairs' kind (the official default)."""
+    iswbc_penalty: float = 1.0
+    """ISW-BC: the weight of its discriminator's gradient penalty (the official default)."""
 
     def __post_init__(self):
         # A box given as lists (or read back from JSON) becomes tuples, so that configs stay
@@ -176,11 +184,15 @@ class FitConfig:
             if not getattr(self, name) > 0:
                 raise MixiocError(f"{name} must be positive, got {getattr(self, name)}")
         for name in ["lambda_minus", "lambda_value", "kernel_ridge", "tolerance", "loss_floor",
-                     "weight_decay", "dynamics_weight"]:
+                     "weight_decay", "dynamics_weight", "iswbc_penalty"]:
             if not getattr(self, name) >= 0:
                 raise MixiocError(f"{name} must be non-negative, got {getattr(self, name)}")
         if not np.isfinite(self.dynamics_weight):
             raise MixiocError(f"dynamics_weight must be finite, got {self.dynamics_weight}")
+        if not 0 < self.dwbc_eta < 1:
+            raise MixiocError(f"dwbc_eta must be in (0, 1), got {self.dwbc_eta}")
+        if not np.isfinite(self.dwbc_alpha):
+            raise MixiocError(f"dwbc_alpha must be finite, got {self.dwbc_alpha}")
         if self.keep_best not in (0.0, 1.0):
             raise MixiocError(f"keep_best must be 0 or 1, got {self.keep_best}")
         if not 0 <= self.tolerance < 1:

@@ -11,7 +11,7 @@ from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_npz, read_npz
 
 FORMAT_NAME = "mixioc-demonstrations"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 """Version 2 added the optional `executed_controls`; a file without them is written as
 version 1, so older readers still take it."""
 
@@ -63,6 +63,11 @@ class Demonstrations:
             it differs from the demonstrated one (a demonstrator driven with injected noise
             demonstrates its clean control but executes the noisy one); the dynamics are
             learned from these. None: the demonstrated controls were executed.
+        unlabelled: shape (n,), bool; True for pairs whose quality nobody labelled (a pool
+            of mixed episodes). They are not optimal (`optimal` is False there), and not
+            evidence against the policy either: IOCfDMQ's hinge skips them, every method's
+            dynamics learn from them, and DWBC and ISW-BC read them as their unlabelled set.
+            None: every pair is labelled.
     """
 
     states: np.ndarray
@@ -72,6 +77,7 @@ class Demonstrations:
     next_states: np.ndarray | None = None
     metadata: dict = dataclasses.field(default_factory=dict)
     executed_controls: np.ndarray | None = None
+    unlabelled: np.ndarray | None = None
 
     def __post_init__(self):
         states = _float_matrix("states", self.states)
@@ -94,6 +100,15 @@ class Demonstrations:
             if episode_ids.shape != (n,):
                 raise MixiocError(f"episode_ids must have shape ({n},), got {episode_ids.shape}")
             episode_ids = episode_ids.astype(np.int64)
+        unlabelled = self.unlabelled
+        if unlabelled is not None:
+            unlabelled = np.asarray(unlabelled)
+            if unlabelled.dtype != np.bool_ or unlabelled.shape != (n,):
+                raise MixiocError(f"unlabelled must be a boolean array of shape ({n},), got "
+                                  f"dtype {unlabelled.dtype} and shape {unlabelled.shape}")
+            if np.any(unlabelled & optimal):
+                raise MixiocError("a pair cannot be both optimal and unlabelled: "
+                                  f"{int(np.sum(unlabelled & optimal))} are")
         next_states = _optional_like("next_states", self.next_states, "states", states)
         executed = _optional_like("executed_controls", self.executed_controls, "controls",
                                   controls)
@@ -103,7 +118,7 @@ class Demonstrations:
             raise MixiocError(f"metadata must be JSON-serialisable: {error}") from None
         for name, value in [("states", states), ("controls", controls), ("optimal", optimal),
                             ("episode_ids", episode_ids), ("next_states", next_states),
-                            ("executed_controls", executed)]:
+                            ("executed_controls", executed), ("unlabelled", unlabelled)]:
             if value is not None:
                 value = np.array(value)  # a private copy: the container is immutable
                 value.setflags(write=False)
@@ -127,7 +142,15 @@ class Demonstrations:
 
     @property
     def n_suboptimal(self) -> int:
+        """Pairs not labelled optimal (the labelled sub-optimal and the unlabelled ones)."""
         return self.n - self.n_optimal
+
+    @property
+    def labelled_suboptimal(self) -> np.ndarray:
+        """Per pair, whether it is labelled sub-optimal (D-: not optimal, not unlabelled)."""
+        if self.unlabelled is None:
+            return ~self.optimal
+        return ~self.optimal & ~self.unlabelled
 
     def __len__(self) -> int:
         return self.n
@@ -145,7 +168,7 @@ class Demonstrations:
 
         return Demonstrations(self.states[rows], self.controls[rows], self.optimal[rows],
                               pick(self.episode_ids), pick(self.next_states), dict(self.metadata),
-                              pick(self.executed_controls))
+                              pick(self.executed_controls), pick(self.unlabelled))
 
     def optimal_only(self) -> Demonstrations:
         """The optimal pairs (D+); refused if there are none."""
@@ -155,7 +178,7 @@ class Demonstrations:
 
     def relabelled_optimal(self) -> Demonstrations:
         """Every pair marked optimal: what a method that ignores quality sees."""
-        return dataclasses.replace(self, optimal=np.ones(self.n, dtype=bool))
+        return dataclasses.replace(self, optimal=np.ones(self.n, dtype=bool), unlabelled=None)
 
     # --- the on-disk format (docs/DATA_FORMAT.md) ---------------------------------------------
 
@@ -170,19 +193,23 @@ class Demonstrations:
         if self.executed_controls is not None:
             arrays["executed_controls"] = self.executed_controls
             version = 2
+        if self.unlabelled is not None:
+            arrays["unlabelled"] = self.unlabelled
+            version = 3
         header = {"format": FORMAT_NAME, "version": version, "metadata": self.metadata}
         atomic_write_npz(path, header, arrays)
 
     @classmethod
     def load(cls, path) -> Demonstrations:
-        """Read a file written by `save` (versions 1 and 2); damage is refused in one line."""
+        """Read a file written by `save` (versions 1 to 3); damage is refused in one line."""
         header, arrays = read_npz(path, FORMAT_NAME, FORMAT_VERSION, what="demonstration file")
         for name in ("states", "controls", "optimal"):
             if name not in arrays:
                 raise MixiocError(f"demonstration file {path} has no '{name}' array")
         return cls(arrays["states"], arrays["controls"], arrays["optimal"],
                    arrays.get("episode_ids"), arrays.get("next_states"),
-                   header.get("metadata", {}), arrays.get("executed_controls"))
+                   header.get("metadata", {}), arrays.get("executed_controls"),
+                   arrays.get("unlabelled"))
 
     @classmethod
     def concatenate(cls, parts: list[Demonstrations], metadata: dict | None = None
@@ -191,7 +218,8 @@ class Demonstrations:
 
         Episode ids are offset so that episodes of different parts never share an id (a part
         without ids gets one id per pair). `next_states` survive only if every part has them;
-        parts without `executed_controls` executed their demonstrated controls. Parts of other
+        parts without `executed_controls` executed their demonstrated controls, and parts
+        without `unlabelled` are labelled throughout. Parts of other
         state or control sizes are refused.
         """
         if not parts:
@@ -215,12 +243,16 @@ class Demonstrations:
         if any(part.executed_controls is not None for part in parts):
             executed = np.concatenate([part.controls if part.executed_controls is None
                                        else part.executed_controls for part in parts])
+        unlabelled = None
+        if any(part.unlabelled is not None for part in parts):
+            unlabelled = np.concatenate([np.zeros(part.n, bool) if part.unlabelled is None
+                                         else part.unlabelled for part in parts])
         return cls(np.concatenate([part.states for part in parts]),
                    np.concatenate([part.controls for part in parts]),
                    np.concatenate([part.optimal for part in parts]),
                    np.concatenate(ids), nexts,
                    metadata if metadata is not None else {"parts": [p.metadata for p in parts]},
-                   executed)
+                   executed, unlabelled)
 
 
 def check_against_system(demos: Demonstrations, state_dim: int, control_dim: int) -> None:

@@ -131,14 +131,16 @@ class TrainResult(NamedTuple):
     with None for its non-array fields, so that it vmaps; see `refined_system`), else None."""
 
 
-def stratified_rows(batch: Batch, key, size: int) -> Batch:
+def stratified_rows(batch: Batch, key, size: int, among: str = "other") -> Batch:
     """One step's mini-batch of a value fit: `size` rows drawn among D+ (the rows of positive
     weight) and, after them, `size` among the other rows (D-, and for IOCfOD the pairs that
     only its dynamics read), with their D+ weight zeroed; with no other rows, the second
     half is drawn among all rows. So the D+ half is the same rows, drawn by the same key, for
     every method given the same D+, whatever else it is given: the sub-optimal pairs take
     no place from the optimal ones, and with lambda_minus = 0 IOCfDMQ's steps are IOCfOD's
-    (tests/test_mixed.py). Pure and vmappable: the counts are traced."""
+    (tests/test_mixed.py). With `among` 'union' (ISW-BC's expert and union batches) the
+    second half is drawn among all rows and the first half's D- weight is zeroed too. Pure
+    and vmappable: the counts are traced."""
     rows = batch.states.shape[0]
     plus = batch.positive_weight > 0
     order = jnp.argsort(~plus, stable=True)  # D+ rows first, each kind in its own order
@@ -148,8 +150,16 @@ def stratified_rows(batch: Batch, key, size: int) -> Batch:
     other_key = jax.random.fold_in(key, 1)
     among_other = order[n_plus + jax.random.randint(other_key, (size,), 0,
                                                     jnp.maximum(n_other, 1))]
-    second = jnp.where(n_other > 0, among_other,
-                       jax.random.randint(other_key, (size,), 0, rows))
+    anywhere = jax.random.randint(other_key, (size,), 0, rows)
+    if among == "union":
+        head = batch.rows(first)
+        head = eqx.tree_at(lambda b: b.negative_weight, head,
+                           jnp.zeros_like(head.negative_weight))
+        half = batch.rows(anywhere)
+        half = eqx.tree_at(lambda b: b.positive_weight, half,
+                           jnp.zeros_like(half.positive_weight))
+        return head.joined(half)
+    second = jnp.where(n_other > 0, among_other, anywhere)
     half = batch.rows(second)
     half = eqx.tree_at(lambda b: b.positive_weight, half, jnp.zeros_like(half.positive_weight))
     return batch.rows(first).joined(half)
@@ -157,11 +167,11 @@ def stratified_rows(batch: Batch, key, size: int) -> Batch:
 
 def _optimise(loss_fn, params, rebuild, hyper, config: FitConfig, progress, batch: Batch,
               key, weight_decay: bool = False, early_stopping: bool = False,
-              criterion: str | None = None, stratified: bool = False):
+              criterion: str | None = None, stratified: str | None = None):
     """Adam (AdamW with `weight_decay`) on `loss_fn(rebuild(params), batch, hyper) ->
     (loss, parts)` until converged or max_steps; with `config.batch_size`, each step sees
-    that many pairs of `batch`, drawn with `key` (with `stratified`, that many D+ pairs and
-    as many others: `stratified_rows`).
+    that many pairs of `batch`, drawn with `key` (with `stratified` 'other' or 'union', that
+    many D+ pairs and as many others or as many of all: `stratified_rows`).
 
     Returns (params, steps_taken, final_loss, history). The fit stops after `patience` chunks
     without a relative improvement of `tolerance` on the best chunk loss. With
@@ -191,7 +201,8 @@ def _optimise(loss_fn, params, rebuild, hyper, config: FitConfig, progress, batc
         params, opt_state, count = carry
         seen = batch
         if sampled and stratified:
-            seen = stratified_rows(batch, jax.random.fold_in(key, count), config.batch_size)
+            seen = stratified_rows(batch, jax.random.fold_in(key, count), config.batch_size,
+                                   stratified)
         elif sampled:
             index = jax.random.randint(jax.random.fold_in(key, count), (config.batch_size,), 0,
                                        rows)
@@ -300,9 +311,11 @@ def make_train(system: AbstractSystem, config: FitConfig, method="iocfdmq",
                                                  progress, batch,
                                                  jax.random.fold_in(key, 0x5EED),
                                                  trainer.weight_decay, trainer.early_stopping,
-                                                 criterion="ioc" if joint else None,
-                                                 stratified=config.stratified_batches and
-                                                 trainer.reads_dynamics)
+                                                 criterion="ioc" if joint else
+                                                 trainer.criterion,
+                                                 stratified=trainer.paired_batches or (
+                                                     "other" if config.stratified_batches and
+                                                     trainer.reads_dynamics else None))
         if joint:
             value, refined = rebuild(params)
             return TrainResult(value, steps, loss, history,
@@ -393,7 +406,8 @@ def prepare(system: AbstractSystem, demos: Demonstrations, method,
                           "squash into")
     pairs = method.training_pairs(demos)
     normalising = pairs  # label-blind reads no label, so every pair is its D+
-    if method.labels and pairs.n_suboptimal and not config.suboptimal_in_normaliser:
+    if (method.labels and pairs.n_suboptimal and not config.suboptimal_in_normaliser
+            and not method.trainer.union_normaliser):
         normalising = pairs.optimal_only()
     reads_g = method.trainer.reads_dynamics
     joint = config.joint_dynamics and reads_g

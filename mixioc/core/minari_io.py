@@ -137,6 +137,10 @@ def to_minari(demos: Demonstrations, dataset_id: str, rewards=None, *,
 
     if not isinstance(demos, Demonstrations):
         raise MixiocError(f"to_minari needs Demonstrations, got {type(demos).__name__}")
+    if demos.unlabelled is not None and demos.unlabelled.any():
+        raise MixiocError(f"to_minari cannot store unlabelled pairs ({int(demos.unlabelled.sum())}"
+                          " here) yet: Minari's labels are optimal or not; save them with "
+                          "Demonstrations.save instead")
     if demos.next_states is None:
         raise MixiocError("to_minari needs next_states: a Minari episode of T steps stores "
                           "T + 1 observations, and the last one is a next state")

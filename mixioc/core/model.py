@@ -25,7 +25,7 @@ from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_npz, read_npz
 from mixioc.core.system import AbstractSystem, NominalSystem
 from mixioc.core.trees import stack
-from mixioc.core.value import InputMap, KernelValue, MLPPolicy, MLPValue
+from mixioc.core.value import InputMap, KernelValue, MLPPolicy, MLPValue, TanhGaussianPolicy
 
 FORMAT_NAME = "mixioc-model"
 FORMAT_VERSION = 3
@@ -213,6 +213,10 @@ class FittedModel:
         atomic_write_npz(path, header, arrays)
 
 
+POLICY_KINDS = ("mlp-policy", "tanh-gaussian-policy")
+"""The saved network kinds that are policies (the rest are value models)."""
+
+
 def _describe_system(system: AbstractSystem) -> dict:
     bounds = system.control_bounds
     described = {
@@ -252,6 +256,13 @@ def _describe_network(network) -> dict:
         return {"kind": "mlp-policy", "periods": periods, "hidden": _hidden(network.net),
                 "activations": list(network.net.activations),
                 "control_dim": network.net.layers[-1].out_features}
+    if isinstance(network, TanhGaussianPolicy):
+        return {"kind": "tanh-gaussian-policy", "periods": periods,
+                "hidden": _hidden(network.net.actor),
+                "discriminator_hidden": _hidden(network.net.discriminator),
+                "extra": (network.net.discriminator.layers[0].in_features
+                          - network.input_map.feature_dim - network.control_dim),
+                "control_dim": network.control_dim, "squash": network.squash}
     if isinstance(network, KernelValue):
         return {"kind": "kernel-value", "periods": periods, "centers": list(network.centers.shape),
                 "beta": network.beta}
@@ -275,6 +286,12 @@ def _skeleton(description: dict, state_dim: int):
     if kind == "mlp-policy":
         return MLPPolicy(input_map, int(description["control_dim"]), 1.0, key,
                          tuple(description["hidden"]), tuple(description["activations"]))
+    if kind == "tanh-gaussian-policy":
+        d_u = int(description["control_dim"])
+        return TanhGaussianPolicy(input_map, d_u, jnp.zeros(d_u), jnp.ones(d_u), key,
+                                  tuple(description["hidden"]),
+                                  tuple(description["discriminator_hidden"]),
+                                  int(description["extra"]), bool(description["squash"]))
     if kind == "kernel-value":
         m, d = description["centers"]
         return KernelValue(input_map, jnp.zeros((m, d)), jnp.zeros(m), 1.0,
@@ -346,7 +363,8 @@ def load(path, system: AbstractSystem | None = None) -> FittedModel:
             raise MixiocError(f"model file {path}: array {i} contains NaN or inf")
         loaded.append(jnp.asarray(array, leaf.dtype))
     network = eqx.combine(jax.tree_util.tree_unflatten(treedef, loaded), static)
-    value, cloned = (None, network) if description["kind"] == "mlp-policy" else (network, None)
+    value, cloned = ((None, network) if description["kind"] in POLICY_KINDS
+                     else (network, None))
     return FittedModel(method, system, value, cloned, config, info, history, metadata,
                        encoder)
 

@@ -26,6 +26,7 @@ ACTIVATIONS = {
     "softplus": jax.nn.softplus,
     "silu": jax.nn.silu,
     "gelu": jax.nn.gelu,
+    "relu": jax.nn.relu,
 }
 """Hidden-layer activations by name. The paper's value network uses tanh then cosh."""
 
@@ -248,3 +249,94 @@ class MLPPolicy(eqx.Module):
 
     def __call__(self, state: jax.Array) -> jax.Array:
         return jax.lax.stop_gradient(self.output_scale) * self.net(self.input_map(state))
+
+
+MEAN_RANGE = (-9.0, 9.0)
+"""The pre-squash mean is clipped to this range (DWBC's official code; ISW-BC's uses +-7)."""
+LOG_STD_MIN = -5.0
+"""The log standard deviation's floor, reached smoothly (a softplus), with no ceiling. Both
+official codes clip it to [-5, 2]; on the LQ test, at the fits' default learning rate, a clip's
+flat top (or a tanh's) caught DWBC's fit at the widest distribution with no gradient back
+(policy error 2.1 where BC's is 0.04), and the soft floor alone fits (0.04)."""
+SQUASH_EPS = 1e-6
+"""A demonstrated control is kept this far (in half widths) inside the box before atanh."""
+
+
+class TanhGaussianPolicy(eqx.Module):
+    """A stochastic policy with a discriminator beside it, for the discriminator-weighted
+    cloning methods (DWBC, ISW-BC: `mixioc.core.methods.weighted`).
+
+    The actor maps z to a mean m and a log standard deviation s per control; with a box
+    (`squash`) a control is u = c + h tanh(y), y ~ N(m, e^s) (the box's centre c and half width
+    h), as in both methods' official code; without one u = c + h y, with h the demonstrated
+    control's RMS. Deployed, the policy is its mode c + h tanh(m). The discriminator maps
+    (z, the normalised control (u - c) / h, `extra` more inputs) to one logit. Both networks
+    sit in `net`, the part a fit trains.
+    """
+
+    input_map: InputMap
+    net: eqx.Module
+    centre: jax.Array
+    half: jax.Array
+    squash: bool = eqx.field(static=True)
+
+    def __init__(self, input_map: InputMap, control_dim: int, centre, half, key: jax.Array,
+                 hidden: tuple[int, ...], discriminator_hidden: tuple[int, ...],
+                 extra: int = 0, squash: bool = True):
+        actor_key, discriminator_key = jax.random.split(key)
+        relu = ("relu",)
+        self.input_map = input_map
+        self.net = _ActorDiscriminator(
+            _MLP(input_map.feature_dim, tuple(hidden), 2 * control_dim,
+                 relu * len(hidden), actor_key),
+            _MLP(input_map.feature_dim + control_dim + extra, tuple(discriminator_hidden), 1,
+                 relu * len(discriminator_hidden), discriminator_key))
+        self.centre = jnp.broadcast_to(jnp.asarray(centre, jnp.float32), (control_dim,))
+        self.half = jnp.broadcast_to(jnp.asarray(half, jnp.float32), (control_dim,))
+        self.squash = bool(squash)
+
+    @property
+    def control_dim(self) -> int:
+        return self.centre.shape[0]
+
+    def heads(self, state: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """(mean, log std) of the pre-squash Gaussian at one state: the mean clipped, the log
+        std above `LOG_STD_MIN`."""
+        out = self.net.actor(self.input_map(state))
+        d_u = self.control_dim
+        log_std = LOG_STD_MIN + jax.nn.softplus(out[d_u:] - LOG_STD_MIN)
+        return jnp.clip(out[:d_u], *MEAN_RANGE), log_std
+
+    def normalised(self, control: jax.Array) -> jax.Array:
+        """(u - c) / h, kept inside (-1, 1) with a box."""
+        y = (control - jax.lax.stop_gradient(self.centre)) / jax.lax.stop_gradient(self.half)
+        return jnp.clip(y, -1.0 + SQUASH_EPS, 1.0 - SQUASH_EPS) if self.squash else y
+
+    def log_density(self, state: jax.Array, control: jax.Array) -> jax.Array:
+        """log pi(u | x) per control dimension, (d_u,), in normalised control units (the
+        constant -log h left out): the Gaussian's log density at atanh((u - c) / h) less
+        log(1 - ((u - c) / h)^2), the tanh's Jacobian."""
+        mean, log_std = self.heads(state)
+        y = self.normalised(control)
+        pre = jnp.arctanh(y) if self.squash else y
+        gaussian = (-0.5 * jnp.square((pre - mean) * jnp.exp(-log_std)) - log_std
+                    - 0.5 * math.log(2.0 * math.pi))
+        return gaussian - jnp.log1p(-jnp.square(y)) if self.squash else gaussian
+
+    def discriminate(self, state: jax.Array, control: jax.Array,
+                     extra: jax.Array | None = None) -> jax.Array:
+        """The discriminator's logit for one pair (with `extra` inputs, DWBC's)."""
+        parts = [self.input_map(state), self.normalised(control)]
+        if extra is not None:
+            parts.append(extra)
+        return self.net.discriminator(jnp.concatenate(parts))[0]
+
+    def __call__(self, state: jax.Array) -> jax.Array:
+        mean, _ = self.heads(state)
+        mode = jnp.tanh(mean) if self.squash else mean
+        return jax.lax.stop_gradient(self.centre) + jax.lax.stop_gradient(self.half) * mode
+
+
+class _ActorDiscriminator(eqx.Module):
+    actor: _MLP
+    discriminator: _MLP

@@ -19,7 +19,8 @@ from mixioc.core.methods import get_method
 from mixioc.tasks.base import Task
 
 LATER_FIT_FIELDS = {"joint_dynamics": False, "dynamics_weight": 0.1,
-                    "stratified_batches": False}
+                    "stratified_batches": False, "dwbc_alpha": 7.5, "dwbc_eta": 0.5,
+                    "iswbc_penalty": 1.0}
 """FitConfig fields added after sweeps were recorded, with the values those sweeps ran with:
 a digest leaves a field out while it has that value, so the folders of those sweeps still
 resume."""

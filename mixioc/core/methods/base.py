@@ -42,12 +42,26 @@ class Trainer:
     early_stopping: bool = False
     """Its loss reports a 'validation' part (on held-out pairs): the fit returns the
     parameters of the chunk where that was lowest."""
+    paired_batches: str | None = None
+    """With `FitConfig.batch_size`, each step draws batch_size D+ pairs and as many among the
+    others ('other') or among all pairs ('union'), each half with the other half's weight
+    zeroed (`mixioc.core.fit.stratified_rows`); None: as `FitConfig.stratified_batches` says
+    for a value network, uniformly over all pairs for the rest."""
+    criterion: str | None = None
+    """A non-negative part of the loss that the stopping test reads instead of the total (a
+    total that may be negative: a likelihood with learned variance)."""
+    union_normaliser: bool = False
+    """Normalise the network's input by every pair the fit is given, D- included, whatever
+    `FitConfig.suboptimal_in_normaliser` says (a discriminator reads both sets)."""
 
     def __post_init__(self):
         if self.produces not in ("value", "policy"):
             raise ValueError(f"a trainer produces 'value' or 'policy', not {self.produces!r}")
         if (self.solve is None) == (self.initial is None or self.loss is None):
             raise ValueError("a trainer has either initial and loss, or solve")
+        if self.paired_batches not in (None, "other", "union"):
+            raise ValueError(f"paired_batches is None, 'other' or 'union', not "
+                             f"{self.paired_batches!r}")
 
     @property
     def iterative(self) -> bool:
@@ -114,10 +128,14 @@ class Method:
         return demos
 
     def weights(self, demos: Demonstrations) -> tuple[np.ndarray, np.ndarray]:
-        """Per pair of `training_pairs(demos)`, its weight in D+ and in D- (each 0 or 1)."""
+        """Per pair of `training_pairs(demos)`, its weight in D+ and in D- (each 0 or 1): an
+        unlabelled pair is in neither (`Demonstrations.unlabelled`)."""
         optimal = (demos.optimal.astype(np.float32) if self.labels
                    else np.ones(demos.n, np.float32))
-        suboptimal = 1.0 - optimal if self.uses_suboptimal else np.zeros(demos.n, np.float32)
+        suboptimal = (demos.labelled_suboptimal.astype(np.float32)
+                      if self.uses_suboptimal and self.labels
+                      else 1.0 - optimal if self.uses_suboptimal
+                      else np.zeros(demos.n, np.float32))
         return optimal, suboptimal
 
 
