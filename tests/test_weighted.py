@@ -13,7 +13,7 @@ import pytest
 import mixioc
 from mixioc.core.errors import MixiocError
 from mixioc.core.fit import make_batch, stratified_rows
-from mixioc.core.methods import DWBC, IOCFDMQ, ISWBC
+from mixioc.core.methods import BC_ALL, DWBC, IOCFDMQ, ISWBC
 from mixioc.core.methods.weighted import (
     dwbc_loss,
     gradient_penalty,
@@ -194,6 +194,8 @@ def test_which_pairs_each_reads_and_how_a_step_draws_them(lq_problem):
         np.testing.assert_array_equal(expert, pool.optimal)
         np.testing.assert_array_equal(second, other)
     assert not IOCFDMQ.weights(pool)[1][75:].any()  # no hinge on an unlabelled pair
+    every, none = BC_ALL.weights(pool)  # BC-all: every pair as if optimal
+    assert BC_ALL.training_pairs(pool) is pool and every.all() and not none.any()
     system = _system(lq_problem)
     batch = make_batch(system, demos, ISWBC, 1.0)
     seen = stratified_rows(batch, jax.random.key(0), 64, "union")

@@ -37,7 +37,6 @@ import argparse
 import csv
 import io
 import json
-import platform
 import subprocess
 import sys
 import time
@@ -57,6 +56,7 @@ from mixioc.experiments.blocks import policy_errors
 from mixioc.experiments.dynamics_table import control_matrix_error
 from mixioc.experiments.paired import bootstrap_ci
 from mixioc.experiments.protocols import MEASURED_SETTINGS, fit_defaults
+from mixioc.experiments.records import cpu_model
 from mixioc.tasks.gym import evaluate, jax_policy, record_episodes
 from mixioc.tasks.mujoco import simulator_control_matrix
 from mixioc.tasks.registry import get_task
@@ -70,6 +70,7 @@ VARIANTS = {
     # name: (method, files, FitConfig changes on top of the library's defaults)
     "bc": ("bc", "both", {}),
     "bc-tuned": ("bc-tuned", "both", {}),
+    "bc-all": ("bc-all", "both", {}),
     "iocfod": ("iocfod", "both", {}),
     "iocfdmq": ("iocfdmq", "both", {}),
     "iocfdmq-l0": ("iocfdmq", "both", {"lambda_minus": 0.0}),
@@ -79,6 +80,10 @@ VARIANTS = {
     "iocfdmq-l1-m1": ("iocfdmq", "both", {"lambda_minus": 1.0, "margin": 1.0}),
     "dwbc": ("dwbc", "both", {}),
     "iswbc": ("iswbc", "both", {}),
+    "dwbc-opt": ("dwbc", "optimal", {}),
+    "bc-256": ("bc", "both", {"hidden": (256, 256), "bc_activations": ("relu", "relu")}),
+    "iocfod-256": ("iocfod", "both", {"hidden": (256, 256), "activations": ("tanh", "cosh")}),
+    "iocfdmq-256": ("iocfdmq", "both", {"hidden": (256, 256), "activations": ("tanh", "cosh")}),
     "iocfod-opt": ("iocfod", "optimal", {}),
     "iocfod-paper": ("iocfod", "both", PAPER),
     "iocfdmq-paper": ("iocfdmq", "both", MEASURED),
@@ -86,7 +91,11 @@ VARIANTS = {
     "iocfdmq-before": ("iocfdmq", "both", {**MEASURED, "squashed": True,
                                             "joint_dynamics": True}),
 }
-"""`-paper`: as a user's defaults gave before issue 30; `-before`: the squashed joint fit
+"""`dwbc-opt`: DWBC given the optimal file alone, where its weights are one constant and it
+is behaviour cloning by the tanh-Gaussian likelihood on its larger networks (what the
+discriminator adds is `dwbc` minus `dwbc-opt`). `-256`: the network two layers of 256 (BC's
+with ReLU, as DWBC's), the rest as the defaults. `-paper`: as a user's defaults gave before
+issue 30; `-before`: the squashed joint fit
 with the rest as before (issue 30's table's rows with both settings; IOCfOD's dynamics there
 read its D+ transitions and the D- ones only through the separate fit, as they did)."""
 
@@ -96,15 +105,6 @@ def _seeds(text: str) -> list[int]:
         low, high = text.split("-")
         return list(range(int(low), int(high) + 1))
     return [int(s) for s in text.split(",")]
-
-
-def _cpu() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
-        return next(line.split(":", 1)[1].strip() for line in out.splitlines()
-                    if line.startswith("Model name"))
-    except (OSError, StopIteration):
-        return platform.processor()
 
 
 SIZES = {"Hopper-v5": (3000, 2000), "Walker2d-v5": (8000, 2000)}
@@ -246,7 +246,7 @@ def main() -> None:
     random_returns = evaluate(task.env_id, None, args.episodes, task.first_seed())
     refs = {"expert": float(expert_returns.mean()), "random": float(random_returns.mean())}
     print(f"{task.name}: {sizes[0]} optimal pairs, {sizes[1]} sub-optimal; expert "
-          f"{refs['expert']:.0f}, random {refs['random']:.0f}; CPU {_cpu()}", flush=True)
+          f"{refs['expert']:.0f}, random {refs['random']:.0f}; CPU {cpu_model()}", flush=True)
     table = work / "rows.csv"
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                             text=True).stdout.strip()
@@ -254,7 +254,7 @@ def main() -> None:
         {"command": " ".join(sys.argv), "commit": commit, "dirty": bool(subprocess.run(
             ["git", "status", "--porcelain", "mixioc"], capture_output=True,
             text=True).stdout.strip()), "date": time.strftime("%Y-%m-%d %H:%M"),
-         "cpu": _cpu()}, indent=2) + "\n")
+         "cpu": cpu_model()}, indent=2) + "\n")
     rows = list(csv.DictReader(table.open())) if table.is_file() else []
     done = {(r["variant"], int(r["seed"])) for r in rows}
     cache: dict = {}
@@ -291,7 +291,10 @@ PAIRS = (("iocfdmq", "iocfod"), ("iocfdmq-l0", "iocfod"), ("iocfdmq-m1", "iocfod
          ("iocfdmq-l0.01-m1", "iocfod"), ("iocfdmq-l1-m1", "iocfod"), ("iocfod", "iocfod-opt"),
          ("iocfod", "iocfod-paper"), ("iocfdmq", "iocfdmq-paper"), ("iocfdmq", "iocfdmq-before"),
          ("iocfdmq", "bc"), ("iocfdmq", "bc-tuned"), ("iocfdmq", "dwbc"), ("iocfdmq", "iswbc"),
-         ("iocfod", "dwbc"), ("iocfod", "iswbc"), ("dwbc", "bc"), ("iswbc", "bc"))
+         ("iocfod", "dwbc"), ("iocfod", "iswbc"), ("dwbc", "bc"), ("iswbc", "bc"),
+         ("dwbc", "dwbc-opt"), ("dwbc-opt", "bc"), ("bc-256", "bc"), ("dwbc-opt", "bc-256"),
+         ("iocfod-256", "iocfod"), ("iocfdmq-256", "iocfdmq"), ("iocfdmq-256", "iocfod-256"),
+         ("iocfdmq-256", "dwbc-opt"))
 """The paired differences printed: what the labels add, what the random transitions add
 through the dynamics, the new defaults against the old, IOCfDMQ against BC, and both IOC
 methods against the discriminator-weighted cloning that a practitioner would pick for mixed

@@ -255,9 +255,11 @@ MEAN_RANGE = (-9.0, 9.0)
 """The pre-squash mean is clipped to this range (DWBC's official code; ISW-BC's uses +-7)."""
 LOG_STD_MIN = -5.0
 """The log standard deviation's floor, reached smoothly (a softplus), with no ceiling. Both
-official codes clip it to [-5, 2]; on the LQ test, at the fits' default learning rate, a clip's
-flat top (or a tanh's) caught DWBC's fit at the widest distribution with no gradient back
-(policy error 2.1 where BC's is 0.04), and the soft floor alone fits (0.04)."""
+official codes clip it to [-5, 2]. In development runs on the LQ test at the fits' default
+learning rate, DWBC's fit with that clip stalled with its likelihood flat (policy error 0.64
+on the mixed pairs, BC's 0.04), and with a smooth ceiling (a scaled tanh) it stalled at the
+widest distribution (2.1 on the optimal pairs alone); with the soft floor alone it fits
+(`benchmarks/probes/weighted_lq.py`: 0.065)."""
 SQUASH_EPS = 1e-6
 """A demonstrated control is kept this far (in half widths) inside the box before atanh."""
 

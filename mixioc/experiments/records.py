@@ -6,10 +6,22 @@ from __future__ import annotations
 import csv
 import io
 import json
+import platform
+import subprocess
 from pathlib import Path
 
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_text
+
+
+def cpu_model() -> str:
+    """The machine's CPU model (lscpu's 'Model name'), which every recorded result names."""
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
+        return next(line.split(":", 1)[1].strip() for line in out.splitlines()
+                    if line.startswith("Model name"))
+    except (OSError, StopIteration):
+        return platform.processor()
 
 
 def claim(out: Path, digest: str, described: dict) -> None:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from mixioc.core.errors import MixiocError
 from mixioc.core.methods.base import Method, Trainer, product_grid
-from mixioc.core.methods.bc import BC, BC_TRAINER, BC_TUNED
+from mixioc.core.methods.bc import BC, BC_ALL, BC_TRAINER, BC_TUNED
 from mixioc.core.methods.iocfdmq import IOCFDMQ, VALUE_TRAINER
 from mixioc.core.methods.iocfod import IOCFOD, LABEL_BLIND
 from mixioc.core.methods.kernel import IOCFOD_KERNEL, KERNEL_TRAINER, fit_kernel, kernel_design
@@ -16,7 +16,7 @@ from mixioc.core.methods.weighted import DWBC, ISWBC
 
 METHODS: dict[str, Method] = {
     method.name: method for method in (IOCFDMQ, IOCFOD, IOCFOD_KERNEL, LABEL_BLIND, BC,
-                                        BC_TUNED, DWBC, ISWBC)
+                                        BC_TUNED, BC_ALL, DWBC, ISWBC)
 }
 """Name -> `Method`. Searches follow this order (a method after the one it builds on); tables
 and figures list methods by name."""
@@ -32,6 +32,6 @@ def get_method(name) -> Method:
     return METHODS[name]
 
 
-__all__ = ["BC", "BC_TRAINER", "BC_TUNED", "DWBC", "IOCFDMQ", "IOCFOD", "IOCFOD_KERNEL", "ISWBC",
-           "KERNEL_TRAINER", "LABEL_BLIND", "METHODS", "VALUE_TRAINER", "Method", "Trainer",
-           "fit_kernel", "get_method", "kernel_design", "product_grid"]
+__all__ = ["BC", "BC_ALL", "BC_TRAINER", "BC_TUNED", "DWBC", "IOCFDMQ", "IOCFOD", "IOCFOD_KERNEL",
+           "ISWBC", "KERNEL_TRAINER", "LABEL_BLIND", "METHODS", "VALUE_TRAINER", "Method",
+           "Trainer", "fit_kernel", "get_method", "kernel_design", "product_grid"]

@@ -1,5 +1,6 @@
 """Behaviour cloning: an MLP regressing the optimal controls on their states, plain (the
-paper's kind of baseline) and tuned as practitioners tune it."""
+paper's kind of baseline) and tuned as practitioners tune it, and on every pair whatever its
+label (the mixed-quality literature's BC-all)."""
 
 from __future__ import annotations
 
@@ -82,4 +83,15 @@ BC_TUNED = HeldOutCloning(
     search_grid=product_grid(weight_decay=(1e-4, 1e-3, 1e-2), keep_best=(0.0, 1.0)),
     search_base="bc",
     plot_style=(0, (3, 1, 1, 1)),
+)
+
+BC_ALL = Method(
+    name="bc-all",
+    label="BC-all",
+    summary="BC on every pair, labels ignored (the mixed-quality papers' BC-all baseline)",
+    trainer=BC_TRAINER,
+    uses_suboptimal=True,
+    labels=False,
+    search_grid=product_grid(learning_rate=(1e-3, 3e-3, 1e-2)),
+    plot_style=(0, (1, 3)),
 )

@@ -69,6 +69,9 @@ def weighted_mean(values, weight):
 
 
 def initial_policy(extra: bool):
+    """The trainer's `initial`: a `TanhGaussianPolicy` in the system's control box (without
+    one, a Gaussian in units of the demonstrated control's RMS), its discriminator reading
+    `extra` log densities per control dimension (DWBC's) or none."""
     def initial(key, input_map, output_scale, system, config):
         d_u = system.control_dim
         if system.bounded:
@@ -105,6 +108,9 @@ def dwbc_policy_weights(d, eta, alpha):
 
 
 def dwbc_loss(model, system, batch, settings):
+    """DWBC's policy loss plus its discriminator's positive-unlabelled loss (the module doc),
+    the D+ weights as D_E and the D- weights as D_O; parts 'policy', 'discriminator' and
+    'cloning' (the policy's likelihood on D_E alone, what the stopping test reads)."""
     expert, other = batch.positive_weight, batch.negative_weight
     nll, log_density = likelihood(model, batch.states, batch.controls)
     low, high = LOG_DENSITY_RANGE
@@ -144,6 +150,9 @@ def gradient_penalty(discriminator, inputs, present):
 
 
 def iswbc_loss(model, system, batch, settings):
+    """ISW-BC's weighted likelihood on the union plus its discriminator's loss and gradient
+    penalty (the module doc), the D+ weights as D_E and the D- weights as D_U; parts
+    'policy', 'discriminator', 'penalty' and 'cloning'."""
     expert, union = batch.positive_weight, batch.negative_weight
     nll, _ = likelihood(model, batch.states, batch.controls)
     inputs = jax.vmap(lambda x, u: jnp.concatenate([model.input_map(x), model.normalised(u)]))(
