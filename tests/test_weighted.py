@@ -118,9 +118,12 @@ def test_the_gradient_penalty_interpolates_each_row_with_its_partners():
     quadratic = gradient_penalty(lambda x: jnp.atleast_1d(0.5 * x @ x), jnp.asarray(rows),
                                  jnp.asarray(present))
     t = (np.arange(4) + 0.5)[:, None] / 4
-    half, nxt = np.roll(rows, 2, axis=0), np.roll(rows, 1, axis=0)
-    mixed = np.concatenate([t * rows + (1 - t) * half, (1 - t) * rows + t * nxt])
-    both = np.concatenate([present * np.roll(present, 2), present * np.roll(present, 1)])
+    within = ((2 * np.arange(4)) % 4 + 0.5)[:, None] / 4  # (0, 1) in each half
+    half, nxt = np.roll(rows, -2, axis=0), np.roll(rows, 1, axis=0)
+    mixed = np.concatenate([within * rows + (1 - within) * half, (1 - t) * rows + t * nxt])
+    both = np.concatenate([present * np.roll(present, -2), present * np.roll(present, 1)])
+    # rows 0, 1 (the expert half) meet rows 2, 3 at expert shares 1/8, 5/8 and 7/8, 3/8
+    assert sorted(np.r_[within[:2, 0], 1 - within[2:, 0]]) == [0.125, 0.375, 0.625, 0.875]
     expected = np.sum(both * (np.linalg.norm(mixed, axis=1) - 1) ** 2) / both.sum()
     assert float(quadratic) == pytest.approx(expected, rel=1e-5)
 
@@ -194,6 +197,11 @@ def test_which_pairs_each_reads_and_how_a_step_draws_them(lq_problem):
         np.testing.assert_array_equal(expert, pool.optimal)
         np.testing.assert_array_equal(second, other)
     assert not IOCFDMQ.weights(pool)[1][75:].any()  # no hinge on an unlabelled pair
+    system = _system(lq_problem)
+    for method in (DWBC, ISWBC):  # they always step on paired mini-batches
+        assert mixioc.FitConfig().resolved(system, method).batch_size == 256
+        assert mixioc.FitConfig(batch_size=64).resolved(system, method).batch_size == 64
+    assert mixioc.FitConfig().resolved(system, BC_ALL).batch_size is None
     every, none = BC_ALL.weights(pool)  # BC-all: every pair as if optimal
     assert BC_ALL.training_pairs(pool) is pool and every.all() and not none.any()
     system = _system(lq_problem)

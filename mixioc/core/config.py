@@ -11,6 +11,10 @@ import numpy as np
 from mixioc.core.errors import MixiocError
 from mixioc.core.value import ACTIVATIONS
 
+PAIRED_BATCH = 256
+"""The mini-batch of a trainer that draws paired batches (`Trainer.paired_batches`: DWBC,
+ISW-BC), per set, where `batch_size` is None: the official codes' size."""
+
 HYPER_PARAMETERS = ("learning_rate", "lambda_minus", "margin", "lambda_value", "output_gain",
                     "weight_decay", "keep_best", "dynamics_weight", "dwbc_alpha", "dwbc_eta",
                     "iswbc_penalty")
@@ -135,7 +139,9 @@ class FitConfig:
         """The settings a fit of `method` (a `Method`) on `system` runs with: `squashed` and
         `joint_dynamics` left at None are chosen by the system, True for a value network
         trained by gradient on a learned system (squashed only with bounds, the joint fit
-        only where `demos`, when given, have the next states it learns from), else False."""
+        only where `demos`, when given, have the next states it learns from), else False;
+        a trainer that draws paired batches (DWBC's, ISW-BC's) gets `batch_size`
+        `PAIRED_BATCH` where it is None."""
         learned = bool(getattr(system, "learned", False)) and method.every_transition
         changes = {}
         if self.squashed is None:
@@ -143,6 +149,8 @@ class FitConfig:
         if self.joint_dynamics is None:
             changes["joint_dynamics"] = learned and (demos is None
                                                      or demos.next_states is not None)
+        if self.batch_size is None and method.trainer.paired_batches:
+            changes["batch_size"] = PAIRED_BATCH  # DWBC and ISW-BC step on mini-batches
         return self.replace(**changes) if changes else self
 
     def replace(self, **changes) -> FitConfig:

@@ -28,14 +28,16 @@ Departures from the official code, each because of what mixioc runs on or in:
 * DWBC's discriminator takes (z, u, the normalised log densities) through one first layer
   where the official code has two of 128 units concatenated; our first layer contains theirs.
 * The gradient penalty interpolates each row of a step's batch with the row half a batch away
-  (a D_E pair with a D_O or D_U one) and with the next row, at coefficients spread evenly
-  over [0, 1]: the rows are random draws, so no extra key is needed. It penalises grad c
-  itself, where the official code takes log(1 / sigma(c) - 1) = -c (up to its 1e-3 terms).
+  (a D_E pair with a D_U one) and with the next row, at coefficients spread evenly over
+  (0, 1) within each half: the rows are random draws, so no extra key is needed. So both
+  always step on mini-batches: with `batch_size` None, 256 pairs of each set (the official
+  codes' size; `FitConfig.resolved`). It penalises grad c itself, where the official code
+  takes log(1 / sigma(c) - 1) = -c (up to its 1e-3 terms).
 * The log standard deviation has a soft floor at -5 and no ceiling, where both clip it to
   [-5, 2] (`mixioc.core.value.LOG_STD_MIN`).
 * No weight decay (DWBC's policy uses 0.005): the tuned BC is where weight decay is searched.
-* Inputs are normalised by every pair given (as both official codes normalise by their pool),
-  not by D+ alone as the value methods are.
+* Inputs are normalised by every pair given (as DWBC's code does; ISW-BC's normalises by its
+  imperfect set), not by D+ alone as the value methods are.
 """
 
 from __future__ import annotations
@@ -137,13 +139,19 @@ def iswbc_weight(logits):
 
 def gradient_penalty(discriminator, inputs, present):
     """mean (||grad c|| - 1)^2 at interpolations of each row with the row half a batch away
-    and with the next row (coefficients evenly spread over [0, 1]), over pairs of rows that
-    both hold a pair (`present`)."""
+    and with the next row, over pairs of rows that both hold a pair (`present`). In a paired
+    batch [D_E; D_U] the first mix joins each expert row with a union row; its coefficients
+    run evenly over (0, 1) within each half, so that the points cover the whole segment
+    between the two from either end (as the official uniform draw does)."""
     n = inputs.shape[0]
-    t = ((jnp.arange(n) + 0.5) / n)[:, None]
-    half, nxt = jnp.roll(inputs, n // 2, axis=0), jnp.roll(inputs, 1, axis=0)
-    mixed = jnp.concatenate([t * inputs + (1 - t) * half, (1 - t) * inputs + t * nxt])
-    both = jnp.concatenate([present * jnp.roll(present, n // 2), present * jnp.roll(present, 1)])
+    index = jnp.arange(n)
+    t = ((index + 0.5) / n)[:, None]
+    within = (((2 * index) % n + 0.5) / n)[:, None]
+    half, nxt = jnp.roll(inputs, -(n // 2), axis=0), jnp.roll(inputs, 1, axis=0)
+    mixed = jnp.concatenate([within * inputs + (1 - within) * half,
+                             (1 - t) * inputs + t * nxt])
+    both = jnp.concatenate([present * jnp.roll(present, -(n // 2)),
+                            present * jnp.roll(present, 1)])
     grads = jax.vmap(jax.grad(lambda x: discriminator(x)[0]))(mixed)
     norm = jnp.sqrt(jnp.sum(jnp.square(grads), axis=-1) + 1e-12)
     return weighted_mean(jnp.square(norm - 1.0), both)
