@@ -23,6 +23,9 @@ from mixioc.experiments.report import markdown_table
 from mixioc.experiments.sweep import run_sweep
 from mixioc.experiments.task_protocols import outputs as task_outputs
 from mixioc.tasks import PENDULUM
+from mixioc.tasks.field import PROTOCOLS, FieldTask, field_task
+from mixioc.tasks.gym import GymTask
+from mixioc.tasks.registry import TASKS
 
 
 def add_parser(commands) -> None:
@@ -49,6 +52,13 @@ def add_parser(commands) -> None:
                              "no-hinge-optimal-normaliser, raw-loss, box-normaliser, squashed "
                              "(learned dynamics and observed: also joint); "
                              "a gymnasium task: squashed, wide, joint")
+    parser.add_argument("--protocol", choices=PROTOCOLS,
+                        help="a gymnasium task with an expert (hopper, walker2d): one of the "
+                             "mixed-quality literature's protocols instead of the paper's: K "
+                             "labelled expert episodes and a pool of 10 K expert and random "
+                             "episodes (pool), of expert episodes, some with random controls "
+                             "(noisy-expert), or the pool with expert episodes kept one pair "
+                             "in 20 (subsampled); every method on the same pairs")
     parser.add_argument("--mode", choices=("rollout", "label-flip"),
                         help="pendulum: how sub-optimal pairs are made (default: rollout)")
     parser.add_argument("--n-pairs", type=list_of(positive_int, "positive integers"),
@@ -85,8 +95,19 @@ def default_out(args, task) -> Path:
     return Path("runs") / name
 
 
+def with_protocol(task, protocol: str | None):
+    """`task` on a field `protocol` (`mixioc.tasks.field`): the registered `TASK-PROTOCOL`
+    where there is one, else built from the task's expert."""
+    if protocol is None:
+        return task
+    if isinstance(task, FieldTask) or not isinstance(task, GymTask) or not task.has_expert():
+        raise MixiocError(f"--protocol: for a gymnasium task with an expert (hopper, "
+                          f"walker2d), not {task.name}")
+    return TASKS.get(f"{task.name}-{protocol}") or field_task(task, protocol)
+
+
 def run(args) -> int:
-    task = task_of(args.task, args.unbounded, args.mode)
+    task = with_protocol(task_of(args.task, args.unbounded, args.mode), args.protocol)
     if not task.has_expert():
         raise MixiocError(f"{task.name} has no expert, so there is no sweep to reproduce; "
                           "record demonstrations with `mixioc record` and fit them")

@@ -81,6 +81,13 @@ class SweepConfig:
     pairs and, through its dynamics, the same sub-optimal transitions; the paired
     differences pair a share with the same share. False: the paper's protocol, where those
     methods fit the N optimal pairs of share 0 alone."""
+    one_draw: bool = False
+    """The field's protocols (`mixioc.tasks.field`): every method runs at every share on the
+    same draw, whichever pairs it reads, and the paired differences pair a share with the
+    same share."""
+    axis: str = "N"
+    """What the tables' and figures' N counts, in words (`N`, pairs; `K`, the field's
+    labelled expert episodes); it changes no result, so the digest leaves it out."""
 
     def all_pairs(self) -> tuple[int, ...]:
         """Every N of the returns: `n_pairs` and `extended_pairs`, sorted."""
@@ -89,7 +96,7 @@ class SweepConfig:
     def fractions(self, method: str) -> tuple[float, ...]:
         """The mixes `method` is run at."""
         method = get_method(method)
-        if method.uses_suboptimal:
+        if method.uses_suboptimal or self.one_draw:
             return self.suboptimal_fractions
         if self.shared_draws and method.every_transition:
             return (0.0, *self.suboptimal_fractions)
@@ -113,8 +120,10 @@ class SweepConfig:
         records and checks before it resumes."""
         settings = dataclasses.asdict(self)
         settings.pop("label")  # words only: a folder resumes under another label
-        if not settings["shared_draws"]:  # added later: older folders still resume
-            settings.pop("shared_draws")
+        settings.pop("axis")
+        for name in ("shared_draws", "one_draw"):  # added later: older folders still resume
+            if not settings[name]:
+                settings.pop(name)
         for name, default in LATER_FIT_FIELDS.items():
             if settings["fit"].get(name) == default:
                 settings["fit"].pop(name)

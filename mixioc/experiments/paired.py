@@ -156,14 +156,15 @@ def _pair(ours: dict, theirs: dict, fixed: float | None, label, scores: bool) ->
     return list(lines.values())
 
 
-def paired_table(lines: list[dict], what: str | None = None, digits: int = 2) -> str:
-    """Markdown: rows the comparisons, columns N, cells 'mean difference [95% interval]
-    above/below zero of seeds', then (for scores) the failing seeds of both sides; `what`
-    replaces the heading's 'normalised score'; `digits` decimals."""
+def paired_table(lines: list[dict], what: str | None = None, digits: int = 2,
+                 axis: str = "N") -> str:
+    """Markdown: rows the comparisons, columns N (or what `axis` names), cells 'mean
+    difference [95% interval] above/below zero of seeds', then (for scores) the failing seeds
+    of both sides; `what` replaces the heading's 'normalised score'; `digits` decimals."""
     if not lines:
         return ""
     ns = sorted({p["n_pairs"] for line in lines for p in line["points"]})
-    header = ["| comparison | " + " | ".join(f"N={n}" for n in ns) + " |",
+    header = ["| comparison | " + " | ".join(f"{axis}={n}" for n in ns) + " |",
               "|" + "---|" * (len(ns) + 1)]
 
     def rows(cell) -> list[str]:

@@ -58,7 +58,7 @@ def plot_returns(summary: dict, path, panels=()) -> None:
             axes.axhline(refs[name]["mean"], color=colour, linewidth=1.0, linestyle="--",
                          label=f"{name} ({refs[name]['mean']:.1f})")
         axes.set_xscale("log")
-        axes.set_xlabel("demonstrated state-control pairs N")
+        axes.set_xlabel(_axis_label(summary))
         if title:
             axes.set_title(title, fontsize=10)
         if negative:  # returns are costs: the expert near zero, failures far below
@@ -69,6 +69,15 @@ def plot_returns(summary: dict, path, panels=()) -> None:
     _suptitle(figure, f"{summary['title']}: mean ± std over {len(summary['seeds'])} seeds")
     figure.tight_layout()
     _save(figure, path)
+
+
+AXIS_LABELS = {"N": "demonstrated state-control pairs N", "K": "labelled expert episodes K"}
+"""The x-axis of the returns and paired figures, by `SweepConfig.axis`."""
+
+
+def _axis_label(summary: dict) -> str:
+    axis = summary.get("axis", "N")
+    return AXIS_LABELS.get(axis, axis)
 
 
 def plot_paired(summary: dict, path) -> None:
@@ -89,7 +98,7 @@ def plot_paired(summary: dict, path) -> None:
             axes.fill_between(n, low, high, color=colour, alpha=0.15, linewidth=0)
         axes.axhline(0.0, color="black", linewidth=1.0)
         axes.set_xscale("log")
-        axes.set_xlabel("demonstrated state-control pairs N")
+        axes.set_xlabel(_axis_label(summary))
         axes.set_title(f"against {get_method(baseline).label}", fontsize=10)
         axes.grid(alpha=0.3)
         axes.legend(fontsize=7)

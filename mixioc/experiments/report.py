@@ -32,6 +32,7 @@ def summarise(rows: list[dict], refs: dict, config: SweepConfig,
             [float(r["average_return"]), float(r["normalized_score"]), float(r["fit_seconds"])]
             + [float(r[name]) for name in metrics])
     lines = []
+    plain = config.one_draw and len(config.suboptimal_fractions) == 1
     for (method, fraction), by_n in sorted(groups.items()):
         points = []
         for n in sorted(by_n):
@@ -46,7 +47,8 @@ def summarise(rows: list[dict], refs: dict, config: SweepConfig,
                           for i, name in enumerate(metrics)})
             points.append(point)
         lines.append({"method": method, "suboptimal_fraction": fraction,
-                      "label": get_method(method).display(fraction), "points": points})
+                      "label": get_method(method).label if plain
+                      else get_method(method).display(fraction), "points": points})
     dynamics: dict = {}
     measured = ("error_optimal", "error_suboptimal") + tuple(config.task.dynamics_metrics)
     for r in dynamics_rows or []:
@@ -75,7 +77,8 @@ def summarise(rows: list[dict], refs: dict, config: SweepConfig,
     return {"task": config.task.name, "title": title, "references": refs,
             "lines": lines, "dynamics": dynamics_lines, "metrics": list(metrics),
             "episodes": config.episodes, "seeds": list(config.seeds), "paired": paired,
-            "paired_dynamics": dynamics_paired, "failing_score": FAILING_SCORE}
+            "paired_dynamics": dynamics_paired, "failing_score": FAILING_SCORE,
+            "axis": config.axis}
 
 
 def _compared(rows, method: str, baseline: str, config: SweepConfig) -> list[dict]:
@@ -86,7 +89,10 @@ def _compared(rows, method: str, baseline: str, config: SweepConfig) -> list[dic
     if method == baseline:
         lines = paired_differences(rows, method, baseline, baseline_share=0.0)
         return [line for line in lines if line["suboptimal_fraction"] > 0]
-    if not config.shared_draws:
+    if config.one_draw and len(config.suboptimal_fractions) == 1:  # one draw: plain names
+        names = (get_method(method).label, get_method(baseline).label)
+        return paired_differences(rows, method, baseline, labels=names)
+    if not (config.shared_draws or config.one_draw):
         return paired_differences(rows, method, baseline)
     shares = config.fractions(baseline)
     if len(shares) == 1:
@@ -111,9 +117,10 @@ def markdown_table(summary: dict) -> str:
     intervals."""
     digits = _digits(summary)
     ns = sorted({p["n_pairs"] for line in summary["lines"] for p in line["points"]})
+    axis = summary.get("axis", "N")
 
     def grid(cell) -> list[str]:
-        out = ["| method | " + " | ".join(f"N={n}" for n in ns) + " |",
+        out = ["| method | " + " | ".join(f"{axis}={n}" for n in ns) + " |",
                "|" + "---|" * (len(ns) + 1)]
         for line in summary["lines"]:
             by_n = {p["n_pairs"]: p for p in line["points"]}
@@ -147,7 +154,8 @@ def markdown_table(summary: dict) -> str:
         dns = sorted({p["n_pairs"] for line in summary["dynamics"] for p in line["points"]})
         lines += ["", "Next-state L2 error of the dynamic network on held-out pairs, mean ± std "
                   "over seeds:", "",
-                  "| sub-optimal share | test set | " + " | ".join(f"N={n}" for n in dns) + " |",
+                  "| sub-optimal share | test set | "
+                  + " | ".join(f"{axis}={n}" for n in dns) + " |",
                   "|" + "---|" * (len(dns) + 2)]
         for line in summary["dynamics"]:
             by_n = {p["n_pairs"]: p for p in line["points"]}
@@ -159,8 +167,9 @@ def markdown_table(summary: dict) -> str:
         if "g_error_mean" in summary["dynamics"][0]["points"][0]:
             lines += ["", "The learned G_nu against the simulator's one-step G at the held-out "
                       "expert states, RMS of ||G_nu - G||_F relative to ||G||_F, mean ± std over "
-                      "seeds:", "", "| sub-optimal share | " + " | ".join(f"N={n}" for n in dns)
-                      + " |", "|" + "---|" * (len(dns) + 1)]
+                      "seeds:", "", "| sub-optimal share | "
+                      + " | ".join(f"{axis}={n}" for n in dns) + " |",
+                      "|" + "---|" * (len(dns) + 1)]
             for line in summary["dynamics"]:
                 by_n = {p["n_pairs"]: p for p in line["points"]}
                 cells = [f"{by_n[n]['g_error_mean']:.3f} ± {by_n[n]['g_error_std']:.3f}"
@@ -171,7 +180,7 @@ def markdown_table(summary: dict) -> str:
     lines += ["", f"Failing seeds (normalised score below "
               f"{summary.get('failing_score', FAILING_SCORE)}), of the seeds run:", ""]
     lines += grid(lambda p: f"{p.get('failing', 0)} of {p['seeds']}")
-    paired = paired_table(summary.get("paired", []))
+    paired = paired_table(summary.get("paired", []), axis=axis)
     if paired:
         lines += ["", paired.rstrip("\n")]
     dynamics = paired_table(summary.get("paired_dynamics", []), what=(

@@ -20,6 +20,7 @@ from __future__ import annotations
 import functools
 
 from mixioc.tasks.base import Task
+from mixioc.tasks.field import SHARES, FieldTask
 from mixioc.tasks.gym import GymTask
 from mixioc.tasks.mixes import MixedTask
 from mixioc.tasks.observations import ObservedPendulumTask
@@ -109,6 +110,31 @@ def _(task: MixedTask, quick: bool = False) -> dict:
     return full
 
 
+FIELD_METHODS = ("iocfdmq", "iocfod", "dwbc", "iswbc", "bc-tuned", "bc-all")
+"""The field's protocols' methods: the paper's two, the two peers, the tuned BC on the
+labelled episodes and BC on every pair."""
+
+
+@sweep_protocol.register
+def _(task: FieldTask, quick: bool = False) -> dict:
+    """K = 1, 3 and 10 labelled expert episodes, the protocol's share (`field.SHARES`), 10
+    seeds, 50 test episodes, every method on one draw per seed, the library's defaults with
+    mini-batches of 512, IOCfDMQ paired against each, and the dynamics table of the draw's
+    dynamic networks (their error and G's, as the fits learned them); quick: K = 1 and 3,
+    two seeds, 10 episodes, pools for K = 3."""
+    share = SHARES[task.kind]
+    full = dict(n_pairs=(1, 3, 10), suboptimal_fractions=(share,), dynamics_fractions=(share,),
+                seeds=tuple(range(10)), episodes=50, methods=FIELD_METHODS, one_draw=True,
+                axis="K", settings="library", fit=(("batch_size", 512),),
+                comparisons=tuple(("iocfdmq", m) for m in FIELD_METHODS[1:]))
+    full.update(dict(task.sweep))
+    if quick:
+        full.update(n_pairs=(1, 3), seeds=(0, 1), episodes=10,
+                    task=(("expert_episodes", 3 * (1 + task.ratio)),
+                          ("fall_episodes", 6 * task.ratio)))
+    return full
+
+
 # --- the search ------------------------------------------------------------------------------
 
 @functools.singledispatch
@@ -136,6 +162,13 @@ def _(task: MixedTask) -> dict:
     """Demonstration seeds 1000 and 1001, N = 300 and 1000, 10 validation episodes, the
     mixed methods at 30% sub-optimal."""
     return dict(n_pairs=(300, 1000), seeds=(1000, 1001), episodes=10, fractions=(0.3,))
+
+
+@search_protocol.register
+def _(task: FieldTask) -> dict:
+    """Demonstration seeds 1000 and 1001, K = 1 and 3, 10 validation episodes, the sweep's
+    share."""
+    return dict(n_pairs=(1, 3), seeds=(1000, 1001), episodes=10, fractions=None)
 
 
 # --- the ablations ---------------------------------------------------------------------------
@@ -232,6 +265,11 @@ def _(task: GymTask) -> dict[str, str]:
     return {**outputs.dispatch(Task)(task), "returns": "returns.csv",
             "returns_figure": f"fig2b_{task.slug}.png",
             "dynamics": "dynamics.csv", "dynamics_figure": f"fig2a_{task.slug}.png"}
+
+
+@outputs.register
+def _(task: FieldTask) -> dict[str, str]:
+    return {**outputs.dispatch(GymTask)(task), "returns_figure": f"returns_{task.slug}.png"}
 
 
 @functools.singledispatch

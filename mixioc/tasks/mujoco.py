@@ -11,6 +11,7 @@ import dataclasses
 import numpy as np
 
 from mixioc.core.errors import MixiocError
+from mixioc.tasks.field import PROTOCOLS, field_task
 from mixioc.tasks.gym import SIMULATOR_G, GymTask, env_spec, environments
 from mixioc.tasks.mixes import mixed_task
 
@@ -71,9 +72,13 @@ MIXED_TASKS = [mixed_task(task, f"{name}-mixed{suffix}", noise, episodes, falls,
                           fall_episodes=800 if name.startswith("inverted") else 400)
                for name, (task, noise, fall, episodes) in MIXED.items()
                for suffix, falls in (("", None), ("-noisy", fall))]
+# The field's protocols (issue 32, `mixioc.tasks.field`): `hopper-pool`,
+# `walker2d-noisy-expert`, ... (`mixioc reproduce hopper --protocol pool`).
+FIELD_TASKS = [field_task(task, protocol) for task in (HOPPER, WALKER2D)
+               for protocol in PROTOCOLS]
 MUJOCO_TASKS = {task.name: task for task in (HOPPER, WALKER2D, INVERTED_PENDULUM,
                                              INVERTED_DOUBLE_PENDULUM, *COVERAGE_TASKS,
-                                             *MIXED_TASKS)}
+                                             *MIXED_TASKS, *FIELD_TASKS)}
 
 
 def _walker_state(x, nq):
