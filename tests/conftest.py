@@ -1,7 +1,32 @@
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import jax
 import numpy as np
 import pytest
 
 import mixioc
+
+# One persistent compilation cache for the whole run: both pytest-xdist workers and every
+# process a test starts (the environment variable, which JAX and `mixioc` read) compile a
+# program once, where each would compile the same tiny fits again. A test that checks the
+# cache's own setting sets and restores it.
+# The first process (pytest itself, whose environment the workers inherit) makes it and
+# removes it when the run ends.
+_OWN = "JAX_COMPILATION_CACHE_DIR" not in os.environ
+_COMPILED = Path(tempfile.gettempdir()) / f"mixioc-tests-jax-{os.getpid()}"
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_COMPILED))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                  float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if _OWN:
+        shutil.rmtree(_COMPILED, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

@@ -291,12 +291,18 @@ def test_compilation_cache_goes_under_the_mixioc_cache(small_demos, tmp_path, ca
     names = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")
     saved = {name: getattr(jax.config, name) for name in names}
     monkeypatch.delenv(cli.NO_JAX_CACHE)
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
     monkeypatch.setenv("MIXIOC_CACHE", str(tmp_path / "cache"))
     try:
         # A command that fails before compiling anything, so no program lands in the cache.
         run(capsys, "fit", small_demos, "--system", "cartpole", "--out", tmp_path / "m.npz")
         assert jax.config.jax_compilation_cache_dir == str(tmp_path / "cache" / "jax")
         assert jax.config.jax_persistent_cache_min_compile_time_secs == 0.5
+        # A cache the user put elsewhere through JAX's own variable stays there.
+        jax.config.update(names[0], str(tmp_path / "theirs"))
+        monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "theirs"))
+        run(capsys, "fit", small_demos, "--system", "cartpole", "--out", tmp_path / "m.npz")
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "theirs")
     finally:
         for name, value in saved.items():
             jax.config.update(name, value)

@@ -242,6 +242,8 @@ def test_bad_settings_for_the_weighted_methods_are_refused(lq_problem):
     demos = _mixed(lq_problem, n=20)
     with pytest.raises(MixiocError, match="dwbc_eta must be in"):
         mixioc.fit(system, demos, "dwbc", dwbc_eta=1.5)
+    with pytest.raises(MixiocError, match=r"dwbc_alpha must exceed 1 \+ dwbc_eta / 0.09 = 6.56"):
+        mixioc.fit(system, demos, "dwbc", dwbc_alpha=6.5)  # eta 0.5
     with pytest.raises(MixiocError, match="iswbc_penalty must be non-negative"):
         mixioc.fit(system, demos, "iswbc", iswbc_penalty=-1.0)
     with pytest.raises(MixiocError, match="no optimal pairs"):

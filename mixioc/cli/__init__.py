@@ -68,8 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def enable_compilation_cache() -> None:
     """JAX's persistent compilation cache in <default_cache_dir()>/jax, so a second run of a
-    command skips most compilation; off when $MIXIOC_NO_JAX_CACHE is set."""
-    if os.environ.get(NO_JAX_CACHE):
+    command skips most compilation; off when $MIXIOC_NO_JAX_CACHE is set, and left where
+    $JAX_COMPILATION_CACHE_DIR puts it when that is set."""
+    if os.environ.get(NO_JAX_CACHE) or os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         return
     jax.config.update("jax_compilation_cache_dir", str(default_cache_dir() / "jax"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)

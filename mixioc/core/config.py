@@ -15,6 +15,11 @@ PAIRED_BATCH = 256
 """The mini-batch of a trainer that draws paired batches (`Trainer.paired_batches`: DWBC,
 ISW-BC), per set, where `batch_size` is None: the official codes' size."""
 
+DWBC_SPREAD = 0.1 * 0.9
+"""The least d (1 - d) of DWBC's discriminator output d, clipped to [0.1, 0.9]: an expert
+pair's weight alpha - 1 - eta / (d (1 - d)) stays positive for every d where alpha exceeds
+1 + eta / 0.09 (`mixioc.core.methods.weighted.dwbc_policy_weights`)."""
+
 HYPER_PARAMETERS = ("learning_rate", "lambda_minus", "margin", "lambda_value", "output_gain",
                     "weight_decay", "keep_best", "dynamics_weight", "dwbc_alpha", "dwbc_eta",
                     "iswbc_penalty")
@@ -201,6 +206,12 @@ class FitConfig:
             raise MixiocError(f"dwbc_eta must be in (0, 1), got {self.dwbc_eta}")
         if not np.isfinite(self.dwbc_alpha):
             raise MixiocError(f"dwbc_alpha must be finite, got {self.dwbc_alpha}")
+        floor = 1.0 + self.dwbc_eta / DWBC_SPREAD
+        if self.dwbc_alpha <= floor:
+            raise MixiocError(
+                f"dwbc_alpha must exceed 1 + dwbc_eta / 0.09 = {floor:.3g} (got "
+                f"{self.dwbc_alpha}): below it an expert pair the discriminator is sure of "
+                "gets a negative weight, and DWBC pushes its policy away from the expert")
         if self.keep_best not in (0.0, 1.0):
             raise MixiocError(f"keep_best must be 0 or 1, got {self.keep_best}")
         if not 0 <= self.tolerance < 1:

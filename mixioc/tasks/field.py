@@ -186,6 +186,9 @@ def field_draw(pool: SeedPool, task: FieldTask, k: int, fraction: float,
     if task.kind == "noisy-expert":
         clean = _episodes(pool.optimal, expert_ids[k:k + supplement - bad])
         noisy = _episodes(pool.optimal, expert_ids[k + supplement - bad:k + supplement])
+        if task.control_bounds is None:
+            raise MixiocError(f"{task.name}: noisy-expert draws its random controls from the "
+                              "action box, and this environment's is unbounded")
         low, high = task.control_bounds
         controls = rng.uniform(low, high, size=noisy.controls.shape)
         bad_pairs = Demonstrations(noisy.states, controls, np.zeros(noisy.n, bool),
