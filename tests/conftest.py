@@ -19,9 +19,14 @@ _OWN = "JAX_COMPILATION_CACHE_DIR" not in os.environ
 _COMPILED = Path(tempfile.gettempdir()) / f"mixioc-tests-jax-{os.getpid()}"
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_COMPILED))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+# A size limit turns on JAX's file lock, so that no process reads an entry another is still
+# writing (a warning, which this suite makes an error).
+os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(2**34))
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 jax.config.update("jax_persistent_cache_min_compile_time_secs",
                   float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+jax.config.update("jax_compilation_cache_max_size",
+                  int(os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"]))
 
 
 def pytest_sessionfinish(session, exitstatus):

@@ -103,6 +103,15 @@ def test_a_noisy_expert_draw_keeps_the_experts_states_and_transitions_with_rando
     np.testing.assert_array_equal(draw.executed_controls[good], draw.controls[good])
 
 
+def test_a_share_that_leaves_a_part_empty_draws_without_it():
+    pool = _pool()
+    clean = field_draw(pool, _task("noisy-expert"), 1, 0.0, seed=0)  # no random controls
+    assert clean.n_optimal == LENGTH and int(clean.unlabelled.sum()) == 15 * LENGTH
+    assert not clean.labelled_suboptimal.any()
+    random = field_draw(pool, _task("pool"), 1, 0.95, seed=0)  # round(9.5): no expert left
+    assert random.n == LENGTH + 10 * 20 and int(random.labelled_suboptimal.sum()) == 200
+
+
 def test_a_subsampled_draw_keeps_one_expert_pair_in_twenty_and_the_random_episodes_whole():
     task, pool = _task("subsampled"), _pool()
     draw = field_draw(pool, task, 1, 0.8, seed=0)

@@ -122,7 +122,8 @@ def plot_dynamics_error(summary: dict, path) -> None:
             axes.plot(n, mean, marker="o", markersize=3, color=colour,
                       label=f"{line['suboptimal_fraction']:.0%} sub-optimal")
             axes.fill_between(n, mean - std, mean + std, color=colour, alpha=0.15, linewidth=0)
-        axes.set_xlabel("training pairs N")
+        axes.set_xlabel("training pairs N" if summary.get("axis", "N") == "N"
+                        else _axis_label(summary))
         axes.set_title(f"test on held-out {which.replace('sub', 'sub-')} pairs", fontsize=10)
         axes.grid(alpha=0.3)
         axes.legend(fontsize=8)

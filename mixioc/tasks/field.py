@@ -27,7 +27,8 @@ the K labelled episodes alone (IOCfOD's dynamics every transition); DWBC's and I
 discriminators read every pair not labelled optimal as unlabelled (they have no other
 label); BC-all reads every pair as optimal. Each seed's episodes are its own: the expert
 episodes E_0, E_1, ... of its pool (the first K labelled, the next ones the supplement's) and
-its random episodes R_0, R_1, ...; a larger K's labelled episodes hold a smaller K's.
+its random episodes R_0, R_1, ...; a larger K's labelled episodes hold a smaller K's (the
+subsampling offsets and the random controls are drawn per K).
 """
 
 from __future__ import annotations
@@ -137,8 +138,27 @@ class FieldTask(GymTask):
                           int(seed))
 
 
-def _episodes(pool: Demonstrations, ids) -> Demonstrations:
+def _episodes(pool: Demonstrations, ids) -> Demonstrations | None:
+    """The pairs of the episodes `ids` of `pool`, or None for no episode."""
+    if len(ids) == 0:
+        return None
     return pool.subset(np.flatnonzero(np.isin(pool.episode_ids, np.asarray(ids))))
+
+
+def _relabelled(task: FieldTask, episodes: Demonstrations | None, rng) -> Demonstrations | None:
+    """`noisy-expert`'s sub-optimal pairs: the expert's states and transitions with uniformly
+    random demonstrated controls; what was executed, which the dynamics learn from, stays."""
+    if episodes is None:
+        return None
+    if task.control_bounds is None:
+        raise MixiocError(f"{task.name}: noisy-expert draws its random controls from the "
+                          "action box, and this environment's is unbounded")
+    low, high = task.control_bounds
+    executed = (episodes.controls if episodes.executed_controls is None
+                else episodes.executed_controls)
+    return Demonstrations(episodes.states, rng.uniform(low, high, size=episodes.controls.shape),
+                          np.zeros(episodes.n, bool), episode_ids=episodes.episode_ids,
+                          next_states=episodes.next_states, executed_controls=executed)
 
 
 def _thinned(demos: Demonstrations, every: int, rng) -> Demonstrations:
@@ -180,30 +200,23 @@ def field_draw(pool: SeedPool, task: FieldTask, k: int, fraction: float,
     _check(pool, task, k, fraction)
     expert_ids = np.unique(pool.optimal.episode_ids)
     rng = np.random.default_rng([k, seed, int(round(1000 * fraction))])
-    labelled = _episodes(pool.optimal, expert_ids[:k])
     supplement = task.ratio * k
     bad = int(round(supplement * fraction))
+    labelled = _episodes(pool.optimal, expert_ids[:k])
+    clean = _episodes(pool.optimal, expert_ids[k:k + supplement - bad])
     if task.kind == "noisy-expert":
-        clean = _episodes(pool.optimal, expert_ids[k:k + supplement - bad])
-        noisy = _episodes(pool.optimal, expert_ids[k + supplement - bad:k + supplement])
-        if task.control_bounds is None:
-            raise MixiocError(f"{task.name}: noisy-expert draws its random controls from the "
-                              "action box, and this environment's is unbounded")
-        low, high = task.control_bounds
-        controls = rng.uniform(low, high, size=noisy.controls.shape)
-        bad_pairs = Demonstrations(noisy.states, controls, np.zeros(noisy.n, bool),
-                                   episode_ids=noisy.episode_ids, next_states=noisy.next_states,
-                                   executed_controls=noisy.controls)
+        bad_pairs = _relabelled(task, _episodes(pool.optimal, expert_ids[
+            k + supplement - bad:k + supplement]), rng)
     else:
-        clean = _episodes(pool.optimal, expert_ids[k:k + supplement - bad])
         bad_pairs = (_random_pairs(pool.suboptimal, bad * task.random_length) if bad
                      else None)
         if task.kind == "subsampled":
             labelled = _thinned(labelled, task.subsample, rng)
-            clean = _thinned(clean, task.subsample, rng) if clean.n else clean
-    unlabelled = dataclasses.replace(clean, optimal=np.zeros(clean.n, bool),
-                                     unlabelled=np.ones(clean.n, bool))
-    parts = [labelled] + [p for p in (unlabelled, bad_pairs) if p is not None and p.n]
+            clean = None if clean is None else _thinned(clean, task.subsample, rng)
+    if clean is not None:
+        clean = dataclasses.replace(clean, optimal=np.zeros(clean.n, bool),
+                                    unlabelled=np.ones(clean.n, bool))
+    parts = [part for part in (labelled, clean, bad_pairs) if part is not None]
     metadata = {"protocol": task.kind, "K": k, "share": fraction,
                 "labelled_episodes": expert_ids[:k].tolist()}
     return Demonstrations.concatenate(parts, metadata=metadata)
