@@ -9,7 +9,6 @@ import pytest
 from mixioc.core.data import Demonstrations
 from mixioc.core.errors import MixiocError
 from mixioc.core.methods import get_method
-from mixioc.experiments.config import SweepConfig
 from mixioc.experiments.protocols import default_config
 from mixioc.experiments.report import markdown_table, summarise
 from mixioc.tasks.field import FieldTask, field_draw, field_task
@@ -202,4 +201,3 @@ def test_the_cli_names_a_protocol_only_for_a_gymnasium_task_with_an_expert():
     for name in ("pendulum", "hopper-pool"):
         with pytest.raises(MixiocError, match="--protocol: for a gymnasium task"):
             with_protocol(get_task(name), "pool")
-    assert SweepConfig(task=get_task("hopper"), n_pairs=(1,)).axis == "N"

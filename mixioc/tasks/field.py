@@ -54,8 +54,8 @@ PROTOCOLS = ("pool", "noisy-expert", "subsampled")
 
 SHARES = {"pool": 0.8, "noisy-expert": 1.0 / 3.0, "subsampled": 0.8}
 """Each protocol's default sub-optimal share of the supplement's episodes: four random
-episodes in five for the pools (the pool then holds about two expert pairs in three, since a
-random episode falls within tens of steps), and ISW-BC's 5 of 15."""
+episodes in five for the pools (their pairs still 93% the expert's, since a random episode
+falls within tens of steps), and ISW-BC's 5 of 15."""
 
 RATIOS = {"pool": 10, "noisy-expert": 15, "subsampled": 10}
 """Supplement episodes per labelled one: the issue's ten times as many; ISW-BC's 5 + 10."""
@@ -117,14 +117,14 @@ class FieldTask(GymTask):
         random = run_episodes(self.env_id, None, seeds, record=True, random_key=7)
         return SeedPool(optimal, flatten(random, seeds, optimal=False))
 
-    def needed(self, k: int, fraction: float) -> tuple[int, int, int]:
-        """(expert episodes, random episodes, random pairs) of the draw at K = `k` and share
-        `fraction`: K labelled and the supplement's expert episodes, and its random ones."""
+    def needed(self, k: int, fraction: float) -> tuple[int, int]:
+        """(expert episodes, random pairs) of the draw at K = `k` and share `fraction`: the K
+        labelled and the supplement's expert episodes, and its random episodes' pairs."""
         supplement = self.ratio * int(k)
         bad = int(round(supplement * float(fraction)))
         if self.kind == "noisy-expert":
-            return int(k) + supplement, 0, 0
-        return int(k) + supplement - bad, bad, bad * self.random_length
+            return int(k) + supplement, 0
+        return int(k) + supplement - bad, bad * self.random_length
 
     def check_pairs(self, data, needs) -> None:
         for seed, pool in data["pools"].seeds.items():
@@ -171,7 +171,7 @@ def _thinned(demos: Demonstrations, every: int, rng) -> Demonstrations:
 
 
 def _check(pool: SeedPool, task: FieldTask, k: int, fraction: float, whose: str = "") -> None:
-    expert, _, pairs = task.needed(k, fraction)
+    expert, pairs = task.needed(k, fraction)
     have = len(np.unique(pool.optimal.episode_ids)), pool.suboptimal.n
     if k < 1 or expert > have[0] or pairs > have[1]:
         raise MixiocError(f"{task.kind} at K={k} and {fraction:.0%} sub-optimal takes "
