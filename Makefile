@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench docs
+.PHONY: demo test lint bench docs results
 
 $(STAMP): pyproject.toml
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,10 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/bench_fit.py
+
+# The results pages (docs/results/*.md and their figures), rebuilt from docs/results/data.
+results: $(STAMP)
+	$(VENV)/bin/mixioc report
 
 docs: $(STAMP)
 	$(VENV)/bin/mkdocs build --strict

@@ -20,7 +20,9 @@ nav:
       - Fitted models: api/models.md
       - Tasks: api/tasks.md
       - Experiments: api/experiments.md
-  - Results: RESULTS.md
+  - Results:
+      - The journal: RESULTS.md
+      - The field's protocols: results/field.md
   - File formats: DATA_FORMAT.md
 plugins:
   - search

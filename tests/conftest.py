@@ -29,6 +29,25 @@ jax.config.update("jax_compilation_cache_max_size",
                   int(os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"]))
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def pytest_sessionstart(session):
+    # A run that was killed left its cache behind: remove those whose process is gone.
+    if _OWN:
+        for stale in _COMPILED.parent.glob("mixioc-tests-jax-*"):
+            pid = stale.name.rsplit("-", 1)[-1]
+            if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+                shutil.rmtree(stale, ignore_errors=True)
+
+
 def pytest_sessionfinish(session, exitstatus):
     if _OWN:
         shutil.rmtree(_COMPILED, ignore_errors=True)

@@ -8,6 +8,7 @@
     mixioc plot model.npz
     mixioc reproduce pendulum --quick
     mixioc search pendulum --out choices.json
+    mixioc report
 
 Every sub-command calls functions a user can call from Python (`mixioc.fit`, `mixioc.load`,
 `mixioc.experiments.sweep.run_sweep`, ...), with the settings the sweeps use, so a number
@@ -32,6 +33,7 @@ from mixioc.cli import (
     fit,
     plot,
     record,
+    report,
     reproduce,
     search,
     train_expert,
@@ -42,7 +44,7 @@ from mixioc.core.io import default_cache_dir
 
 COMMANDS = {"demos": demos, "record": record, "fit": fit, "evaluate": evaluate, "plot": plot,
             "reproduce": reproduce, "compare": compare, "search": search,
-            "train-expert": train_expert}
+            "report": report, "train-expert": train_expert}
 """Sub-command -> its module, each with `add_parser(commands)` and `run(args)`."""
 
 NO_JAX_CACHE = "MIXIOC_NO_JAX_CACHE"

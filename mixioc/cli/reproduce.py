@@ -106,7 +106,8 @@ def with_protocol(task, protocol: str | None):
     return TASKS.get(f"{task.name}-{protocol}") or field_task(task, protocol)
 
 
-def run(args) -> int:
+def config_of(args):
+    """The sweep configuration a parsed `mixioc reproduce` command line runs."""
     task = with_protocol(task_of(args.task, args.unbounded, args.mode), args.protocol)
     if not task.has_expert():
         raise MixiocError(f"{task.name} has no expert, so there is no sweep to reproduce; "
@@ -122,6 +123,11 @@ def run(args) -> int:
                             **{k: v for k, v in changes.items() if v is not None})
     if args.max_steps is not None:
         config = dataclasses.replace(config, fit=config.fit.replace(max_steps=args.max_steps))
+    return config
+
+
+def run(args) -> int:
+    config = config_of(args)
     out = Path(args.out) if args.out is not None else default_out(args, config.task)
     with executor_of(args) as executor:
         summary = run_sweep(config, out, progress=not args.no_progress, executor=executor)

@@ -47,6 +47,57 @@ def bootstrap_ci(values, confidence: float = 0.95, resamples: int = 9999
     return float(interval.low), float(interval.high)
 
 
+def interquartile_mean(values, axis: int = -1):
+    """The mean of the middle half of `values` along `axis` (rliable's IQM: a quarter
+    trimmed off each end)."""
+    return scipy.stats.trim_mean(np.asarray(values, np.float64), 0.25, axis=axis)
+
+
+def _bootstrapped(statistic, samples, confidence: float, resamples: int, paired: bool
+                  ) -> tuple[float, float]:
+    """A seeded percentile bootstrap interval of `statistic` over `samples` (arrays over
+    seeds, resampled together where `paired`); NaN for fewer than `MIN_SEEDS` seeds."""
+    if len(samples[0]) < MIN_SEEDS:
+        return float("nan"), float("nan")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", scipy.stats.DegenerateDataWarning)
+        interval = scipy.stats.bootstrap(
+            samples, statistic, paired=paired, vectorized=True, method="percentile",
+            confidence_level=confidence, n_resamples=resamples,
+            rng=np.random.default_rng(0)).confidence_interval
+    return float(interval.low), float(interval.high)
+
+
+def iqm_ci(values, confidence: float = 0.95, resamples: int = 2000) -> tuple[float, float]:
+    """The interquartile mean's percentile bootstrap interval over seeds (with one task,
+    rliable's stratified bootstrap is this one)."""
+    values = np.asarray(values, np.float64)
+    if np.all(values == values[0]):
+        return float(values[0]), float(values[0])
+    return _bootstrapped(interquartile_mean, (values,), confidence, resamples, paired=False)
+
+
+def probability_of_improvement(ours, theirs, axis: int = -1):
+    """P(X > Y) + P(X = Y) / 2 for X one of `ours` and Y one of `theirs` (along `axis`), over
+    every pair of runs (rliable's probability of improvement, the Mann-Whitney U statistic
+    over len(ours) len(theirs))."""
+    x = np.moveaxis(np.asarray(ours, np.float64), axis, -1)[..., :, None]
+    y = np.moveaxis(np.asarray(theirs, np.float64), axis, -1)[..., None, :]
+    return np.mean((x > y) + 0.5 * (x == y), axis=(-2, -1))
+
+
+def improvement_ci(ours, theirs, confidence: float = 0.95, resamples: int = 2000
+                   ) -> tuple[float, float]:
+    """`probability_of_improvement`'s percentile bootstrap interval, the seeds of both sides
+    resampled together (the design is paired by seed)."""
+    ours, theirs = np.asarray(ours, np.float64), np.asarray(theirs, np.float64)
+    if np.all(ours == ours[0]) and np.all(theirs == theirs[0]):
+        value = float(probability_of_improvement(ours, theirs))
+        return value, value
+    return _bootstrapped(probability_of_improvement, (ours, theirs), confidence, resamples,
+                         paired=True)
+
+
 def interval_text(interval, signed: bool = False, digits: int = 2) -> str:
     """'[low, high]' to `digits` decimals, or '[< MIN_SEEDS seeds]' where there is none."""
     low, high = interval

@@ -1,0 +1,255 @@
+"""Results pages generated from committed raw data, so that no number on them is typed.
+
+A page is a template, `DATA/PAGE/page.md`, in which each line `<!-- run NAME -->` stands for
+what the run folder `DATA/PAGE/NAME/` holds: what `mixioc reproduce` wrote (`returns.csv`,
+`dynamics.csv`, `references.json`, `summary.json`, `sweep.json`) and `meta.json` (the command,
+the commit, the date, the CPU and the wall time). `build_pages` writes `PAGES/PAGE.md` with
+each such line replaced by a block:
+
+* the run's record: command, commit, date, CPU, wall time;
+* every table of the sweep, recomputed from the per-seed rows by the code that wrote its
+  `table.md` (`report.summarise`, `report.markdown_table`), with the sweep configuration
+  that the recorded command gives on this code (`config_of`);
+* the interquartile mean of the normalised score with its bootstrap interval over seeds, and
+  the probability of improvement of each comparison's method over its baseline (rliable's
+  statistics, by `scipy.stats.bootstrap`);
+* the figures, drawn afresh from the recomputed summary.
+
+Where the command on this code gives a sweep digest other than the run's (`sweep.json`), the
+block says so: the run's settings are no longer the code's, and the run should be made again.
+The expert controls' RMS at the held-out states (a property of the task's pools, which are not
+committed) is read from the run's `summary.json`.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import re
+from collections.abc import Callable
+from pathlib import Path
+
+from mixioc.core.errors import MixiocError
+from mixioc.core.io import atomic_write_text
+from mixioc.core.methods import get_method
+from mixioc.experiments.config import SweepConfig
+from mixioc.experiments.paired import (
+    MIN_SEEDS,
+    _scores,
+    improvement_ci,
+    interquartile_mean,
+    interval_text,
+    iqm_ci,
+    probability_of_improvement,
+)
+from mixioc.experiments.report import markdown_table, summarise
+from mixioc.experiments.task_protocols import outputs
+
+RUN_MARKER = re.compile(r"^<!-- run (?P<name>[A-Za-z0-9._-]+) -->$", re.MULTILINE)
+"""A template's line that stands for one run folder's block."""
+
+TEMPLATE = "page.md"
+"""Each page's template, in its data folder."""
+
+RUN_FILES = ("meta.json", "sweep.json", "returns.csv", "references.json", "summary.json")
+"""What a run folder must hold (`dynamics.csv` too where the sweep learned dynamics)."""
+
+DATA = Path("docs/results/data")
+"""Where the pages' data live in the repository (`mixioc report`'s default)."""
+
+ConfigOf = Callable[[str], SweepConfig]
+"""The sweep configuration a recorded command line runs on this code."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """One run folder, read: its rows, the summary recomputed from them, the configuration
+    its command gives on this code, its meta.json, and whether that configuration is the
+    run's own (equal sweep digests)."""
+
+    rows: list[dict]
+    summary: dict
+    config: SweepConfig
+    meta: dict
+    current: bool
+
+
+def _csv(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    with path.open(newline="") as stream:
+        return list(csv.DictReader(stream))
+
+
+def _json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise MixiocError(f"{path} is unreadable ({error})") from None
+
+
+def read_run(folder: Path, config_of: ConfigOf) -> Run:
+    """The run folder `folder` (the module doc), its summary recomputed from its rows."""
+    missing = [name for name in RUN_FILES if not (folder / name).is_file()]
+    if missing:
+        raise MixiocError(f"{folder} is not a run folder: it lacks {', '.join(missing)}")
+    meta = _json(folder / "meta.json")
+    if "command" not in meta:
+        raise MixiocError(f"{folder / 'meta.json'} names no command")
+    config = config_of(meta["command"])
+    current = config.digest() == _json(folder / "sweep.json").get("digest")
+    rows = _csv(folder / outputs(config.task)["returns"])
+    if not rows:
+        raise MixiocError(f"{folder} holds no result rows")
+    summary = summarise(rows, _json(folder / "references.json"), config,
+                        _csv(folder / "dynamics.csv"))
+    recorded = _json(folder / "summary.json")
+    if "control_rms" in recorded:
+        summary["control_rms"] = recorded["control_rms"]
+    return Run(rows, summary, config, meta, current)
+
+
+def robust_tables(run: Run) -> str:
+    """Markdown: the interquartile mean of the normalised score per method and N with its
+    95% bootstrap interval over seeds, and each comparison's probability of improvement
+    (its method over its baseline, every pair of seeds, ties half) with its interval."""
+    rows, summary, config = run.rows, run.summary, run.config
+    axis = config.axis
+    ns = sorted({p["n_pairs"] for line in summary["lines"] for p in line["points"]})
+    header = ["| | " + " | ".join(f"{axis}={n}" for n in ns) + " |",
+              "|" + "---|" * (len(ns) + 1)]
+    text = ["Interquartile mean of the normalised score (the middle half of the seeds) "
+            "[95% bootstrap interval over seeds]:", "", *header]
+    for line in summary["lines"]:
+        by_n = _scores(rows, line["method"])
+        cells = []
+        for n in ns:
+            values = list(by_n.get((round(line["suboptimal_fraction"], 2), n), {}).values())
+            cells.append(f"{float(interquartile_mean(values)):.2f} "
+                         f"{interval_text(iqm_ci(values))}"
+                         if values else "")
+        text.append(f"| {line['label']} | " + " | ".join(cells) + " |")
+    comparisons = [(m, b) for m, b in config.comparisons
+                   if m != b and m in config.methods and b in config.methods]
+    if comparisons and len(config.suboptimal_fractions) == 1:
+        share = round(config.suboptimal_fractions[0], 2)
+        text += ["", "Probability of improvement, P(the first method's score > the second's) "
+                 "over every pair of seeds, ties counted half [95% bootstrap interval, seeds "
+                 "resampled in pairs]; 0.5 is a tie:", "", *header]
+        for method, baseline in comparisons:
+            ours, theirs = _scores(rows, method), _scores(rows, baseline)
+            cells = []
+            for n in ns:
+                a = ours.get((share, n), {})
+                b = theirs.get((round(config.fractions(baseline)[0], 2), n), {})
+                seeds = sorted(set(a) & set(b))
+                x, y = [a[s] for s in seeds], [b[s] for s in seeds]
+                cells.append(f"{float(probability_of_improvement(x, y)):.2f} "
+                             f"{interval_text(improvement_ci(x, y))}" if seeds else "")
+            text.append(f"| {get_method(method).label} over {get_method(baseline).label} | "
+                        + " | ".join(cells) + " |")
+    if summary["paired"]:
+        text += ["", f"Verdicts of the paired differences: level where the 95% interval lies "
+                 f"within ±{LEVEL}, else ahead or behind where it is clear of zero, else none:",
+                 "", *header]
+        for line in summary["paired"]:
+            by_n = {p["n_pairs"]: p for p in line["points"]}
+            text.append(f"| {line['label']} | " + " | ".join(
+                verdict(by_n[n]) if n in by_n else "" for n in ns) + " |")
+    if any(p["seeds"] < MIN_SEEDS for line in summary["lines"] for p in line["points"]):
+        text += ["", f"A cell of fewer than {MIN_SEEDS} seeds has no interval and carries no "
+                 "verdict."]
+    return "\n".join(text) + "\n"
+
+
+LEVEL = 0.05
+"""A paired difference whose whole interval lies within +-LEVEL of zero is 'level'."""
+
+
+def verdict(point: dict) -> str:
+    """A paired difference's verdict from its 95% interval: 'level' where it lies within
+    +-`LEVEL` (whatever its sign), else 'ahead' or 'behind' where it is clear of zero, else
+    'none'; 'too few seeds' where there is no interval."""
+    low, high = point["ci"]
+    if not (low == low and high == high):  # NaN: fewer than MIN_SEEDS seeds
+        return "too few seeds"
+    if -LEVEL <= low and high <= LEVEL:
+        return "level"
+    return "ahead" if low > 0 else "behind" if high < 0 else "none"
+
+
+def _record(run: Run) -> str:
+    meta, config = run.meta, run.config
+    wall = ", ".join(f"{name} {minutes} min" for name, minutes in
+                     meta.get("wall_minutes", {}).items())
+    facts = [f"commit {meta.get('commit', '?')}", meta.get("date", "date not recorded"),
+             meta.get("cpu", "CPU not recorded")] + ([wall] if wall else [])
+    text = [f"`{meta['command']}`", "", f"Run at {'; '.join(facts)}; {len(config.seeds)} "
+            f"seeds, {config.episodes} test episodes per fit."]
+    if meta.get("note"):
+        text[-1] += f" {meta['note'][0].upper()}{meta['note'][1:]}."
+    if not run.current:
+        text += ["", "**Stale:** this command on the current code gives other settings than "
+                 "the run's (another sweep digest); the tables below are the run's rows, and "
+                 "the run should be made again."]
+    return "\n".join(text) + "\n"
+
+
+def run_block(folder: Path, config_of: ConfigOf, figures: Path | None,
+              figure_link: str) -> str:
+    """The markdown standing for one run folder (the module doc); its figures drawn into
+    `figures` (None: not drawn) and linked as `figure_link`/NAME."""
+    run = read_run(folder, config_of)
+    summary, config = run.summary, run.config
+    names = outputs(config.task)
+    shown = [names["returns_figure"]] + ([names["paired_figure"]] if summary["paired"] else [])
+    if figures is not None:
+        from mixioc.experiments.plots import plot_paired, plot_returns  # matplotlib here only
+
+        figures.mkdir(parents=True, exist_ok=True)
+        plot_returns(summary, figures / names["returns_figure"], config.panels)
+        if summary["paired"]:
+            plot_paired(summary, figures / names["paired_figure"])
+    links = "\n".join(f"![{name}]({figure_link}/{name})" for name in shown)
+    return "\n".join([_record(run), links, "", markdown_table(summary).rstrip("\n"), "",
+                      robust_tables(run).rstrip("\n")]) + "\n"
+
+
+def render_page(data: Path, config_of: ConfigOf, figures: Path | None = None,
+                figure_link: str = "../figures", shown_as: str | None = None) -> str:
+    """The page of the data folder `data`: its template with every run marker replaced (the
+    header names the folder as `shown_as`, default its place under `DATA`)."""
+    template = data / TEMPLATE
+    if not template.is_file():
+        raise MixiocError(f"{data} has no {TEMPLATE} (the page's template)")
+    text = template.read_text()
+    if not RUN_MARKER.search(text):
+        raise MixiocError(f"{template} names no run (a line '<!-- run NAME -->')")
+    source = shown_as or (DATA / data.name).as_posix()
+    header = (f"<!-- Generated by `mixioc report` from {source}/; edit {source}/{TEMPLATE} "
+              "instead, then run `mixioc report`. -->\n\n")
+    return header + RUN_MARKER.sub(
+        lambda m: run_block(data / m["name"], config_of, figures, figure_link).rstrip("\n"),
+        text)
+
+
+def build_pages(data: Path, pages: Path, config_of: ConfigOf, figures: Path | None = None,
+                check: bool = False) -> list[Path]:
+    """Every page of `data` (each sub-folder with a template) written to `pages`/NAME.md, or
+    with `check` only compared with what is there; returns the pages written, or those that
+    differ from what would be generated."""
+    folders = sorted(p for p in Path(data).iterdir() if (p / TEMPLATE).is_file())
+    if not folders:
+        raise MixiocError(f"{data} holds no page (no sub-folder with a {TEMPLATE})")
+    changed = []
+    for folder in folders:
+        page = Path(pages) / f"{folder.name}.md"
+        text = render_page(folder, config_of, None if check else figures)
+        if check:
+            if not page.is_file() or page.read_text() != text:
+                changed.append(page)
+        else:
+            atomic_write_text(page, text)
+            changed.append(page)
+    return changed

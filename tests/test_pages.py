@@ -1,0 +1,109 @@
+"""The results pages are generated from the committed run folders: the committed pages are
+what the generator makes, the tables it recomputes are the runs' own, a changed row changes
+the page, and its statistics are the textbook ones."""
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mixioc.cli import main
+from mixioc.cli.report import config_of_command
+from mixioc.core.errors import MixiocError
+from mixioc.experiments import pages
+from mixioc.experiments.paired import (
+    improvement_ci,
+    interquartile_mean,
+    iqm_ci,
+    probability_of_improvement,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "docs" / "results" / "data"
+
+
+def _runs():
+    return sorted(folder for page in DATA.iterdir() if (page / pages.TEMPLATE).is_file()
+                  for folder in page.iterdir() if (folder / "meta.json").is_file())
+
+
+def test_the_committed_pages_are_what_their_data_give():
+    stale = pages.build_pages(DATA, ROOT / "docs" / "results", config_of_command, check=True)
+    assert stale == [], "run `mixioc report` and commit the pages"
+
+
+@pytest.mark.parametrize("folder", _runs(), ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_each_run_recomputed_from_its_rows_gives_its_own_table(folder):
+    run = pages.read_run(folder, config_of_command)
+    assert run.current, f"{folder}: its command gives other settings on this code"
+    from mixioc.experiments.report import markdown_table
+
+    assert markdown_table(run.summary) == (folder / "table.md").read_text()
+
+
+def test_a_changed_row_changes_the_page(tmp_path):
+    data = tmp_path / "data"
+    shutil.copytree(DATA / "field", data / "field")
+    page = tmp_path / "pages"
+    [written] = pages.build_pages(data, page, config_of_command)
+    assert pages.build_pages(data, page, config_of_command, check=True) == []
+    returns = data / "field" / "hopper-pool" / "returns.csv"
+    lines = returns.read_text().splitlines()
+    fields = lines[1].split(",")
+    fields[5] = "0.9999"  # one seed's normalised score
+    returns.write_text("\n".join([lines[0], ",".join(fields), *lines[2:]]) + "\n")
+    assert pages.build_pages(data, page, config_of_command, check=True) == [written]
+    # A command whose settings the code no longer gives is marked stale on the page.
+    meta = data / "field" / "hopper-pool" / "meta.json"
+    record = json.loads(meta.read_text())
+    meta.write_text(json.dumps({**record, "command": record["command"] + " --episodes 9"}))
+    assert "**Stale:**" in pages.render_page(data / "field", config_of_command)
+
+
+def test_the_statistics_are_the_textbook_ones():
+    # IQM of 0..7: a quarter trimmed off each end leaves 2, 3, 4, 5; mean 3.5.
+    assert interquartile_mean(np.arange(8.0)) == 3.5
+    # P(X > Y) over the 2 x 2 pairs of (1, 3) and (2, 3): 3 > 2 counts 1, 3 = 3 counts 1/2,
+    # 1 < 2 and 1 < 3 count 0; (1 + 0.5) / 4.
+    assert probability_of_improvement([1.0, 3.0], [2.0, 3.0]) == 0.375
+    values = np.random.default_rng(0).normal(size=10)
+    low, high = iqm_ci(values)
+    assert low < interquartile_mean(values) < high
+    low, high = improvement_ci(values + 1.0, values)
+    assert 0.5 < low <= high <= 1.0  # shifted up: ahead in most pairs, whatever the resample
+    assert np.isnan(iqm_ci(values[:3])[0])  # too few seeds: no interval
+    assert [pages.verdict({"ci": ci}) for ci in
+            ([0.01, 0.2], [-0.2, -0.1], [-0.02, 0.03], [-0.1, 0.2], [np.nan, np.nan])] == [
+        "ahead", "behind", "level", "none", "too few seeds"]
+
+
+def test_bad_folders_are_refused_in_one_line(tmp_path, capsys):
+    with pytest.raises(MixiocError, match="holds no page"):
+        pages.build_pages(tmp_path, tmp_path, config_of_command)
+    (tmp_path / "p").mkdir()
+    (tmp_path / "p" / pages.TEMPLATE).write_text("# a page\n\n<!-- run missing -->\n")
+    with pytest.raises(MixiocError, match="not a run folder: it lacks meta.json"):
+        pages.build_pages(tmp_path, tmp_path, config_of_command)
+    (tmp_path / "p" / pages.TEMPLATE).write_text("# a page without runs\n")
+    with pytest.raises(MixiocError, match="names no run"):
+        pages.build_pages(tmp_path, tmp_path, config_of_command)
+    with pytest.raises(MixiocError, match="must be a `mixioc reproduce`"):
+        config_of_command("mixioc fit a.npz")
+    with pytest.raises(MixiocError, match="does not parse"):
+        config_of_command("mixioc reproduce hopper --seeds x")
+    assert main(["report", "--data", str(tmp_path / "nowhere")]) == 2
+    err = capsys.readouterr().err
+    assert "is not a folder" in err and err.count("\n") == 1
+
+
+def test_report_check_from_the_command_line(tmp_path, capsys):
+    shutil.copytree(DATA / "field", tmp_path / "data" / "field")
+    argv = ["report", "--data", str(tmp_path / "data"), "--pages", str(tmp_path / "pages"),
+            "--figures", str(tmp_path / "figures")]
+    assert main(argv + ["--check"]) == 1  # no page written yet
+    assert main(argv) == 0
+    assert (tmp_path / "figures" / "returns_hopper-pool.png").stat().st_size > 0
+    assert main(argv + ["--check"]) == 0
+    assert not list((tmp_path / "pages").glob(".*.tmp"))
