@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import shlex
 import subprocess
 import sys
 
@@ -176,6 +177,9 @@ def test_reproduce_writes_results_and_resumes(tmp_path, capsys, monkeypatch):
     status, _, _ = run(capsys, *argv)
     assert status == 0
     assert results.read_bytes() == before and results.stat().st_mtime_ns == stamp
+    # The folder records the command of each start, which `mixioc report` replays.
+    commands = [e["command"] for e in json.loads((out / "runs.json").read_text())]
+    assert commands == [shlex.join(["mixioc", *map(str, argv)])] * 2
 
     # Other settings in the same folder are refused rather than mixed into its results.
     changed = [a if a != 5 else 6 for a in argv]

@@ -18,7 +18,7 @@ import pytest
 
 import mixioc
 from mixioc.core.methods import METHODS
-from mixioc.experiments import dynamics_table, fitting, paired
+from mixioc.experiments import dynamics_table, fitting, paired, records
 from mixioc.experiments.blocks import fit_block
 from mixioc.experiments.config import SearchConfig, SweepConfig
 from mixioc.experiments.dynamics_table import run_dynamics, tabled_networks
@@ -106,6 +106,12 @@ def test_tiny_sweep_writes_its_files_and_resumes(tmp_path, monkeypatch):
     monkeypatch.setattr("mixioc.experiments.sweep.run_block", refuse)
     run_sweep(config, tmp_path, progress=False)
     assert _rows(tmp_path / "results.csv") == rows
+    # Each start recorded what it did: every cell, then none; the CPU and the commit.
+    first, second = json.loads((tmp_path / "runs.json").read_text())
+    assert (first["fits"], second["fits"]) == (len(config.cells()), 0)
+    assert first["cpu"] == records.cpu_model() and first["command"] is None
+    assert first["commit"] is None or len(first["commit"]) >= 7
+    assert first["started"] <= first["finished"] <= second["started"]
 
 
 def test_sweep_refuses_a_folder_of_another_configuration(tmp_path):

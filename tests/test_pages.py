@@ -26,7 +26,7 @@ DATA = ROOT / "docs" / "results" / "data"
 
 def _runs():
     return sorted(folder for page in DATA.iterdir() if (page / pages.TEMPLATE).is_file()
-                  for folder in page.iterdir() if (folder / "meta.json").is_file())
+                  for folder in page.iterdir() if (folder / "sweep.json").is_file())
 
 
 def test_the_committed_pages_are_what_their_data_give():
@@ -62,6 +62,32 @@ def test_a_changed_row_changes_the_page(tmp_path):
     assert "**Stale:**" in pages.render_page(data / "field", config_of_command)
 
 
+def test_a_run_folder_without_meta_is_described_by_its_sweeps_record(tmp_path):
+    folder = tmp_path / "run"
+    shutil.copytree(DATA / "field" / "hopper-pool", folder)
+    command = json.loads((folder / "meta.json").read_text())["command"]
+    (folder / "meta.json").unlink()
+    with pytest.raises(MixiocError, match="records no run"):
+        pages.run_record(folder)
+    start = {"command": command, "commit": "abc1234", "uncommitted_library_changes": False,
+             "cpu": "AMD EPYC", "started": "2026-12-24 08:00:00 UTC",
+             "finished": "2026-12-24 08:30:00 UTC", "prepare_seconds": 60.0,
+             "sweep_seconds": 1200.0, "fits": 100}
+    resumed = {**start, "commit": "def5678", "uncommitted_library_changes": True,
+               "started": "2026-12-24 09:00:00 UTC", "finished": "2026-12-24 09:10:00 UTC",
+               "prepare_seconds": 6.0, "sweep_seconds": 600.0, "fits": 80}
+    (folder / "runs.json").write_text(json.dumps([start, resumed]))
+    record = pages.run_record(folder)
+    assert record["command"] == command and record["cpu"] == "AMD EPYC"
+    assert record["commit"] == "abc1234, def5678 with uncommitted library changes"
+    assert record["date"] == "2026-12-24 08:00:00 UTC to 2026-12-24 09:10:00 UTC"
+    assert record["wall_minutes"] == {"pools": 1.1, "sweep": 30.0}  # 66 s, 1800 s
+    assert "2 starts" in record["note"]
+    (folder / "runs.json").write_text(json.dumps([{**start, "command": None}]))
+    with pytest.raises(MixiocError, match="names no command"):
+        pages.run_record(folder)
+
+
 def test_the_statistics_are_the_textbook_ones():
     # IQM of 0..7: a quarter trimmed off each end leaves 2, 3, 4, 5; mean 3.5.
     assert interquartile_mean(np.arange(8.0)) == 3.5
@@ -84,7 +110,7 @@ def test_bad_folders_are_refused_in_one_line(tmp_path, capsys):
         pages.build_pages(tmp_path, tmp_path, config_of_command)
     (tmp_path / "p").mkdir()
     (tmp_path / "p" / pages.TEMPLATE).write_text("# a page\n\n<!-- run missing -->\n")
-    with pytest.raises(MixiocError, match="not a run folder: it lacks meta.json"):
+    with pytest.raises(MixiocError, match="not a run folder: it lacks sweep.json"):
         pages.build_pages(tmp_path, tmp_path, config_of_command)
     (tmp_path / "p" / pages.TEMPLATE).write_text("# a page without runs\n")
     with pytest.raises(MixiocError, match="names no run"):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import shlex
 from pathlib import Path
 
 from mixioc.cli.common import (
@@ -130,7 +131,8 @@ def run(args) -> int:
     config = config_of(args)
     out = Path(args.out) if args.out is not None else default_out(args, config.task)
     with executor_of(args) as executor:
-        summary = run_sweep(config, out, progress=not args.no_progress, executor=executor)
+        summary = run_sweep(config, out, progress=not args.no_progress, executor=executor,
+                            command=shlex.join(["mixioc", *args.argv]))
     print(markdown_table(summary))
     outputs = task_outputs(config.task)
     names = [outputs["returns"], outputs["returns_figure"], "table.md"]

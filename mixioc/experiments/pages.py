@@ -43,6 +43,7 @@ from mixioc.experiments.paired import (
     iqm_ci,
     probability_of_improvement,
 )
+from mixioc.experiments.records import RUNS
 from mixioc.experiments.report import markdown_table, summarise
 from mixioc.experiments.task_protocols import outputs
 
@@ -52,8 +53,9 @@ RUN_MARKER = re.compile(r"^<!-- run (?P<name>[A-Za-z0-9._-]+) -->$", re.MULTILIN
 TEMPLATE = "page.md"
 """Each page's template, in its data folder."""
 
-RUN_FILES = ("meta.json", "sweep.json", "returns.csv", "references.json", "summary.json")
-"""What a run folder must hold (`dynamics.csv` too where the sweep learned dynamics)."""
+RUN_FILES = ("sweep.json", "returns.csv", "references.json", "summary.json")
+"""What a run folder must hold (`dynamics.csv` too where the sweep learned dynamics), beside
+its record: meta.json, or the runs.json its sweep wrote."""
 
 DATA = Path("docs/results/data")
 """Where the pages' data live in the repository (`mixioc report`'s default)."""
@@ -89,14 +91,45 @@ def _json(path: Path) -> dict:
         raise MixiocError(f"{path} is unreadable ({error})") from None
 
 
+def run_record(folder: Path) -> dict:
+    """What made the run folder `folder`: its meta.json where one was written by hand, else
+    what its sweep's runs.json says of every start (`records.record_invocation`): the last
+    command, the commits, the dates from first start to last end, the CPUs, the minutes."""
+    if (folder / "meta.json").is_file():
+        meta = _json(folder / "meta.json")
+    elif (folder / RUNS).is_file():
+        entries = _json(folder / RUNS)
+        if not isinstance(entries, list) or not entries:
+            raise MixiocError(f"{folder / RUNS} records no run")
+
+        def each(name):
+            return list(dict.fromkeys(str(e.get(name) or "?") for e in entries))
+
+        changed = any(e.get("uncommitted_library_changes") for e in entries)
+        meta = {"command": entries[-1].get("command"),
+                "commit": ", ".join(each("commit")) + (" with uncommitted library changes"
+                                                       if changed else ""),
+                "date": f"{entries[0].get('started', '?')} to {entries[-1].get('finished', '?')}",
+                "cpu": " and ".join(each("cpu")),
+                "wall_minutes": {
+                    "pools": round(sum(e.get("prepare_seconds", 0) for e in entries) / 60, 1),
+                    "sweep": round(sum(e.get("sweep_seconds", 0) for e in entries) / 60, 1)}}
+        if len(entries) > 1:
+            meta["note"] = f"made in {len(entries)} starts, each resuming the last"
+    else:
+        raise MixiocError(f"{folder} is not a run folder: it records no run (neither "
+                          f"meta.json nor {RUNS})")
+    if not meta.get("command"):
+        raise MixiocError(f"{folder}: its record names no command")
+    return meta
+
+
 def read_run(folder: Path, config_of: ConfigOf) -> Run:
     """The run folder `folder` (the module doc), its summary recomputed from its rows."""
     missing = [name for name in RUN_FILES if not (folder / name).is_file()]
     if missing:
         raise MixiocError(f"{folder} is not a run folder: it lacks {', '.join(missing)}")
-    meta = _json(folder / "meta.json")
-    if "command" not in meta:
-        raise MixiocError(f"{folder / 'meta.json'} names no command")
+    meta = run_record(folder)
     config = config_of(meta["command"])
     current = config.digest() == _json(folder / "sweep.json").get("digest")
     rows = _csv(folder / outputs(config.task)["returns"])

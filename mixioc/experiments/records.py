@@ -4,6 +4,7 @@ rewritten atomically after each finished group, so an interrupted sweep resumes.
 from __future__ import annotations
 
 import csv
+import datetime
 import io
 import json
 import platform
@@ -22,6 +23,47 @@ def cpu_model() -> str:
                     if line.startswith("Model name"))
     except (OSError, StopIteration):
         return platform.processor()
+
+
+def code_version() -> dict:
+    """The commit of the mixioc checkout that runs (short hash) and whether its library
+    files differ from it; the commit None where mixioc does not run from a git checkout."""
+    root = Path(__file__).resolve().parents[2]
+
+    def git(*argv) -> str | None:
+        try:
+            done = subprocess.run(["git", "-C", str(root), *argv], capture_output=True,
+                                  text=True, timeout=30)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return done.stdout.strip() if done.returncode == 0 else None
+
+    commit = git("rev-parse", "--short", "HEAD")
+    if commit is None:
+        return {"commit": None}
+    return {"commit": commit,
+            "uncommitted_library_changes": bool(git("status", "--porcelain", "--", "mixioc"))}
+
+
+RUNS = "runs.json"
+"""Each folder's record of the invocations that wrote it, one entry per start."""
+
+
+def utc_now() -> str:
+    return datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
+
+
+def record_invocation(out: Path, entry: dict) -> None:
+    """Append `entry` (what one start of a sweep did: its command, commit, CPU, times) to
+    out/runs.json, atomically; an unreadable record is started afresh."""
+    path = Path(out) / RUNS
+    try:
+        entries = json.loads(path.read_text()) if path.is_file() else []
+    except (OSError, json.JSONDecodeError):
+        entries = []
+    if not isinstance(entries, list):
+        entries = []
+    atomic_write_text(path, json.dumps(entries + [entry], indent=2) + "\n")
 
 
 def claim(out: Path, digest: str, described: dict) -> None:

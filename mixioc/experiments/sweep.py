@@ -11,6 +11,7 @@ import dataclasses
 import functools
 import json
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +26,15 @@ from mixioc.experiments.dynamics_table import (
     run_dynamics,
 )
 from mixioc.experiments.executors import Executor, LocalExecutor
-from mixioc.experiments.records import ResultTable, claim, read_rows
+from mixioc.experiments.records import (
+    ResultTable,
+    claim,
+    code_version,
+    cpu_model,
+    read_rows,
+    record_invocation,
+    utc_now,
+)
 from mixioc.experiments.report import markdown_table, summarise
 from mixioc.experiments.task_protocols import outputs
 from mixioc.tasks.base import Task
@@ -76,19 +85,25 @@ def _references(task: Task, data, config: SweepConfig, out: Path) -> dict:
 
 
 def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
-              executor: Executor | None = None) -> dict:
+              executor: Executor | None = None, command: str | None = None) -> dict:
     """Run (or resume) the sweep into `out_dir`: the results table, the dynamics table (tasks
     that learn their dynamics), summary.json, table.md and the figures. Returns the summary.
     `executor` runs the blocks (default `LocalExecutor`; `RayExecutor` for a cluster): the
     table is the same either way. The dynamics table (tasks that learn their dynamics) is
     measured on the blocks' own dynamic networks where a block learned its training set,
-    and fitted afresh (`run_dynamics`) only where none did, so no set is fitted twice."""
+    and fitted afresh (`run_dynamics`) only where none did, so no set is fitted twice.
+
+    Each start that finishes appends to out/runs.json what it did (`records.record_invocation`):
+    `command`, the command line that started it where one did; the commit; the CPU; when it
+    started and finished; the seconds spent on the pools and on the sweep; the fits it ran."""
     config.validate()
     task = config.task
     files = outputs(task)
     out = Path(out_dir)
     claim(out, config.digest(), {"config": dataclasses.asdict(config), "draws": task.draws()})
+    started, clock = utc_now(), time.perf_counter()
     data = task.prepare(out, progress, seeds=config.seeds)
+    prepared = time.perf_counter()
     task.check_pairs(data, [(n, f) for n in config.n_pairs for f in config.dynamics_fractions]
                      + [(c.n_pairs, c.fraction) for c in config.cells()])
     refs = _references(task, data, config, out)
@@ -136,6 +151,11 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
         plot_paired(summary, out / files["paired_figure"])
     if summary["dynamics"]:
         plot_dynamics_error(summary, out / files["dynamics_figure"])
+    record_invocation(out, {"command": command, **code_version(), "cpu": cpu_model(),
+                            "started": started, "finished": utc_now(),
+                            "prepare_seconds": round(prepared - clock, 1),
+                            "sweep_seconds": round(time.perf_counter() - prepared, 1),
+                            "fits": sum(map(len, blocks))})
     return summary
 
 
