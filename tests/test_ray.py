@@ -222,12 +222,14 @@ def test_reproduce_runs_on_the_cluster_from_the_command_line(cluster, compiled, 
     from mixioc.cli import main
 
     out = tmp_path / "sweep"
-    assert main(["reproduce", "pendulum", "--n-pairs", "30,40", "--seeds", "0", "--methods",
+    # One N, one block: what is tested is the command line's path to the cluster, and each
+    # block compiles its own program on the workers.
+    assert main(["reproduce", "pendulum", "--n-pairs", "30", "--seeds", "0", "--methods",
                  "iocfdmq", "--suboptimal-fractions", "0.1", "--episodes", "2", "--max-steps",
                  "50", "--no-progress", "--out", str(out), "--executor", "ray", "--address",
                  cluster.address]) == 0
     rows = _rows(out / "results.csv")
-    assert [(r["method"], r["n_pairs"]) for r in rows] == [("iocfdmq", "30"), ("iocfdmq", "40")]
+    assert [(r["method"], r["n_pairs"]) for r in rows] == [("iocfdmq", "30")]
     assert str(out / "table.md") in capsys.readouterr().out
     # Connected to one cluster, an executor asked for another is refused, not redirected.
     with RayExecutor(address=cluster.address):

@@ -53,9 +53,10 @@ RUN_MARKER = re.compile(r"^<!-- run (?P<name>[A-Za-z0-9._-]+) -->$", re.MULTILIN
 TEMPLATE = "page.md"
 """Each page's template, in its data folder."""
 
-RUN_FILES = ("sweep.json", "returns.csv", "references.json", "summary.json")
-"""What a run folder must hold (`dynamics.csv` too where the sweep learned dynamics), beside
-its record: meta.json, or the runs.json its sweep wrote."""
+RUN_FILES = ("sweep.json", "references.json", "summary.json")
+"""What a run folder must hold beside its results table (`returns.csv` or `results.csv`, as
+the task names it), `dynamics.csv` where the sweep learned dynamics, and its record:
+meta.json, or the runs.json its sweep wrote."""
 
 DATA = Path("docs/results/data")
 """Where the pages' data live in the repository (`mixioc report`'s default)."""
@@ -67,8 +68,8 @@ ConfigOf = Callable[[str], SweepConfig]
 @dataclasses.dataclass(frozen=True)
 class Run:
     """One run folder, read: its rows, the summary recomputed from them, the configuration
-    its command gives on this code, its meta.json, and whether that configuration is the
-    run's own (equal sweep digests)."""
+    its command gives on this code, its record (`run_record`), and whether that configuration
+    is the run's own (equal sweep digests)."""
 
     rows: list[dict]
     summary: dict
@@ -134,7 +135,8 @@ def read_run(folder: Path, config_of: ConfigOf) -> Run:
     current = config.digest() == _json(folder / "sweep.json").get("digest")
     rows = _csv(folder / outputs(config.task)["returns"])
     if not rows:
-        raise MixiocError(f"{folder} holds no result rows")
+        raise MixiocError(f"{folder} holds no result rows "
+                          f"({outputs(config.task)['returns']} is missing or empty)")
     summary = summarise(rows, _json(folder / "references.json"), config,
                         _csv(folder / "dynamics.csv"))
     recorded = _json(folder / "summary.json")

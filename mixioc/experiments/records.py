@@ -38,8 +38,10 @@ def code_version() -> dict:
             return None
         return done.stdout.strip() if done.returncode == 0 else None
 
+    top = git("rev-parse", "--show-toplevel")
     commit = git("rev-parse", "--short", "HEAD")
-    if commit is None:
+    # An installed copy (site-packages) inside someone's repository is not that commit.
+    if commit is None or top is None or Path(top).resolve() != root:
         return {"commit": None}
     return {"commit": commit,
             "uncommitted_library_changes": bool(git("status", "--porcelain", "--", "mixioc"))}

@@ -101,7 +101,8 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
     files = outputs(task)
     out = Path(out_dir)
     claim(out, config.digest(), {"config": dataclasses.asdict(config), "draws": task.draws()})
-    started, clock = utc_now(), time.perf_counter()
+    # The code that runs is the code at the start: files edited meanwhile are not loaded.
+    started, clock, version = utc_now(), time.perf_counter(), code_version()
     data = task.prepare(out, progress, seeds=config.seeds)
     prepared = time.perf_counter()
     task.check_pairs(data, [(n, f) for n in config.n_pairs for f in config.dynamics_fractions]
@@ -151,7 +152,7 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
         plot_paired(summary, out / files["paired_figure"])
     if summary["dynamics"]:
         plot_dynamics_error(summary, out / files["dynamics_figure"])
-    record_invocation(out, {"command": command, **code_version(), "cpu": cpu_model(),
+    record_invocation(out, {"command": command, **version, "cpu": cpu_model(),
                             "started": started, "finished": utc_now(),
                             "prepare_seconds": round(prepared - clock, 1),
                             "sweep_seconds": round(time.perf_counter() - prepared, 1),
