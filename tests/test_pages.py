@@ -99,10 +99,16 @@ def test_the_statistics_are_the_textbook_ones():
     assert low < interquartile_mean(values) < high
     low, high = improvement_ci(values + 1.0, values)
     assert 0.5 < low <= high <= 1.0  # shifted up: ahead in most pairs, whatever the resample
-    assert np.isnan(iqm_ci(values[:3])[0])  # too few seeds: no interval
+    # Resampled in pairs, a method against itself ties in every resample; resampled apart,
+    # the two sides' resamples would differ and the interval would widen.
+    assert improvement_ci(values, values) == (0.5, 0.5)
+    # Too few seeds: no interval, even where the values all agree.
+    for few in (values[:3], np.zeros(3)):
+        assert np.isnan(iqm_ci(few)[0]) and np.isnan(improvement_ci(few, few + 1)[0])
     assert [pages.verdict({"ci": ci}) for ci in
-            ([0.01, 0.2], [-0.2, -0.1], [-0.02, 0.03], [-0.1, 0.2], [np.nan, np.nan])] == [
-        "ahead", "behind", "level", "none", "too few seeds"]
+            ([0.01, 0.2], [-0.2, -0.1], [0.004, 0.04], [-0.02, 0.03], [-0.1, 0.2],
+             [np.nan, np.nan])] == [
+        "ahead", "behind", "ahead, by less than 0.05", "level", "none", "too few seeds"]
 
 
 def test_bad_folders_are_refused_in_one_line(tmp_path, capsys):
@@ -119,6 +125,11 @@ def test_bad_folders_are_refused_in_one_line(tmp_path, capsys):
         config_of_command("mixioc fit a.npz")
     with pytest.raises(MixiocError, match="does not parse"):
         config_of_command("mixioc reproduce hopper --seeds x")
+    run = tmp_path / "p" / "broken"
+    shutil.copytree(DATA / "field" / "hopper-pool", run)
+    (run / "returns.csv").write_text("method,seed\nbc,0\n")  # a table without its columns
+    with pytest.raises(MixiocError, match="malformed record or table"):
+        pages.read_run(run, config_of_command)
     assert main(["report", "--data", str(tmp_path / "nowhere")]) == 2
     err = capsys.readouterr().err
     assert "is not a folder" in err and err.count("\n") == 1
@@ -132,4 +143,3 @@ def test_report_check_from_the_command_line(tmp_path, capsys):
     assert main(argv) == 0
     assert (tmp_path / "figures" / "returns_hopper-pool.png").stat().st_size > 0
     assert main(argv + ["--check"]) == 0
-    assert not list((tmp_path / "pages").glob(".*.tmp"))

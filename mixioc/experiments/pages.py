@@ -36,12 +36,12 @@ from mixioc.core.methods import get_method
 from mixioc.experiments.config import SweepConfig
 from mixioc.experiments.paired import (
     MIN_SEEDS,
-    _scores,
     improvement_ci,
     interquartile_mean,
     interval_text,
     iqm_ci,
     probability_of_improvement,
+    scores_of,
 )
 from mixioc.experiments.records import RUNS
 from mixioc.experiments.report import markdown_table, summarise
@@ -130,6 +130,14 @@ def read_run(folder: Path, config_of: ConfigOf) -> Run:
     missing = [name for name in RUN_FILES if not (folder / name).is_file()]
     if missing:
         raise MixiocError(f"{folder} is not a run folder: it lacks {', '.join(missing)}")
+    try:
+        return _read_run(folder, config_of)
+    except (KeyError, ValueError, TypeError, AttributeError, IndexError) as error:
+        raise MixiocError(f"{folder} holds a malformed record or table "
+                          f"({type(error).__name__}: {error})") from None
+
+
+def _read_run(folder: Path, config_of: ConfigOf) -> Run:
     meta = run_record(folder)
     config = config_of(meta["command"])
     current = config.digest() == _json(folder / "sweep.json").get("digest")
@@ -157,7 +165,7 @@ def robust_tables(run: Run) -> str:
     text = ["Interquartile mean of the normalised score (the middle half of the seeds) "
             "[95% bootstrap interval over seeds]:", "", *header]
     for line in summary["lines"]:
-        by_n = _scores(rows, line["method"])
+        by_n = scores_of(rows, line["method"])
         cells = []
         for n in ns:
             values = list(by_n.get((round(line["suboptimal_fraction"], 2), n), {}).values())
@@ -168,15 +176,14 @@ def robust_tables(run: Run) -> str:
     comparisons = [(m, b) for m, b in config.comparisons
                    if m != b and m in config.methods and b in config.methods]
     if comparisons and len(config.suboptimal_fractions) == 1:
-        share = round(config.suboptimal_fractions[0], 2)
         text += ["", "Probability of improvement, P(the first method's score > the second's) "
                  "over every pair of seeds, ties counted half [95% bootstrap interval, seeds "
                  "resampled in pairs]; 0.5 is a tie:", "", *header]
         for method, baseline in comparisons:
-            ours, theirs = _scores(rows, method), _scores(rows, baseline)
+            ours, theirs = scores_of(rows, method), scores_of(rows, baseline)
             cells = []
             for n in ns:
-                a = ours.get((share, n), {})
+                a = ours.get((round(config.fractions(method)[0], 2), n), {})
                 b = theirs.get((round(config.fractions(baseline)[0], 2), n), {})
                 seeds = sorted(set(a) & set(b))
                 x, y = [a[s] for s in seeds], [b[s] for s in seeds]
@@ -185,8 +192,9 @@ def robust_tables(run: Run) -> str:
             text.append(f"| {get_method(method).label} over {get_method(baseline).label} | "
                         + " | ".join(cells) + " |")
     if summary["paired"]:
-        text += ["", f"Verdicts of the paired differences: level where the 95% interval lies "
-                 f"within ±{LEVEL}, else ahead or behind where it is clear of zero, else none:",
+        text += ["", f"Verdicts of the paired differences: ahead or behind where the 95% "
+                 f"interval is clear of zero (by less than {LEVEL} where it lies within "
+                 f"±{LEVEL}), else level where it lies within ±{LEVEL}, else none:",
                  "", *header]
         for line in summary["paired"]:
             by_n = {p["n_pairs"]: p for p in line["points"]}
@@ -203,15 +211,18 @@ LEVEL = 0.05
 
 
 def verdict(point: dict) -> str:
-    """A paired difference's verdict from its 95% interval: 'level' where it lies within
-    +-`LEVEL` (whatever its sign), else 'ahead' or 'behind' where it is clear of zero, else
-    'none'; 'too few seeds' where there is no interval."""
+    """A paired difference's verdict from its 95% interval: 'ahead' or 'behind' where it is
+    clear of zero ('..., by less than LEVEL' where it lies within +-`LEVEL` too), else
+    'level' where it lies within +-`LEVEL`, else 'none'; 'too few seeds' where there is no
+    interval."""
     low, high = point["ci"]
     if not (low == low and high == high):  # NaN: fewer than MIN_SEEDS seeds
         return "too few seeds"
-    if -LEVEL <= low and high <= LEVEL:
-        return "level"
-    return "ahead" if low > 0 else "behind" if high < 0 else "none"
+    small = -LEVEL <= low and high <= LEVEL
+    if low > 0 or high < 0:
+        side = "ahead" if low > 0 else "behind"
+        return f"{side}, by less than {LEVEL}" if small else side
+    return "level" if small else "none"
 
 
 def _record(run: Run) -> str:
@@ -226,8 +237,10 @@ def _record(run: Run) -> str:
         text[-1] += f" {meta['note'][0].upper()}{meta['note'][1:]}."
     if not run.current:
         text += ["", "**Stale:** this command on the current code gives other settings than "
-                 "the run's (another sweep digest); the tables below are the run's rows, and "
-                 "the run should be made again."]
+                 "the run's (another sweep digest). The tables below are the run's rows, "
+                 "summarised as the current code's settings for this command would have them "
+                 "(its methods, comparisons and counts may differ from the run's own, in "
+                 "sweep.json); the run should be made again."]
     return "\n".join(text) + "\n"
 
 

@@ -72,6 +72,8 @@ def iqm_ci(values, confidence: float = 0.95, resamples: int = 2000) -> tuple[flo
     """The interquartile mean's percentile bootstrap interval over seeds (with one task,
     rliable's stratified bootstrap is this one)."""
     values = np.asarray(values, np.float64)
+    if len(values) < MIN_SEEDS:
+        return float("nan"), float("nan")
     if np.all(values == values[0]):
         return float(values[0]), float(values[0])
     return _bootstrapped(interquartile_mean, (values,), confidence, resamples, paired=False)
@@ -91,6 +93,8 @@ def improvement_ci(ours, theirs, confidence: float = 0.95, resamples: int = 2000
     """`probability_of_improvement`'s percentile bootstrap interval, the seeds of both sides
     resampled together (the design is paired by seed)."""
     ours, theirs = np.asarray(ours, np.float64), np.asarray(theirs, np.float64)
+    if len(ours) < MIN_SEEDS:
+        return float("nan"), float("nan")
     if np.all(ours == ours[0]) and np.all(theirs == theirs[0]):
         value = float(probability_of_improvement(ours, theirs))
         return value, value
@@ -112,7 +116,7 @@ def failing(scores, threshold: float = FAILING_SCORE) -> int:
     return int(np.sum(np.asarray(scores, np.float64) < threshold))
 
 
-def _scores(rows, method: str) -> dict:
+def scores_of(rows, method: str) -> dict:
     """{(share, N): {seed: normalised score}} of one method's rows."""
     out: dict = {}
     for row in rows:
@@ -136,11 +140,11 @@ def paired_differences(rows, method: str, baseline: str, baseline_rows=None,
     point: the seeds, the mean difference and its 95% bootstrap interval, the seeds where
     `method` is ahead and behind, and how many seeds of each fail (`FAILING_SCORE`).
     """
-    ours = _scores(rows, method)
+    ours = scores_of(rows, method)
     if share is not None:
         ours = {key: v for key, v in ours.items() if key[0] == round(float(share), 2)}
     across = baseline_rows is not None
-    theirs = _scores(baseline_rows if across else rows, baseline)
+    theirs = scores_of(baseline_rows if across else rows, baseline)
     if not ours or not theirs:
         return []
     fixed = None if baseline_share is None else round(float(baseline_share), 2)
