@@ -110,6 +110,7 @@ def test_tiny_sweep_writes_its_files_and_resumes(tmp_path, monkeypatch):
     first, second = json.loads((tmp_path / "runs.json").read_text())
     assert (first["fits"], second["fits"]) == (len(config.cells()), 0)
     assert first["cpu"] == records.cpu_model() and first["command"] is None
+    assert set(first["cpu_vector_extensions"]) <= set(records.VECTOR_EXTENSIONS)
     assert first["commit"] is None or isinstance(first["uncommitted_library_changes"], bool)
     assert first["started"] <= first["finished"] <= second["started"]
 

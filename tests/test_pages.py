@@ -74,11 +74,13 @@ def test_a_run_folder_without_meta_is_described_by_its_sweeps_record(tmp_path):
              "finished": "2026-12-24 08:30:00 UTC", "prepare_seconds": 60.0,
              "sweep_seconds": 1200.0, "fits": 100}
     resumed = {**start, "commit": "def5678", "uncommitted_library_changes": True,
+               "cpu_vector_extensions": ["avx2", "avx512f"],
                "started": "2026-12-24 09:00:00 UTC", "finished": "2026-12-24 09:10:00 UTC",
                "prepare_seconds": 6.0, "sweep_seconds": 600.0, "fits": 80}
     (folder / "runs.json").write_text(json.dumps([start, resumed]))
     record = pages.run_record(folder)
-    assert record["command"] == command and record["cpu"] == "AMD EPYC"
+    assert record["command"] == command
+    assert record["cpu"] == "AMD EPYC and AMD EPYC (avx2, avx512f)"  # another CPU resumed it
     assert record["commit"] == "abc1234, def5678 with uncommitted library changes"
     assert record["date"] == "2026-12-24 08:00:00 UTC to 2026-12-24 09:10:00 UTC"
     assert record["wall_minutes"] == {"pools": 1.1, "sweep": 30.0}  # 66 s, 1800 s

@@ -106,12 +106,17 @@ def run_record(folder: Path) -> dict:
         def each(name):
             return list(dict.fromkeys(str(e.get(name) or "?") for e in entries))
 
+        def cpu(entry):
+            extensions = entry.get("cpu_vector_extensions")
+            return str(entry.get("cpu") or "?") + (
+                f" ({', '.join(extensions)})" if extensions else "")
+
         changed = any(e.get("uncommitted_library_changes") for e in entries)
         meta = {"command": entries[-1].get("command"),
                 "commit": ", ".join(each("commit")) + (" with uncommitted library changes"
                                                        if changed else ""),
                 "date": f"{entries[0].get('started', '?')} to {entries[-1].get('finished', '?')}",
-                "cpu": " and ".join(each("cpu")),
+                "cpu": " and ".join(dict.fromkeys(cpu(e) for e in entries)),
                 "wall_minutes": {
                     "pools": round(sum(e.get("prepare_seconds", 0) for e in entries) / 60, 1),
                     "sweep": round(sum(e.get("sweep_seconds", 0) for e in entries) / 60, 1)}}

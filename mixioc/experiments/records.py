@@ -25,6 +25,23 @@ def cpu_model() -> str:
         return platform.processor()
 
 
+VECTOR_EXTENSIONS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_bf16", "amx_tile")
+"""The CPU flags a run records: XLA compiles for the vector units it finds, so two CPUs of one
+model name can round a long fit differently."""
+
+
+def cpu_vector_extensions() -> list[str]:
+    """Which of `VECTOR_EXTENSIONS` this CPU has (/proc/cpuinfo's flags; none where it cannot
+    be read)."""
+    try:
+        with open("/proc/cpuinfo") as stream:
+            flags = next(line.split(":", 1)[1].split() for line in stream
+                         if line.startswith("flags"))
+    except (OSError, StopIteration, IndexError):
+        return []
+    return [name for name in VECTOR_EXTENSIONS if name in flags]
+
+
 def code_version() -> dict:
     """The commit of the mixioc checkout that runs (short hash) and whether its library
     files differ from it; the commit None where mixioc does not run from a git checkout."""

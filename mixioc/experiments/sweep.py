@@ -31,6 +31,7 @@ from mixioc.experiments.records import (
     claim,
     code_version,
     cpu_model,
+    cpu_vector_extensions,
     read_rows,
     record_invocation,
     utc_now,
@@ -94,7 +95,8 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
     and fitted afresh (`run_dynamics`) only where none did, so no set is fitted twice.
 
     Each start that finishes appends to out/runs.json what it did (`records.record_invocation`):
-    `command`, the command line that started it where one did; the commit; the CPU; when it
+    `command`, the command line that started it where one did; the commit; the CPU and its
+    vector extensions; when it
     started and finished; the seconds spent on the pools and on the sweep; the fits it ran."""
     config.validate()
     task = config.task
@@ -153,6 +155,7 @@ def run_sweep(config: SweepConfig, out_dir, progress: bool = True,
     if summary["dynamics"]:
         plot_dynamics_error(summary, out / files["dynamics_figure"])
     record_invocation(out, {"command": command, **version, "cpu": cpu_model(),
+                            "cpu_vector_extensions": cpu_vector_extensions(),
                             "started": started, "finished": utc_now(),
                             "prepare_seconds": round(prepared - clock, 1),
                             "sweep_seconds": round(time.perf_counter() - prepared, 1),
