@@ -113,6 +113,11 @@ def test_tiny_sweep_writes_its_files_and_resumes(tmp_path, monkeypatch):
     assert set(first["cpu_vector_extensions"]) <= set(records.VECTOR_EXTENSIONS)
     assert first["commit"] is None or isinstance(first["uncommitted_library_changes"], bool)
     assert first["started"] <= first["finished"] <= second["started"]
+    # An unreadable record is kept aside, not overwritten.
+    (tmp_path / "runs.json").write_text("{not json")
+    run_sweep(config, tmp_path, progress=False)
+    assert (tmp_path / "runs.json.unreadable").read_text() == "{not json"
+    assert len(json.loads((tmp_path / "runs.json").read_text())) == 1
 
 
 def test_sweep_refuses_a_folder_of_another_configuration(tmp_path):

@@ -61,6 +61,10 @@ meta.json, or the runs.json its sweep wrote."""
 DATA = Path("docs/results/data")
 """Where the pages' data live in the repository (`mixioc report`'s default)."""
 
+LEVEL = 0.05
+"""A paired difference whose whole interval lies within +-LEVEL of zero is 'level'."""
+
+
 ConfigOf = Callable[[str], SweepConfig]
 """The sweep configuration a recorded command line runs on this code."""
 
@@ -209,10 +213,6 @@ def robust_tables(run: Run) -> str:
         text += ["", f"A cell of fewer than {MIN_SEEDS} seeds has no interval and carries no "
                  "verdict."]
     return "\n".join(text) + "\n"
-
-
-LEVEL = 0.05
-"""A paired difference whose whole interval lies within +-LEVEL of zero is 'level'."""
 
 
 def verdict(point: dict) -> str:

@@ -74,13 +74,15 @@ def utc_now() -> str:
 
 def record_invocation(out: Path, entry: dict) -> None:
     """Append `entry` (what one start of a sweep did: its command, commit, CPU, times) to
-    out/runs.json, atomically; an unreadable record is started afresh."""
+    out/runs.json, atomically; an unreadable record is kept aside as runs.json.unreadable
+    and a new one started."""
     path = Path(out) / RUNS
     try:
         entries = json.loads(path.read_text()) if path.is_file() else []
-    except (OSError, json.JSONDecodeError):
-        entries = []
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        entries = None
     if not isinstance(entries, list):
+        path.replace(path.with_name(RUNS + ".unreadable"))
         entries = []
     atomic_write_text(path, json.dumps(entries + [entry], indent=2) + "\n")
 
