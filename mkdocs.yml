@@ -12,6 +12,7 @@ nav:
   - Getting started:
       - Your own system: own-system.md
       - Your own gymnasium environment: own-environment.md
+  - Architecture: architecture.md
   - API reference:
       - Fitting: api/fitting.md
       - Methods: api/methods.md

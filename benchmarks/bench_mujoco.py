@@ -23,14 +23,15 @@ import numpy as np
 from bench_pendulum import MIXIOC, timed  # the sibling script: run from this folder's parent
 
 from mixioc.core.dynamics import fit_dynamics
-from mixioc.tasks import actors, get_task, gym, stepping
+from mixioc.tasks import actors, get_task, pools, stepping
+from mixioc.tasks import episodes as runner
 
 
 def main() -> None:
     rows = []
     actor, _ = actors.load_expert("hopper")
-    seeds = gym.pool_seeds("optimal", 0, 12)
-    pairs = gym.expert_pairs("Hopper-v5", gym.jax_policy(actor), seeds)
+    seeds = pools.pool_seeds("optimal", 0, 12)
+    pairs = pools.expert_pairs("Hopper-v5", runner.jax_policy(actor), seeds)
     pairs = pairs.subset(np.arange(min(10_000, pairs.n)))
     for which in ("cold: compile included", "warm"):
         started = time.perf_counter()
@@ -41,21 +42,21 @@ def main() -> None:
     steppers = {"gymnasium's step": stepping.GymStepper, "mixioc's": stepping.stepper_for}
     for task in ("hopper", "walker2d"):
         actor, _ = actors.load_expert(task)
-        policy = gym.jax_policy(actor)
+        policy = runner.jax_policy(actor)
         policy(np.zeros((100, get_task(task).state_dim)))  # compiled before the clock starts
-        gym.environments(get_task(task).env_id, 100)  # made before it too
+        runner.environments(get_task(task).env_id, 100)  # made before it too
         first = None
         # side by side in one run, so that the ratios are of one machine's spell
         for (name, stepper), count in itertools.product(steppers.items(),
                                                          sorted({1, threads})):
-            gym.stepper_for = stepper
+            runner.stepper_for = stepper
             try:
                 started = time.perf_counter()
-                episodes = gym.run_episodes(get_task(task).env_id, policy,
-                                            range(gym.TEST_SEED, 100), threads=count)
+                episodes = runner.run_episodes(get_task(task).env_id, policy,
+                                               range(runner.TEST_SEED, 100), threads=count)
                 seconds = time.perf_counter() - started
             finally:
-                gym.stepper_for = stepping.stepper_for
+                runner.stepper_for = stepping.stepper_for
             first = first or seconds
             rows.append((f"{task}: 100 expert episodes, {name}, {count} thread(s)", seconds,
                          f"{episodes.lengths.sum() / seconds:.0f} env steps/s, "

@@ -1,7 +1,12 @@
 """The layers show: core never imports tasks, experiments or the CLI; tasks never import
 experiments or the CLI; experiments never import the CLI. Every spelling of an import counts:
 `import mixioc.tasks`, `from mixioc.tasks import x`, `from mixioc import tasks` and relative
-imports."""
+imports, at a module's top or inside a function.
+
+Inside the layers (issue 31's measures): no import circle anywhere in `mixioc/`; no task
+module reaches the fitting code, however indirectly; fitting one model from the command line
+never reaches the sweep engine; and a module over `LONG` lines says in its docstring which
+one concept it holds."""
 
 import ast
 from pathlib import Path
@@ -24,12 +29,83 @@ def imported_modules(text: str, package: str) -> list[str]:
         if isinstance(node, ast.Import):
             found += [alias.name for alias in node.names]
         elif isinstance(node, ast.ImportFrom):
-            base = node.module or ""
-            if node.level:
-                parent = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
-                base = f"{parent}.{base}" if base else parent
+            base = from_base(node, package)
             found += [base] + [f"{base}.{alias.name}" for alias in node.names]
     return found
+
+
+def from_base(node: ast.ImportFrom, package: str) -> str:
+    """The absolute module a `from ... import` in `package` imports from."""
+    base = node.module or ""
+    if node.level:
+        parent = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
+        base = f"{parent}.{base}" if base else parent
+    return base
+
+
+def module_graph() -> dict[str, set[str]]:
+    """Every module of `mixioc/` (packages by their `__init__`) -> the modules it imports.
+    `from P import name` is an edge to `P.name` where that is a module, else to P, so that a
+    package's submodules importing their siblings through it are not read as importing it."""
+    files = {}
+    for source in PACKAGE.rglob("*.py"):
+        parts = ("mixioc", *source.relative_to(PACKAGE).with_suffix("").parts)
+        files[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = source
+    graph = {}
+    for name, source in files.items():
+        package = name if source.stem == "__init__" else name.rsplit(".", 1)[0]
+        edges = set()
+        for node in ast.walk(ast.parse(source.read_text())):
+            if isinstance(node, ast.Import):
+                targets = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = from_base(node, package)
+                targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in files else base
+                           for a in node.names]
+            else:
+                continue
+            for target in targets:
+                while target not in files and "." in target:
+                    target = target.rsplit(".", 1)[0]
+                if target in files and target != name:
+                    edges.add(target)
+        graph[name] = edges
+    return graph
+
+
+def reached(graph: dict[str, set[str]], start: str) -> set[str]:
+    """The modules that importing `start` imports, directly or not."""
+    seen, todo = set(), [start]
+    while todo:
+        for nxt in graph[todo.pop()] - seen:
+            seen.add(nxt)
+            todo.append(nxt)
+    return seen
+
+
+def circle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import circle of `graph`, or None."""
+    done, active = set(), []
+
+    def visit(node):
+        if node in active:
+            return [*active[active.index(node):], node]
+        if node in done:
+            return None
+        active.append(node)
+        for nxt in sorted(graph.get(node, ())):
+            found = visit(nxt)
+            if found:
+                return found
+        active.pop()
+        done.add(node)
+        return None
+
+    for node in sorted(graph):
+        found = visit(node)
+        if found:
+            return found
+    return None
 
 
 def forbidden(name: str, outer: tuple[str, ...]) -> bool:
@@ -58,39 +134,99 @@ def test_the_check_sees_every_spelling():
     assert not any(forbidden(n, LAYERS["core"]) for n in allowed), allowed
 
 
-def test_the_task_modules_import_each_other_without_a_circle():
-    """`mixioc.tasks`' modules, as a graph of who imports whom (every spelling, lazily inside
-    functions too), has no cycle: the registry lists the tasks, the MuJoCo module fills
-    GymTask's hook for the simulator's G."""
-    graph = {}
-    for source in sorted((PACKAGE / "tasks").glob("*.py")):
-        if source.stem == "__init__":
-            continue
-        names = imported_modules(source.read_text(), "mixioc.tasks")
-        graph[source.stem] = {n.split(".")[2] for n in names
-                              if n.startswith("mixioc.tasks.") and n.split(".")[2] != source.stem}
-    done, active = set(), []
-
-    def visit(node):
-        assert node not in active, f"import circle: {' -> '.join([*active, node])}"
-        if node in done:
-            return
-        active.append(node)
-        for nxt in sorted(graph.get(node, ())):
-            visit(nxt)
-        active.pop()
-        done.add(node)
-
-    for node in sorted(graph):
-        visit(node)
+def test_no_module_of_mixioc_is_in_an_import_circle():
+    """Lazy imports inside functions count: a circle that only works because one side imports
+    late is still a circle."""
+    found = circle(module_graph())
+    assert found is None, f"import circle: {' -> '.join(found)}"
 
 
-def test_running_episodes_does_not_import_the_fitting_code():
-    """The tasks' rollouts (gym, the pendulum) call many fits' policies as one through
-    `mixioc.core.chain`, never through the fitting modules."""
-    fitting = ("mixioc.core.fit", "mixioc.core.batched")
-    for name in ("gym", "pendulum", "chain"):
-        source = PACKAGE / ("core" if name == "chain" else "tasks") / f"{name}.py"
-        package = "mixioc.core" if name == "chain" else "mixioc.tasks"
-        imported = imported_modules(source.read_text(), package)
-        assert not [n for n in imported if n in fitting], (name, imported)
+def test_the_circle_check_finds_a_circle_and_passes_a_tree():
+    assert circle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert circle({"a": {"b", "c"}, "b": {"c"}, "c": set()}) is None
+
+
+def test_the_graph_reads_submodules_imported_through_their_package():
+    graph = module_graph()
+    assert "mixioc.tasks.actors" in graph["mixioc.tasks.gym"]  # `from mixioc.tasks import actors`
+    assert "mixioc.tasks" not in graph["mixioc.tasks.gym"]
+    assert "mixioc.core.fit" in graph["mixioc.experiments.fitting"]
+
+
+FITTING = ("mixioc.core.fit", "mixioc.core.batched", "mixioc.core.losses",
+           "mixioc.core.methods")
+"""The fitting code: what trains a network on demonstrations."""
+
+
+def test_no_task_module_reaches_the_fitting_code():
+    """The tasks' rollouts (gym's episodes, the pendulum) call many fits' policies as one
+    through `mixioc.core.chain`, never through the fitting modules; no task module imports
+    those, directly or through another module."""
+    graph = module_graph()
+    tasks = [name for name in graph if name.startswith("mixioc.tasks")]
+    assert "mixioc.tasks.episodes" in tasks and "mixioc.tasks.pendulum" in tasks
+    for name in tasks:
+        fitting = sorted(m for m in reached(graph, name)
+                         if any(m == f or m.startswith(f + ".") for f in FITTING))
+        assert not fitting, f"{name} reaches {fitting}"
+
+
+SWEEP_ENGINE = ("blocks", "dynamics_table", "executors", "pages", "records", "report",
+                "search", "sweep")
+"""The modules of `mixioc.experiments` that run and report sweeps."""
+
+
+def test_fitting_one_model_from_the_command_line_never_reaches_the_sweep_engine():
+    """`mixioc fit` goes through the one path from files to a model
+    (`mixioc.experiments.fitting`), never through the sweep's modules."""
+    graph = module_graph()
+    engine = {f"mixioc.experiments.{name}" for name in SWEEP_ENGINE}
+    assert engine <= set(graph)
+    assert "mixioc.experiments.fitting" in reached(graph, "mixioc.cli.fit")
+    assert not engine & reached(graph, "mixioc.cli.fit"), engine & reached(graph,
+                                                                           "mixioc.cli.fit")
+    assert engine & reached(graph, "mixioc.cli.reproduce")  # the check can fail
+
+
+LONG = 450
+"""Lines above which a module must say, in its docstring, the one concept it holds."""
+
+
+def test_a_long_module_says_which_one_concept_it_holds():
+    for source in sorted(PACKAGE.rglob("*.py")):
+        lines = source.read_text().count("\n")
+        if lines > LONG:
+            docstring = ast.get_docstring(ast.parse(source.read_text())) or ""
+            assert "One concept:" in docstring, (
+                f"{source.relative_to(PACKAGE)} has {lines} lines and its docstring names no "
+                f"'One concept: ...'; split it, or say why it is one")
+
+
+def test_the_old_gym_names_still_import():
+    """The episode runner and the pools moved out of `mixioc.tasks.gym`; their old import
+    path keeps working, as the same objects."""
+    from mixioc.tasks import episodes, gym, pools
+
+    for name in ("run_episodes", "record_episodes", "evaluate", "jax_policy", "make_env",
+                 "env_spec", "environments", "flatten", "load_function", "TEST_SEED"):
+        assert getattr(gym, name) is getattr(episodes, name), name
+    for name in ("draw", "pool_seeds", "expert_pairs", "fall_segments", "SeedPool",
+                 "DataPools", "POOL_VERSION", "SEGMENT"):
+        assert getattr(gym, name) is getattr(pools, name), name
+
+
+def test_the_readme_layout_names_every_module():
+    """README's Layout section has a bullet per layer that names each of its modules."""
+    readme = (PACKAGE.parent / "README.md").read_text()
+    layout = readme.split("\n## Layout\n", 1)[1].split("\n## ", 1)[0]
+    bullets = {b.split("`", 2)[1]: b for b in layout.split("\n- ") if b.startswith("`mixioc/")}
+    for layer in ("core", "tasks", "experiments", "cli"):
+        bullet = bullets[f"mixioc/{layer}/"]
+        modules = [p for p in (PACKAGE / layer).glob("*.py") if p.stem != "__init__"]
+        if layer == "cli":  # the sub-commands are named as such; the rest by file
+            from mixioc.cli import COMMANDS
+
+            commands = {module.__name__.rsplit(".", 1)[1] for module in COMMANDS.values()}
+            modules = [p for p in modules if p.stem not in commands | {"__main__"}]
+        missing = [p.name for p in modules if f"`{p.name}`" not in bullet]
+        assert not missing, f"README's Layout misses mixioc/{layer}/{missing}"

@@ -4,7 +4,7 @@ the shipped experts and a uniformly random policy, as a user would write them.""
 import numpy as np
 
 from mixioc.tasks.actors import load_expert
-from mixioc.tasks.gym import jax_policy
+from mixioc.tasks.episodes import jax_policy
 
 _EXPERTS: dict = {}
 _RANDOM = np.random.default_rng(0)

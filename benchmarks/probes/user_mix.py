@@ -57,7 +57,7 @@ from mixioc.experiments.dynamics_table import control_matrix_error
 from mixioc.experiments.paired import bootstrap_ci
 from mixioc.experiments.protocols import MEASURED_SETTINGS, fit_defaults
 from mixioc.experiments.records import cpu_model
-from mixioc.tasks.gym import evaluate, jax_policy, record_episodes
+from mixioc.tasks.episodes import evaluate, jax_policy, record_episodes
 from mixioc.tasks.mujoco import simulator_control_matrix
 from mixioc.tasks.registry import get_task
 
@@ -90,6 +90,9 @@ VARIANTS = {
     "iocfod-before": ("iocfod", "both", {**MEASURED, "squashed": True, "joint_dynamics": True}),
     "iocfdmq-before": ("iocfdmq", "both", {**MEASURED, "squashed": True,
                                             "joint_dynamics": True}),
+    "iocfod-6k": ("iocfod", "both", {"max_steps": 6000}),
+    "iocfdmq-6k": ("iocfdmq", "both", {"max_steps": 6000}),
+    "bc-6k": ("bc", "both", {"max_steps": 6000}),
 }
 """`dwbc-opt`: DWBC given the optimal file alone, where its weights are one constant and it
 is behaviour cloning by the tanh-Gaussian likelihood on its larger networks (what the
@@ -97,7 +100,9 @@ discriminator adds is `dwbc` minus `dwbc-opt`). `-256`: the network two layers o
 with ReLU, as DWBC's), the rest as the defaults. `-paper`: as a user's defaults gave before
 issue 30; `-before`: the squashed joint fit
 with the rest as before (issue 30's table's rows with both settings; IOCfOD's dynamics there
-read its D+ transitions and the D- ones only through the separate fit, as they did)."""
+read its D+ transitions and the D- ones only through the separate fit, as they did). `-6k`:
+6,000 optimiser steps instead of 2,000 (every fit of the defaults runs to its step budget;
+the cosine schedule then decays over the longer budget)."""
 
 
 def _seeds(text: str) -> list[int]:

@@ -8,7 +8,8 @@ import dataclasses
 import numpy as np
 
 from mixioc.cli.common import HelpFormatter, non_negative, positive_int, seed
-from mixioc.tasks.gym import GymTask, check_environment, load_function, record_episodes
+from mixioc.tasks.episodes import check_environment, load_function, record_episodes
+from mixioc.tasks.gym import GymTask
 from mixioc.tasks.registry import TASKS
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import io
 import shlex
@@ -33,9 +34,10 @@ def add_parser(commands) -> None:
 
 def config_of_command(command: str):
     """The sweep configuration that a recorded `mixioc reproduce ...` command runs on this
-    code (the command as typed, with or without the path to `mixioc` before it)."""
-    from mixioc.cli import build_parser
-    from mixioc.cli.reproduce import config_of
+    code (the command as typed, with or without the path to `mixioc` before it). It is
+    parsed by `mixioc reproduce`'s own parser, not the whole command line's, so this module
+    never imports `mixioc.cli`, which imports it."""
+    from mixioc.cli import reproduce
 
     argv = shlex.split(command)
     if "reproduce" not in argv:
@@ -43,12 +45,14 @@ def config_of_command(command: str):
     said = io.StringIO()
     try:
         with contextlib.redirect_stderr(said):  # argparse's usage text: one line is enough
-            args = build_parser().parse_args(argv[argv.index("reproduce"):])
+            parser = argparse.ArgumentParser(prog="mixioc")
+            reproduce.add_parser(parser.add_subparsers(dest="command", required=True))
+            args = parser.parse_args(argv[argv.index("reproduce"):])
     except SystemExit:
         why = said.getvalue().strip().splitlines()[-1:] or ["?"]
         raise MixiocError(f"the recorded command {command!r} does not parse ({why[0]})"
                           ) from None
-    return config_of(args)
+    return reproduce.config_of(args)
 
 
 def run(args) -> int:

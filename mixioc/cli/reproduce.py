@@ -8,8 +8,6 @@ from pathlib import Path
 
 from mixioc.cli.common import (
     HelpFormatter,
-    add_executor_arguments,
-    executor_of,
     fraction,
     joined,
     list_of,
@@ -17,6 +15,7 @@ from mixioc.cli.common import (
     seed_list,
     task_of,
 )
+from mixioc.cli.sweeps import add_executor_arguments, executor_of
 from mixioc.core.errors import MixiocError
 from mixioc.core.methods import get_method
 from mixioc.experiments.protocols import check_record, default_config

@@ -5,11 +5,10 @@ from __future__ import annotations
 
 from mixioc.cli.common import (
     HelpFormatter,
-    add_executor_arguments,
-    executor_of,
     list_of,
     task_of,
 )
+from mixioc.cli.sweeps import add_executor_arguments, executor_of
 from mixioc.core.methods import get_method
 from mixioc.experiments.protocols import check_record, default_config
 from mixioc.experiments.search import run_search

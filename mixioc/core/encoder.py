@@ -42,6 +42,9 @@ fit on z as on any state.
   network's NLL, trained jointly, rewards shrinking z (a small latent is easy to predict),
   and a latent that moves while V is fit changes what grad V means.
 - Sharing phi across frames makes the differences a velocity of one coordinate system.
+
+One concept: the encoder, from its configuration and networks to the fit that trains them and
+the encoding a fitted model applies; the fit and the encoding read the networks' internals.
 """
 
 from __future__ import annotations

@@ -6,6 +6,9 @@ optax Adam steps that stops once the loss stops improving), so that seeds, hyper
 grids and different data sets of one size are one `jax.vmap`. Which network and loss it trains
 comes from the method's trainer (`mixioc.core.methods`); closed-form methods (the kernel
 baseline) are solved directly.
+
+One concept: the optimiser loop every network fit shares, and `fit` and `fit_many`, which
+prepare its data and run it; what each method trains lives in `mixioc.core.methods`.
 """
 
 from __future__ import annotations

@@ -15,6 +15,8 @@ search around the best level, then many cheap policy-evaluation sweeps with prec
 interpolation indices and weights. Policy iteration from V = 0 needs many improvements on a
 swing-up problem, so the solver first solves on coarser grids and starts each finer one from the
 coarser solution. Each grid's solve is one `jax.jit`.
+
+One concept: the grid solver, whose grid, interpolation and iteration are one algorithm.
 """
 
 from __future__ import annotations

@@ -6,7 +6,8 @@ ladder's (InvertedPendulum-v5, InvertedDoublePendulum-v5), in one place
 without registering anything."""
 
 from mixioc.tasks.base import SPLITS, Task
-from mixioc.tasks.gym import GymTask, record_episodes, run_episodes
+from mixioc.tasks.episodes import record_episodes, run_episodes
+from mixioc.tasks.gym import GymTask
 from mixioc.tasks.mujoco import HOPPER, WALKER2D
 from mixioc.tasks.observations import PENDULUM_PIXELS, PENDULUM_RANGE, ObservedPendulumTask
 from mixioc.tasks.pendulum import PENDULUM, PENDULUM_LEARNED, PENDULUM_UNBOUNDED, PendulumTask

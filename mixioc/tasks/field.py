@@ -39,15 +39,9 @@ import numpy as np
 
 from mixioc.core.data import Demonstrations
 from mixioc.core.errors import MixiocError
-from mixioc.tasks.gym import (
-    GymTask,
-    SeedPool,
-    expert_pairs,
-    flatten,
-    jax_policy,
-    pool_seeds,
-    run_episodes,
-)
+from mixioc.tasks.episodes import flatten, jax_policy, run_episodes
+from mixioc.tasks.gym import GymTask
+from mixioc.tasks.pools import SeedPool, expert_pairs, pool_seeds
 
 PROTOCOLS = ("pool", "noisy-expert", "subsampled")
 """The field's protocols (the module doc)."""

@@ -18,7 +18,8 @@ from __future__ import annotations
 import dataclasses
 
 from mixioc.core.errors import MixiocError
-from mixioc.tasks.gym import GymTask, draw
+from mixioc.tasks.gym import GymTask
+from mixioc.tasks.pools import draw
 
 WHOLE_EPISODES = 100_000
 """A segment no episode reaches: every pair of an episode that fell is kept."""

@@ -11,8 +11,9 @@ import dataclasses
 import numpy as np
 
 from mixioc.core.errors import MixiocError
+from mixioc.tasks.episodes import env_spec, environments
 from mixioc.tasks.field import PROTOCOLS, field_task
-from mixioc.tasks.gym import SIMULATOR_G, GymTask, env_spec, environments
+from mixioc.tasks.gym import SIMULATOR_G, GymTask
 from mixioc.tasks.mixes import mixed_task
 
 TAU = 0.8

@@ -10,6 +10,9 @@ with u clipped to [-2, 2] unless `bounded=False` (the speed clip stays). The rew
 paper's, r = -(theta / pi)^2 - 0.1 theta_dot^2 - 0.001 u^2, on the state before the step and the
 applied control, as gymnasium computes its own. The expert is the grid HJB solution of this
 discrete problem (`mixioc.core.hjb`); it does not use gymnasium.
+
+One concept: the pendulum task, its simulator, its expert, its demonstrations (the paper's
+rollout and label-flip modes) and `PendulumTask`, which the paper's Fig. 1 reads together.
 """
 
 from __future__ import annotations

@@ -11,7 +11,8 @@ from __future__ import annotations
 import logging
 
 from mixioc.tasks.base import Task
-from mixioc.tasks.gym import GymTask, check_environment
+from mixioc.tasks.episodes import check_environment
+from mixioc.tasks.gym import GymTask
 from mixioc.tasks.mujoco import MUJOCO_TASKS
 from mixioc.tasks.observations import PENDULUM_PIXELS, PENDULUM_RANGE
 from mixioc.tasks.pendulum import PENDULUM, PENDULUM_LEARNED, PENDULUM_UNBOUNDED

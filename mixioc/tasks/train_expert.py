@@ -31,7 +31,8 @@ from mixioc.tasks.actors import (
     load_expert,
     save_expert,
 )
-from mixioc.tasks.gym import VALIDATION_SEED, GymTask, jax_policy, run_episodes
+from mixioc.tasks.episodes import VALIDATION_SEED, jax_policy, run_episodes
+from mixioc.tasks.gym import GymTask
 from mixioc.tasks.registry import get_task
 
 SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
