@@ -42,6 +42,7 @@ import sys
 import time
 from pathlib import Path
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
@@ -93,6 +94,9 @@ VARIANTS = {
     "iocfod-6k": ("iocfod", "both", {"max_steps": 6000}),
     "iocfdmq-6k": ("iocfdmq", "both", {"max_steps": 6000}),
     "bc-6k": ("bc", "both", {"max_steps": 6000}),
+    "iocfod-ens5": ("iocfod", "both", {}),
+    "iocfdmq-ens5": ("iocfdmq", "both", {}),
+    "bc-ens5": ("bc", "both", {}),
 }
 """`dwbc-opt`: DWBC given the optimal file alone, where its weights are one constant and it
 is behaviour cloning by the tanh-Gaussian likelihood on its larger networks (what the
@@ -102,7 +106,28 @@ issue 30; `-before`: the squashed joint fit
 with the rest as before (issue 30's table's rows with both settings; IOCfOD's dynamics there
 read its D+ transitions and the D- ones only through the separate fit, as they did). `-6k`:
 6,000 optimiser steps instead of 2,000 (every fit of the defaults runs to its step budget;
-the cosine schedule then decays over the longer budget)."""
+the cosine schedule then decays over the longer budget). `-ens5`: five fits of each draw
+(initialisation seeds s, s + 1000, ..., on the draw's one dynamic network), deployed as the
+mean of their controls (`MEMBERS`); its G error is the first member's."""
+
+MEMBERS = {"iocfod-ens5": 5, "iocfdmq-ens5": 5, "bc-ens5": 5}
+"""Variants deployed as the mean control of this many fits of each draw."""
+
+
+class Ensemble(eqx.Module):
+    """A stack of `members` x draws fits (member-major) as one policy per draw: each draw's
+    states go to all its members, and the controls are averaged."""
+
+    stacked: eqx.Module
+    members: int = eqx.field(static=True)
+
+    @property
+    def count(self) -> int:
+        return self.stacked.count // self.members
+
+    def __call__(self, states):
+        out = self.stacked(jnp.concatenate([states] * self.members))
+        return out.reshape(self.members, states.shape[0], -1).mean(axis=0)
 
 
 def _seeds(text: str) -> list[int]:
@@ -184,16 +209,20 @@ def run_variant(task, name, drawn, held, seeds, episodes, refs, dynamics_cache, 
         systems = dynamics_cache[key]
     else:
         systems = task.nominal_system()
-    stacked, info = fit_stack(systems, demos, [method] * len(seeds), seeds,
-                              [config] * len(seeds))
+    members = MEMBERS.get(name, 1)
+    fit_seeds = [s + 1000 * m for m in range(members) for s in seeds]
+    stacked, info = fit_stack(systems * members if isinstance(systems, list) else systems,
+                              demos * members, [method] * len(fit_seeds), fit_seeds,
+                              [config] * len(fit_seeds))
     fitted = time.perf_counter() - started
-    returns = task.evaluate(None, [stacked], episodes)
+    policy = stacked if members == 1 else Ensemble(stacked, members)
+    returns = task.evaluate(None, [policy], episodes)
     scores = (returns.mean(axis=1) - refs["random"]) / (refs["expert"] - refs["random"])
-    errors = policy_errors([stacked], held)
+    errors = policy_errors([policy], held)
     active = [float("nan")] * len(seeds)
     if which == "both" and get_method(method).trainer.reads_dynamics:  # the IOC fits: where
         # the hinge still pulls at the fit's end (for IOCfOD, where it would)
-        active = hinge_active([stacked], [drawn[s] for s in seeds], config.margin)
+        active = hinge_active([policy], [drawn[s] for s in seeds], config.margin)
     g_errors = [float("nan")] * len(seeds)
     if stacked.per_fit:  # each fit's own (learned, perhaps refined) dynamic network
         states = held.states[G_STATES]
@@ -299,7 +328,10 @@ PAIRS = (("iocfdmq", "iocfod"), ("iocfdmq-l0", "iocfod"), ("iocfdmq-m1", "iocfod
          ("iocfod", "dwbc"), ("iocfod", "iswbc"), ("dwbc", "bc"), ("iswbc", "bc"),
          ("dwbc", "dwbc-opt"), ("dwbc-opt", "bc"), ("bc-256", "bc"), ("dwbc-opt", "bc-256"),
          ("iocfod-256", "iocfod"), ("iocfdmq-256", "iocfdmq"), ("iocfdmq-256", "iocfod-256"),
-         ("iocfdmq-256", "dwbc-opt"))
+         ("iocfdmq-256", "dwbc-opt"), ("iocfod-6k", "iocfod"), ("iocfdmq-6k", "iocfdmq"),
+         ("bc-6k", "bc"), ("iocfod-ens5", "iocfod"), ("iocfdmq-ens5", "iocfdmq"),
+         ("bc-ens5", "bc"), ("iocfdmq-ens5", "iocfod-ens5"), ("iocfdmq-ens5", "bc-ens5"),
+         ("iocfdmq-ens5", "dwbc-opt"))
 """The paired differences printed: what the labels add, what the random transitions add
 through the dynamics, the new defaults against the old, IOCfDMQ against BC, and both IOC
 methods against the discriminator-weighted cloning that a practitioner would pick for mixed
