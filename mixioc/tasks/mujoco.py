@@ -66,9 +66,11 @@ COVERAGE_TASKS = [dataclasses.replace(
 # The user mixes (issue 30, `mixioc.tasks.mixes`): the coverage protocol's noisy expert
 # labelled optimal, and on top whole random-policy episodes (`-mixed`) or whole episodes of
 # the expert at its fall noise (`-mixed-noisy`). The expert episodes hold the largest N
-# (3000 pairs: Hopper's noisy episodes run about 320 steps, the others' mostly all 1000).
+# (3000 pairs: Hopper's noisy episodes run about 320 steps, Walker2d's mostly all 1000;
+# InvertedDoublePendulum's at noise 0.15 often fall, and five of them held 2334 pairs at
+# seed 1, so it keeps 16, as its coverage protocol does).
 MIXED = {"hopper": (HOPPER, 0.3, 1.0, 14), "walker2d": (WALKER2D, 0.3, 1.0, 5),
-         "inverted-double-pendulum": (INVERTED_DOUBLE_PENDULUM, 0.15, 0.3, 5)}
+         "inverted-double-pendulum": (INVERTED_DOUBLE_PENDULUM, 0.15, 0.3, 16)}
 MIXED_TASKS = [mixed_task(task, f"{name}-mixed{suffix}", noise, episodes, falls,
                           fall_episodes=800 if name.startswith("inverted") else 400)
                for name, (task, noise, fall, episodes) in MIXED.items()
