@@ -134,8 +134,7 @@ def default_config(task, quick: bool = False, ablation: str | None = None,
     if unknown:
         raise MixiocError(f"{task.name}'s protocol names settings a sweep does not have: "
                           f"{', '.join(sorted(unknown))}")
-    base = dict(MEASURED_SETTINGS) if settings == "measured" else {}
-    fit = FitConfig().replace(**{**base, **dict(protocol.pop("fit", ()))})
+    fit = base_fit(settings, protocol.pop("fit", ()))
     hyper = _inherited(recorded_hyper(task, path=hyperparameters))
     config = SweepConfig(task=task, fit=fit, hyper=hyper, **protocol)
     if ablation is not None:
@@ -158,15 +157,26 @@ def default_config(task, quick: bool = False, ablation: str | None = None,
     return dataclasses.replace(config, **changes)
 
 
+def base_fit(settings: str, protocol_fit=()) -> FitConfig:
+    """The settings every fit of a sweep or of `mixioc fit` starts from, before a method's
+    recorded choices: `FitConfig`'s defaults, then `MEASURED_SETTINGS` for a recorded sweep
+    (`settings` 'measured'; 'library' keeps the library's defaults), then the task
+    protocol's "fit" entry. The one place both paths resolve them (the order in full:
+    `mixioc.experiments.fitting`)."""
+    base = dict(MEASURED_SETTINGS) if settings == "measured" else {}
+    return FitConfig().replace(**{**base, **dict(protocol_fit)})
+
+
 def fit_defaults(task, method) -> FitConfig:
-    """What `mixioc fit` starts from for `method` on `task`: the library's defaults (not
-    `MEASURED_SETTINGS`), the task protocol's own fit settings (a mini-batch size), and the
-    task's recorded search choices for the method."""
+    """What `mixioc fit` starts from for `method` on `task`: `base_fit` on the library's
+    defaults (not `MEASURED_SETTINGS`) with the task protocol's own fit settings (a
+    mini-batch size), and the task's recorded search choices for the method, as a sweep's
+    `SweepConfig.fit_config` adds them."""
     task = get_task(task)
     check_task_protocol(task)
-    own = dict(dict(sweep_protocol(task)).get("fit", ()))
+    fit = base_fit("library", dict(sweep_protocol(task)).get("fit", ()))
     hyper = dict(_inherited(recorded_hyper(task)))
-    return FitConfig().replace(**own).replace(**dict(hyper.get(get_method(method).name, ())))
+    return fit.replace(**dict(hyper.get(get_method(method).name, ())))
 
 
 def default_search(task) -> SearchConfig:
