@@ -24,6 +24,7 @@ nav:
   - Results:
       - The journal: RESULTS.md
       - The field's protocols: results/field.md
+      - Mixed data as a user records it: results/user-mixes.md
   - File formats: DATA_FORMAT.md
 plugins:
   - search
