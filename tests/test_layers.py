@@ -4,9 +4,12 @@ experiments or the CLI; experiments never import the CLI. Every spelling of an i
 imports, at a module's top or inside a function.
 
 Inside the layers (issue 31's measures): no import circle anywhere in `mixioc/`; no task
-module reaches the fitting code, however indirectly; fitting one model from the command line
-never reaches the sweep engine; and a module over `LONG` lines says in its docstring which
-one concept it holds."""
+module's imports reach the fitting code, however indirectly; `cli/fit.py`'s imports never
+reach the sweep engine; and a module over `LONG` lines says in its docstring which one concept
+it holds. These read the modules' own import statements. A running process also executes
+every package `__init__` on the way (`mixioc/__init__.py` loads the public API, `mixioc.fit`
+among it; `mixioc/cli/__init__.py` loads every sub-command to build the parser), which these
+checks leave out, as they are not a dependency of the module's code."""
 
 import ast
 from pathlib import Path
@@ -154,8 +157,10 @@ def test_the_graph_reads_submodules_imported_through_their_package():
 
 
 FITTING = ("mixioc.core.fit", "mixioc.core.batched", "mixioc.core.losses",
-           "mixioc.core.methods")
-"""The fitting code: what trains a network on demonstrations."""
+           "mixioc.core.methods", "mixioc.core.encoder", "mixioc.core.minibatch",
+           "mixioc.core.dynamics", "mixioc.core.joint", "mixioc.core.programs")
+"""The fitting code: what trains a network on demonstrations (V, a policy, the dynamic
+network, the encoder)."""
 
 
 def test_no_task_module_reaches_the_fitting_code():
@@ -207,22 +212,26 @@ def test_the_old_gym_names_still_import():
     path keeps working, as the same objects."""
     from mixioc.tasks import episodes, gym, pools
 
-    for name in ("run_episodes", "record_episodes", "evaluate", "jax_policy", "make_env",
-                 "env_spec", "environments", "flatten", "load_function", "TEST_SEED"):
-        assert getattr(gym, name) is getattr(episodes, name), name
-    for name in ("draw", "pool_seeds", "expert_pairs", "fall_segments", "SeedPool",
-                 "DataPools", "POOL_VERSION", "SEGMENT"):
-        assert getattr(gym, name) is getattr(pools, name), name
+    old = ("TEST_SEED VALIDATION_SEED POOL_SEEDS POOL_STRIDE MAX_DEMONSTRATION_SEED SPLIT_SEEDS "
+           "SEGMENT DEFAULT_STEPS make_env EnvSpec env_spec check_environment environments "
+           "Episodes as_jax_policy jax_policy run_episodes evaluate flatten load_function "
+           "record_episodes expert_pairs fall_segments SeedPool DataPools pool_seeds draw "
+           "POOL_KINDS POOL_VERSION").split()  # every public name 030a271's gym.py defined
+    for name in old:
+        home = episodes if hasattr(episodes, name) else pools
+        assert getattr(gym, name) is getattr(home, name), name
+    assert gym.GymTask.__module__ == "mixioc.tasks.gym" and isinstance(gym.SIMULATOR_G, dict)
 
 
 def test_the_readme_layout_names_every_module():
-    """README's Layout section has a bullet per layer that names each of its modules."""
+    """README's Layout section has a bullet per layer that names each of its modules, those
+    of its sub-packages (`core/methods/`) included."""
     readme = (PACKAGE.parent / "README.md").read_text()
     layout = readme.split("\n## Layout\n", 1)[1].split("\n## ", 1)[0]
     bullets = {b.split("`", 2)[1]: b for b in layout.split("\n- ") if b.startswith("`mixioc/")}
     for layer in ("core", "tasks", "experiments", "cli"):
         bullet = bullets[f"mixioc/{layer}/"]
-        modules = [p for p in (PACKAGE / layer).glob("*.py") if p.stem != "__init__"]
+        modules = [p for p in (PACKAGE / layer).rglob("*.py") if p.stem != "__init__"]
         if layer == "cli":  # the sub-commands are named as such; the rest by file
             from mixioc.cli import COMMANDS
 

@@ -35,8 +35,8 @@ def add_parser(commands) -> None:
 def config_of_command(command: str):
     """The sweep configuration that a recorded `mixioc reproduce ...` command runs on this
     code (the command as typed, with or without the path to `mixioc` before it). It is
-    parsed by `mixioc reproduce`'s own parser, not the whole command line's, so this module
-    never imports `mixioc.cli`, which imports it."""
+    parsed by `mixioc reproduce`'s own parser, not the whole command line's (`build_parser`),
+    which imports this module: no import circle."""
     from mixioc.cli import reproduce
 
     argv = shlex.split(command)

@@ -1,7 +1,7 @@
 """What the commands that run sweeps (`reproduce`, `search`) share: where their blocks run.
 
-Kept apart from `mixioc.cli.common`, which every command imports, so that a command that fits
-one model (`mixioc fit`) never imports the sweep engine's executors."""
+Kept apart from `mixioc.cli.common`, which every command imports, so that `cli/fit.py`'s
+imports never reach the sweep engine's executors."""
 
 from __future__ import annotations
 

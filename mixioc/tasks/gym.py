@@ -3,12 +3,13 @@
 Its dynamics are not known to mixioc: a method that needs G learns it from the demonstrations'
 transitions with the paper's dynamic network. `GymTask` makes a sweep task of an environment
 with an expert (the paper's protocol: optimal pairs from the expert's episodes, sub-optimal ones
-the last pairs of random episodes that fell). The MuJoCo tasks (`mixioc.tasks.mujoco`) are two
-configured instances, which fill `SIMULATOR_G`.
+the last pairs of random episodes that fell). The MuJoCo tasks (`mixioc.tasks.mujoco`: four
+environments and their protocols' variants) are configured instances, and fill `SIMULATOR_G`.
 
 The episode runner (`mixioc.tasks.episodes`) and the pools (`mixioc.tasks.pools`) were part of
-this module; their names are imported here too, so `mixioc.tasks.gym.run_episodes` and the
-others keep working.
+this module; every public name it defined is imported here too, as the same object, so
+`mixioc.tasks.gym.run_episodes` and the others keep working. To patch one (in a test or a
+benchmark), patch it where it now lives.
 """
 
 from __future__ import annotations

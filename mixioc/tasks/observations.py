@@ -33,7 +33,7 @@ import numpy as np
 
 from mixioc.core.builtin import PENDULUM_DT
 from mixioc.core.data import Demonstrations
-from mixioc.core.encoder import EncoderConfig
+from mixioc.core.encoder_config import EncoderConfig
 from mixioc.core.errors import MixiocError
 from mixioc.tasks.pendulum import PendulumTask
 
