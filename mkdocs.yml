@@ -6,12 +6,14 @@ strict: true
 not_in_nav: |
   figures/*.md
   figures/*/*.md
+exclude_docs: |
   results/data/
 nav:
   - Home: index.md
   - Getting started:
       - Your own system: own-system.md
       - Your own gymnasium environment: own-environment.md
+  - The guide: guide.md
   - Architecture: architecture.md
   - API reference:
       - Fitting: api/fitting.md
@@ -22,9 +24,11 @@ nav:
       - Tasks: api/tasks.md
       - Experiments: api/experiments.md
   - Results:
-      - The journal: RESULTS.md
-      - The field's protocols: results/field.md
+      - The claims: claims.md
+      - The pendulum (Fig. 1): results/pendulum.md
       - Mixed data as a user records it: results/user-mixes.md
+      - The field's protocols: results/field.md
+      - The journal (history): journal/RESULTS.md
   - File formats: DATA_FORMAT.md
 plugins:
   - search

@@ -140,8 +140,9 @@ def test_bad_folders_are_refused_in_one_line(tmp_path, capsys):
 def test_report_check_from_the_command_line(tmp_path, capsys):
     shutil.copytree(DATA / "field", tmp_path / "data" / "field")
     argv = ["report", "--data", str(tmp_path / "data"), "--pages", str(tmp_path / "pages"),
-            "--figures", str(tmp_path / "figures")]
+            "--figures", str(tmp_path / "figures"), "--documents"]
     assert main(argv + ["--check"]) == 1  # no page written yet
     assert main(argv) == 0
-    assert (tmp_path / "figures" / "returns_hopper-pool.png").stat().st_size > 0
+    figure = tmp_path / "figures" / "field" / "hopper-pool" / "returns_hopper-pool.png"
+    assert figure.stat().st_size > 0
     assert main(argv + ["--check"]) == 0

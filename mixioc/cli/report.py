@@ -10,7 +10,8 @@ from pathlib import Path
 
 from mixioc.cli.common import HelpFormatter
 from mixioc.core.errors import MixiocError
-from mixioc.experiments.pages import DATA, TEMPLATE, build_pages
+from mixioc.experiments.claims import DOCUMENTS, fill_document
+from mixioc.experiments.pages import DATA, FIGURES, TEMPLATE, build_pages
 
 
 def add_parser(commands) -> None:
@@ -19,14 +20,20 @@ def add_parser(commands) -> None:
         description="Rebuild every results page from the run folders it cites: each folder\n"
                     f"DATA/PAGE/ with a template {TEMPLATE} becomes PAGES/PAGE.md, every\n"
                     "table recomputed from the runs' per-seed rows and every figure redrawn\n"
-                    "(`mixioc.experiments.pages`). --check writes nothing and exits 1 when a\n"
-                    "page is not what its data give.")
+                    "(`mixioc.experiments.pages`), and every generated region of the\n"
+                    "documents (the claims, the README's headline table;\n"
+                    "`mixioc.experiments.claims`). --check writes nothing and exits 1 when a\n"
+                    "page or a document is not what its data give.")
     parser.add_argument("--data", metavar="DIR", default=str(DATA),
                         help="the pages' data folders (default: %(default)s)")
     parser.add_argument("--pages", metavar="DIR", default="docs/results",
                         help="where the pages go (default: %(default)s)")
-    parser.add_argument("--figures", metavar="DIR", default="docs/figures",
+    parser.add_argument("--figures", metavar="DIR", default=str(FIGURES),
                         help="where the figures go (default: %(default)s)")
+    parser.add_argument("--documents", metavar="FILE", nargs="*",
+                        default=[str(p) for p in DOCUMENTS],
+                        help="documents whose generated regions ('<!-- generated NAME -->') "
+                             "are rebuilt from DATA/NAME.json (default: %(default)s)")
     parser.add_argument("--check", action="store_true",
                         help="compare the pages with what the data give; write nothing")
     parser.set_defaults(run=run)
@@ -61,6 +68,12 @@ def run(args) -> int:
         raise MixiocError(f"{data} is not a folder")
     pages = build_pages(data, Path(args.pages), config_of_command, Path(args.figures),
                         check=args.check)
+    for document in map(Path, args.documents):
+        if not document.is_file():
+            raise MixiocError(f"{document} does not exist (run from the repository root, or "
+                              "name the documents with --documents)")
+        if fill_document(document, data, config_of_command, check=args.check):
+            pages.append(document)
     if args.check:
         for page in pages:
             print(f"{page}: not what its data give; run `mixioc report`")

@@ -1,0 +1,137 @@
+"""The claims page and the README's headline table are generated from the committed runs: the
+committed documents are what the generator makes, each verdict word follows its rule, a
+changed row changes a verdict, and a malformed spec is refused in one line."""
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from mixioc.cli import main
+from mixioc.cli.report import config_of_command
+from mixioc.core.errors import MixiocError
+from mixioc.experiments import claims
+from mixioc.experiments.claims import Cell, claim_verdict
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "docs" / "results" / "data"
+
+
+@pytest.mark.parametrize("document", claims.DOCUMENTS, ids=str)
+def test_the_committed_documents_are_what_their_data_give(document):
+    assert not claims.fill_document(ROOT / document, DATA, config_of_command, check=True), (
+        f"run `mixioc report` and commit {document}")
+
+
+def _cell(low, high, seeds=10, run="a", task="t"):
+    return Cell(run, task, "x − y", 100, seeds, (low + high) / 2, (low, high))
+
+
+def test_each_expectation_reads_the_interval():
+    assert _cell(0.01, 0.3).meets("ahead") and not _cell(-0.01, 0.3).meets("ahead")
+    assert _cell(-0.3, -0.01).meets("behind") and not _cell(-0.3, 0.0).meets("behind")
+    assert _cell(-0.05, 0.05).meets("level") and not _cell(-0.06, 0.0).meets("level")
+    assert _cell(-0.05, 0.9).meets("not behind") and not _cell(-0.051, 0.9).meets("not behind")
+
+
+def test_each_verdict_word_follows_its_rule():
+    entry = {"method": "m", "baseline": "b", "n": [100]}
+    claim = {"expect": "ahead", "evidence": [entry]}
+    assert claim_verdict(claim, [[_cell(0.1, 0.2)]]) == "holds"
+    assert claim_verdict({**claim, "qualification": "on one task"}, [[_cell(0.1, 0.2)]]
+                         ) == "holds with a qualification: on one task"
+    assert claim_verdict(claim, [[_cell(-0.1, 0.2)]]) == "does not reproduce"
+    two = {"expect": "ahead", "evidence": [entry, {**entry, "n": [300]}]}
+    assert claim_verdict(two, [[_cell(0.1, 0.2)], [_cell(-0.1, 0.2, run="b")]]) == (
+        "holds with a qualification: not at b at N = 100")
+    # The same comparison in two runs of one task that disagree: not robust, either way.
+    rerun = {"expect": "ahead", "evidence": [entry, dict(entry)]}
+    for first, second in ((0.1, -0.1), (-0.1, 0.1)):
+        assert claim_verdict(rerun, [[_cell(first, 0.2)], [_cell(second, 0.2, run="b")]]
+                             ) == "not robust"
+    # ... but two tasks that differ are a qualification, not a disagreement.
+    assert claim_verdict(rerun, [[_cell(0.1, 0.2)], [_cell(-0.1, 0.2, run="b", task="u")]]
+                         ).startswith("holds with a qualification")
+    # Fewer than ten seeds carry no verdict: such an entry is left out, and alone it gives none.
+    assert claim_verdict(claim, [[_cell(0.1, 0.2, seeds=5)]]).startswith("no verdict")
+    assert claim_verdict(rerun, [[_cell(0.1, 0.2)], [_cell(-0.1, 0.2, seeds=5)]]) == "holds"
+
+
+def _copy(tmp_path):
+    data = tmp_path / "data"
+    shutil.copytree(DATA / "pendulum", data / "pendulum")
+    spec = {"kind": "claims", "claims": [{
+        "claim": "the 10% mix ahead of IOCfOD", "by": "paper", "expect": "ahead",
+        "evidence": [{"run": "pendulum/fig1", "method": "iocfdmq", "share": 0.1,
+                      "baseline": "iocfod", "n": [50]}]}]}
+    (data / "claims.json").write_text(json.dumps(spec))
+    document = tmp_path / "claims.md"
+    document.write_text("# Claims\n\n<!-- generated claims -->\n<!-- end generated claims -->\n"
+                        "\ntext after\n")
+    return data, document, spec
+
+
+def test_a_changed_row_changes_the_verdict(tmp_path):
+    data, document, _ = _copy(tmp_path)
+    assert claims.fill_document(document, data, config_of_command)
+    text = document.read_text()
+    assert "**Verdict: holds.**" in text and text.endswith("\ntext after\n")
+    assert not claims.fill_document(document, data, config_of_command, check=True)
+    results = data / "pendulum" / "fig1" / "results.csv"
+    lines = results.read_text().splitlines()
+    head = lines[0].split(",")
+    column = {name: i for i, name in enumerate(head)}
+    changed = []
+    for line in lines[1:]:
+        fields = line.split(",")
+        if (fields[column["method"]] == "iocfdmq" and fields[column["n_pairs"]] == "50"
+                and float(fields[column["suboptimal_fraction"]]) == 0.1):
+            fields[column["normalized_score"]] = "-2.0"  # every seed of the mix now fails
+        changed.append(",".join(fields))
+    results.write_text("\n".join([lines[0], *changed]) + "\n")
+    assert claims.fill_document(document, data, config_of_command, check=True)
+    claims.fill_document(document, data, config_of_command)
+    assert "**Verdict: does not reproduce.**" in document.read_text()
+
+
+def test_a_headline_table_holds_each_rows_means(tmp_path):
+    data, document, _ = _copy(tmp_path)
+    (data / "headline.json").write_text(json.dumps({
+        "kind": "headline", "methods": ["iocfdmq", "bc"],
+        "rows": [{"label": "pendulum", "run": "pendulum/fig1", "n": 1600,
+                  "shares": {"iocfdmq": 0.05}}]}))
+    document.write_text("<!-- generated headline -->\n<!-- end generated headline -->\n")
+    claims.fill_document(document, data, config_of_command)
+    summary = json.loads((data / "pendulum" / "fig1" / "summary.json").read_text())
+    [line] = [ln for ln in summary["lines"] if ln["method"] == "bc"]
+    [point] = [p for p in line["points"] if p["n_pairs"] == 1600]
+    assert "| pendulum | " in document.read_text()
+    assert f"{point['normalized']:.2f} [" in document.read_text()
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda s: s.update(kind="other"), "'kind' must be one of"),
+    (lambda s: s["claims"][0].update(expect="better"), "expect must be one of"),
+    (lambda s: s["claims"][0]["evidence"][0].pop("baseline"), "needs 'baseline'"),
+    (lambda s: s["claims"][0]["evidence"][0].update(run="pendulum/none"), "does not exist"),
+    (lambda s: s["claims"][0]["evidence"][0].update(n=[7]), "no paired cell at N = 7"),
+    (lambda s: s["claims"][0]["evidence"][0].update(share="ten"), "share must be a number"),
+    (lambda s: s["claims"][0]["evidence"][0].pop("share"), "name the share"),
+])
+def test_a_malformed_spec_is_refused_in_one_line(tmp_path, change, message, capsys):
+    data, document, spec = _copy(tmp_path)
+    change(spec)
+    (data / "claims.json").write_text(json.dumps(spec))
+    with pytest.raises(MixiocError, match=message):
+        claims.fill_document(document, data, config_of_command)
+    assert main(["report", "--data", str(data), "--pages", str(tmp_path / "pages"),
+                 "--figures", str(tmp_path / "figures"), "--documents", str(document)]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
+
+
+def test_a_document_without_a_region_is_refused(tmp_path):
+    data, document, _ = _copy(tmp_path)
+    document.write_text("# nothing generated here\n")
+    with pytest.raises(MixiocError, match="has no generated region"):
+        claims.fill_document(document, data, config_of_command)
