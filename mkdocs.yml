@@ -28,6 +28,7 @@ nav:
       - The pendulum (Fig. 1): results/pendulum.md
       - Mixed data as a user records it: results/user-mixes.md
       - The field's protocols: results/field.md
+      - What each result cost: performance.md
       - The journal (history): journal/RESULTS.md
   - File formats: DATA_FORMAT.md
 plugins:

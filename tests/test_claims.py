@@ -110,6 +110,18 @@ def test_a_headline_table_holds_each_rows_means(tmp_path):
     assert f"{point['normalized']:.2f} [" in document.read_text()
 
 
+def test_the_costs_table_lists_every_run_and_their_total(tmp_path):
+    data, document, _ = _copy(tmp_path)
+    (data / "costs.json").write_text('{"kind": "costs"}')
+    document.write_text("<!-- generated costs -->\n<!-- end generated costs -->\n")
+    claims.fill_document(document, data, config_of_command)
+    text = document.read_text()
+    [record] = json.loads((data / "pendulum" / "fig1" / "runs.json").read_text())
+    minutes = (record["prepare_seconds"] + record["sweep_seconds"]) / 60
+    assert "| pendulum/fig1 | `mixioc reproduce pendulum --seeds 0-9" in text
+    assert f"1 run, {minutes:.0f} minutes" in text
+
+
 @pytest.mark.parametrize("change, message", [
     (lambda s: s.update(kind="other"), "'kind' must be one of"),
     (lambda s: s["claims"][0].update(expect="better"), "expect must be one of"),
@@ -135,3 +147,17 @@ def test_a_document_without_a_region_is_refused(tmp_path):
     document.write_text("# nothing generated here\n")
     with pytest.raises(MixiocError, match="has no generated region"):
         claims.fill_document(document, data, config_of_command)
+
+
+def test_a_dynamics_entry_reads_the_paired_dynamics_error():
+    runs = claims.Runs(DATA, config_of_command)
+    entry = {"run": "user-mixes/walker2d-mixed", "dynamics": "optimal", "share": 0.5,
+             "n": [300, 3000]}
+    cells = claims.evidence_cells(entry, runs, "test")
+    [line] = [ln for ln in runs(entry["run"]).summary["paired_dynamics"]
+              if ln["test"] == "optimal" and ln["suboptimal_fraction"] == 0.5]
+    by_n = {p["n_pairs"]: p for p in line["points"]}
+    assert [(c.n, c.mean, c.ci) for c in cells] == [
+        (n, by_n[n]["mean"], tuple(by_n[n]["ci"])) for n in (300, 3000)]
+    with pytest.raises(MixiocError, match="no dynamics error of the 20% mix"):
+        claims.evidence_cells({**entry, "share": 0.2}, runs, "test")

@@ -18,7 +18,9 @@ under `DATA` (`pages.read_run`: every number recomputed from the per-seed rows):
   comparison disagree: a rerun, another CPU), or *no verdict* (fewer than `VERDICT_SEEDS`
   seeds);
 * a **headline** spec (`"kind": "headline"`) lists rows, each a run and an N, and the methods
-  as columns: each cell the mean normalised score over seeds with its 95% interval.
+  as columns: each cell the mean normalised score over seeds with its 95% interval;
+* a **costs** spec (`"kind": "costs"`) lists every committed run with its command, seeds,
+  CPU, dates and wall minutes, and their total.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ REGION = re.compile(r"(?P<open><!-- generated (?P<name>[A-Za-z0-9_-]+) -->\n)(?P
                     r"(?P<close><!-- end generated (?P=name) -->)", re.DOTALL)
 """A generated region of a document; its body is rebuilt, its two marker lines kept."""
 
-DOCUMENTS = (Path("README.md"), Path("docs/claims.md"))
+DOCUMENTS = (Path("README.md"), Path("docs/claims.md"), Path("docs/performance.md"))
 """The documents with generated regions (`mixioc report`'s default), from the repository
 root."""
 
@@ -91,7 +93,12 @@ def _number(entry: dict, key: str, where: str):
 
 def evidence_cells(entry: dict, runs: Runs, where: str) -> list[Cell]:
     """The cells of one evidence entry: `method` (at `share`) minus `baseline` (at
-    `baseline_share`, in `baseline_run` or the same run) at each N of `n`."""
+    `baseline_share`, in `baseline_run` or the same run) at each N of `n`; or, for an entry
+    naming `dynamics` ('optimal' or 'suboptimal': the held-out pairs), the dynamic network's
+    next-state error trained on the mix `share` minus trained on the optimal pairs alone
+    (below zero: the sub-optimal pairs made it predict better)."""
+    if "dynamics" in entry:
+        return _dynamics_cells(entry, runs, where)
     for key in ("run", "method", "baseline", "n"):
         if key not in entry:
             raise MixiocError(f"{where}: an evidence entry needs {key!r}")
@@ -121,10 +128,32 @@ def evidence_cells(entry: dict, runs: Runs, where: str) -> list[Cell]:
     return cells
 
 
+def _dynamics_cells(entry: dict, runs: Runs, where: str) -> list[Cell]:
+    for key in ("run", "share", "n"):
+        if key not in entry:
+            raise MixiocError(f"{where}: a dynamics evidence entry needs {key!r}")
+    run = runs(entry["run"])
+    share = _number(entry, "share", where)
+    lines = [line for line in run.summary["paired_dynamics"]
+             if line["test"] == entry["dynamics"]
+             and round(line["suboptimal_fraction"], 2) == round(share, 2)]
+    if not lines:
+        raise MixiocError(f"{where}: {entry['run']} holds no dynamics error of the "
+                          f"{share:.0%} mix on {entry['dynamics']} pairs")
+    by_n = {p["n_pairs"]: p for p in lines[0]["points"]}
+    missing = [n for n in entry["n"] if n not in by_n]
+    if missing:
+        raise MixiocError(f"{where}: {entry['run']} has no paired cell at N = {missing[0]} "
+                          f"(it has {sorted(by_n)})")
+    return [Cell(entry["run"], run.config.task.name, "dynamics error: " + lines[0]["label"],
+                 n, by_n[n]["seeds"], by_n[n]["mean"], tuple(by_n[n]["ci"]))
+            for n in entry["n"]]
+
+
 def _comparison_key(entry: dict, cells: list[Cell]) -> tuple:
     """What makes two evidence entries runs of one comparison: the task and the cells."""
     return (cells[0].task,) + tuple(entry.get(k) for k in ("method", "share", "baseline",
-                                                          "baseline_share")
+                                                          "baseline_share", "dynamics")
                                     ) + (tuple(entry["n"]),)
 
 
@@ -217,7 +246,33 @@ def _headline(spec: dict, runs: Runs, where: str) -> str:
     return "\n".join(text) + "\n"
 
 
-KINDS = {"claims": _claims, "headline": _headline}
+def _costs(spec: dict, runs: Runs, where: str) -> str:
+    """Every run folder of every page: its command, CPU, dates and wall minutes, and the
+    total (the compute that the committed results cost)."""
+    from mixioc.experiments.pages import TEMPLATE
+
+    names = sorted(f"{page.name}/{folder.name}" for page in runs.data.iterdir()
+                   if (page / TEMPLATE).is_file()
+                   for folder in page.iterdir() if (folder / "sweep.json").is_file())
+    if not names:
+        raise MixiocError(f"{where}: {runs.data} holds no run folder")
+    text = ["| run | command | seeds | CPU | when | minutes |", "|---|---|---|---|---|---|"]
+    total = 0.0
+    for name in names:
+        run = runs(name)
+        minutes = sum(run.meta.get("wall_minutes", {}).values())
+        total += minutes
+        command = run.meta["command"].replace(".venv/bin/", "").replace("|", "\\|")
+        text.append(f"| {name} | `{command}` | {len(run.config.seeds)} | "
+                    f"{run.meta.get('cpu', '?')} | {run.meta.get('date', '?')} | "
+                    f"{minutes:.1f} |")
+    text += ["", f"{len(names)} run{'s' * (len(names) != 1)}, {total:.0f} minutes "
+             f"({total / 60:.1f} hours) of wall time on the 2-core machine, each run alone on "
+             "it unless its page says otherwise."]
+    return "\n".join(text) + "\n"
+
+
+KINDS = {"claims": _claims, "headline": _headline, "costs": _costs}
 
 
 def render_region(name: str, data: Path, runs: Runs) -> str:

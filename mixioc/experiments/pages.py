@@ -13,7 +13,8 @@ each such line replaced by a block:
 * the interquartile mean of the normalised score with its bootstrap interval over seeds, and
   the probability of improvement of each comparison's method over its baseline (rliable's
   statistics, by `scipy.stats.bootstrap`);
-* the figures, drawn afresh from the recomputed summary.
+* the figures, drawn afresh from the recomputed summary: the returns, the paired
+  differences, and where the sweep learned dynamics their error (Fig. 2a).
 
 Where the command on this code gives a sweep digest other than the run's (`sweep.json`), the
 block says so: the run's settings are no longer the code's, and the run should be made again.
@@ -262,14 +263,21 @@ def run_block(folder: Path, config_of: ConfigOf, figures: Path | None,
     run = read_run(folder, config_of)
     summary, config = run.summary, run.config
     names = outputs(config.task)
-    shown = [names["returns_figure"]] + ([names["paired_figure"]] if summary["paired"] else [])
+    shown = ([names["returns_figure"]] + ([names["paired_figure"]] if summary["paired"] else [])
+             + ([names["dynamics_figure"]] if summary["dynamics"] else []))
     if figures is not None:
-        from mixioc.experiments.plots import plot_paired, plot_returns  # matplotlib here only
+        from mixioc.experiments.plots import (  # matplotlib here only
+            plot_dynamics_error,
+            plot_paired,
+            plot_returns,
+        )
 
         figures.mkdir(parents=True, exist_ok=True)
         plot_returns(summary, figures / names["returns_figure"], config.panels)
         if summary["paired"]:
             plot_paired(summary, figures / names["paired_figure"])
+        if summary["dynamics"]:
+            plot_dynamics_error(summary, figures / names["dynamics_figure"])
     links = "\n".join(f"![{name}]({figure_link}/{name})" for name in shown)
     return "\n".join([_record(run), links, "", markdown_table(summary).rstrip("\n"), "",
                       robust_tables(run).rstrip("\n")]) + "\n"
