@@ -33,6 +33,7 @@ def test_each_expectation_reads_the_interval():
     assert _cell(-0.3, -0.01).meets("behind") and not _cell(-0.3, 0.0).meets("behind")
     assert _cell(-0.05, 0.05).meets("level") and not _cell(-0.06, 0.0).meets("level")
     assert _cell(-0.05, 0.9).meets("not behind") and not _cell(-0.051, 0.9).meets("not behind")
+    assert _cell(-0.9, 0.05).meets("not ahead") and not _cell(-0.9, 0.051).meets("not ahead")
 
 
 def test_each_verdict_word_follows_its_rule():
@@ -44,7 +45,7 @@ def test_each_verdict_word_follows_its_rule():
     assert claim_verdict(claim, [[_cell(-0.1, 0.2)]]) == "does not reproduce"
     two = {"expect": "ahead", "evidence": [entry, {**entry, "n": [300]}]}
     assert claim_verdict(two, [[_cell(0.1, 0.2)], [_cell(-0.1, 0.2, run="b")]]) == (
-        "holds with a qualification: not at b at N = 100")
+        "holds with a qualification: at 1 of its 2 cells (the table's last column)")
     # The same comparison in two runs of one task that disagree: not robust, either way.
     rerun = {"expect": "ahead", "evidence": [entry, dict(entry)]}
     for first, second in ((0.1, -0.1), (-0.1, 0.1)):
@@ -116,10 +117,14 @@ def test_the_costs_table_lists_every_run_and_their_total(tmp_path):
     document.write_text("<!-- generated costs -->\n<!-- end generated costs -->\n")
     claims.fill_document(document, data, config_of_command)
     text = document.read_text()
-    [record] = json.loads((data / "pendulum" / "fig1" / "runs.json").read_text())
-    minutes = (record["prepare_seconds"] + record["sweep_seconds"]) / 60
-    assert "| pendulum/fig1 | `mixioc reproduce pendulum --seeds 0-9" in text
-    assert f"1 run, {minutes:.0f} minutes" in text
+    folders = sorted(p for p in (data / "pendulum").iterdir() if (p / "sweep.json").is_file())
+    total = 0.0
+    for folder in folders:
+        [record] = json.loads((folder / "runs.json").read_text())
+        total += (round(record["prepare_seconds"] / 60, 1)
+                  + round(record["sweep_seconds"] / 60, 1))
+        assert f"| pendulum/{folder.name} | `{record['command']}` | 10 |" in text
+    assert f"{len(folders)} runs, {total:.0f} minutes" in text
 
 
 @pytest.mark.parametrize("change, message", [

@@ -10,9 +10,11 @@ rebuilds. The document's own text stays as written; between the lines
 under `DATA` (`pages.read_run`: every number recomputed from the per-seed rows):
 
 * a **claims** spec (`"kind": "claims"`) lists claims, each with what it expects of a paired
-  difference ("ahead", "behind", "level", or "not behind": the interval's lower end above
-  -`LEVEL`) and its evidence: cells of committed runs, each a method (at a share) against a
-  baseline (at a share, in the same run or another: `baseline_run`), at some N. Each claim
+  difference ("ahead", "behind", "level", "not behind": the interval's lower end above
+  -`LEVEL`, or "not ahead": its upper end below `LEVEL`) and its evidence: cells of
+  committed runs, each a method (at a share) against a baseline (at a share, in the same
+  run or another: `baseline_run`), or a dynamics error against the optimal pairs', at some
+  N. Each claim
   gets one verdict word (`claim_verdict`): *holds*, *holds with a qualification* (its own, or
   the cells where it does not hold), *does not reproduce*, *not robust* (two runs of the same
   comparison disagree: a rerun, another CPU), or *no verdict* (fewer than `VERDICT_SEEDS`
@@ -39,7 +41,7 @@ from mixioc.experiments.paired import interval_text, paired_differences
 VERDICT_SEEDS = 10
 """A cell of fewer seeds carries no verdict (issue 33: a 5-seed cell is marked as such)."""
 
-EXPECTATIONS = ("ahead", "behind", "level", "not behind")
+EXPECTATIONS = ("ahead", "behind", "level", "not behind", "not ahead")
 
 REGION = re.compile(r"(?P<open><!-- generated (?P<name>[A-Za-z0-9_-]+) -->\n)(?P<body>.*?)"
                     r"(?P<close><!-- end generated (?P=name) -->)", re.DOTALL)
@@ -81,7 +83,7 @@ class Cell:
         low, high = self.ci
         return {"ahead": low > 0, "behind": high < 0,
                 "level": -LEVEL <= low and high <= LEVEL,
-                "not behind": low >= -LEVEL}[expect]
+                "not behind": low >= -LEVEL, "not ahead": high <= LEVEL}[expect]
 
 
 def _number(entry: dict, key: str, where: str):
@@ -177,10 +179,9 @@ def claim_verdict(claim: dict, cells_by_entry: list[list[Cell]]) -> str:
     met = [c.meets(expect) for _, cells in counted for c in cells]
     if not any(met):
         return "does not reproduce"
-    missed = [f"{c.run} at N = {c.n}" for _, cells in counted for c in cells
-              if not c.meets(expect)]
-    if missed:
-        return "holds with a qualification: not at " + ", ".join(missed)
+    if not all(met):
+        return (f"holds with a qualification: at {sum(met)} of its {len(met)} cells (the "
+                "table's last column)")
     if claim.get("qualification"):
         return f"holds with a qualification: {claim['qualification']}"
     return "holds"
@@ -203,12 +204,14 @@ def _claims(spec: dict, runs: Runs, where: str) -> str:
         text += [f"### {number}. {claim['claim']}", "",
                  f"{by.capitalize() + '; ' if by else ''}expected: {claim['expect']}. "
                  f"**Verdict: {claim_verdict(claim, cells)}.**", "",
-                 "| run | paired difference | N | seeds | mean [95% interval] |",
-                 "|---|---|---|---|---|"]
+                 "| run | paired difference | N | seeds | mean [95% interval] | holds here |",
+                 "|---|---|---|---|---|---|"]
         for cell in (c for group in cells for c in group):
-            short = "" if cell.seeds >= VERDICT_SEEDS else f" ({cell.seeds}: no verdict)"
-            text.append(f"| {cell.run} | {cell.comparison} | {cell.n} | {cell.seeds}{short} "
-                        f"| {cell.mean:+.3f} {interval_text(cell.ci, signed=True, digits=3)} |")
+            here = ("yes" if cell.meets(claim["expect"]) else "no"
+                    ) if cell.seeds >= VERDICT_SEEDS else "no verdict"
+            text.append(f"| {cell.run} | {cell.comparison} | {cell.n} | {cell.seeds} "
+                        f"| {cell.mean:+.3f} {interval_text(cell.ci, signed=True, digits=3)} "
+                        f"| {here} |")
             records[cell.run] = runs(cell.run).meta
         if claim.get("note"):
             text += ["", claim["note"]]
