@@ -24,8 +24,8 @@ def test_the_committed_documents_are_what_their_data_give(document):
         f"run `mixioc report` and commit {document}")
 
 
-def _cell(low, high, seeds=10, run="a", task="t"):
-    return Cell(run, task, "x − y", 100, seeds, (low + high) / 2, (low, high))
+def _cell(low, high, seeds=10, run="a", protocol="t"):
+    return Cell(run, protocol, "x − y", 100, seeds, (low + high) / 2, (low, high))
 
 
 def test_each_expectation_reads_the_interval():
@@ -51,8 +51,8 @@ def test_each_verdict_word_follows_its_rule():
     for first, second in ((0.1, -0.1), (-0.1, 0.1)):
         assert claim_verdict(rerun, [[_cell(first, 0.2)], [_cell(second, 0.2, run="b")]]
                              ) == "not robust"
-    # ... but two tasks that differ are a qualification, not a disagreement.
-    assert claim_verdict(rerun, [[_cell(0.1, 0.2)], [_cell(-0.1, 0.2, run="b", task="u")]]
+    # ... but two protocols that differ are a qualification, not a disagreement.
+    assert claim_verdict(rerun, [[_cell(0.1, 0.2)], [_cell(-0.1, 0.2, run="b", protocol="u")]]
                          ).startswith("holds with a qualification")
     # Fewer than ten seeds carry no verdict: such an entry is left out, and alone it gives none.
     assert claim_verdict(claim, [[_cell(0.1, 0.2, seeds=5)]]).startswith("no verdict")

@@ -72,7 +72,9 @@ class Cell:
     """One paired difference a claim rests on: a run, a comparison, an N."""
 
     run: str
-    task: str
+    protocol: str
+    """The run's task and protocol in words (its title and label): cells of two runs with
+    the same protocol and comparison are reruns of each other."""
     comparison: str
     n: int
     seeds: int
@@ -125,9 +127,13 @@ def evidence_cells(entry: dict, runs: Runs, where: str) -> list[Cell]:
                               f"(it has {sorted(by_n)})")
         p = by_n[n]
         label = line["label"] + (f" ({entry['baseline_run']})" if base is not None else "")
-        cells.append(Cell(entry["run"], run.config.task.name, label, n, p["seeds"],
+        cells.append(Cell(entry["run"], _protocol(run), label, n, p["seeds"],
                           p["mean"], tuple(p["ci"])))
     return cells
+
+
+def _protocol(run: Run) -> str:
+    return f"{run.config.task.title} {run.config.label}".strip()
 
 
 def _dynamics_cells(entry: dict, runs: Runs, where: str) -> list[Cell]:
@@ -147,22 +153,22 @@ def _dynamics_cells(entry: dict, runs: Runs, where: str) -> list[Cell]:
     if missing:
         raise MixiocError(f"{where}: {entry['run']} has no paired cell at N = {missing[0]} "
                           f"(it has {sorted(by_n)})")
-    return [Cell(entry["run"], run.config.task.name, "dynamics error: " + lines[0]["label"],
+    return [Cell(entry["run"], _protocol(run), "dynamics error: " + lines[0]["label"],
                  n, by_n[n]["seeds"], by_n[n]["mean"], tuple(by_n[n]["ci"]))
             for n in entry["n"]]
 
 
 def _comparison_key(entry: dict, cells: list[Cell]) -> tuple:
-    """What makes two evidence entries runs of one comparison: the task and the cells."""
-    return (cells[0].task,) + tuple(entry.get(k) for k in ("method", "share", "baseline",
+    """What makes two evidence entries runs of one comparison: the protocol and the cells."""
+    return (cells[0].protocol,) + tuple(entry.get(k) for k in ("method", "share", "baseline",
                                                           "baseline_share", "dynamics")
                                     ) + (tuple(entry["n"]),)
 
 
 def claim_verdict(claim: dict, cells_by_entry: list[list[Cell]]) -> str:
     """The claim's verdict word (the module doc). Evidence entries with the same comparison
-    at the same N on the same task in different runs are reruns of each other (the same
-    command again, or on another CPU, or on searched settings): where one meets the claim at
+    at the same N under the same protocol (`Cell.protocol`) in different runs are reruns of
+    each other (the same command again, or on another CPU, or on searched settings): where one meets the claim at
     a cell and another does not, the claim is not robust."""
     expect = claim["expect"]
     counted = [(entry, cells)
