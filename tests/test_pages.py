@@ -17,7 +17,9 @@ from mixioc.experiments.paired import (
     improvement_ci,
     interquartile_mean,
     iqm_ci,
+    performance_profile,
     probability_of_improvement,
+    stratified_iqm_ci,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -111,6 +113,44 @@ def test_the_statistics_are_the_textbook_ones():
             ([0.01, 0.2], [-0.2, -0.1], [0.004, 0.04], [-0.02, 0.03], [-0.1, 0.2],
              [np.nan, np.nan])] == [
         "ahead", "behind", "ahead, by less than 0.05", "level", "none", "too few seeds"]
+
+
+def test_the_aggregate_statistics_over_runs_are_rliables():
+    # The profile: the share of scores above each tau, strictly above.
+    assert list(performance_profile([0.0, 0.5, 1.0, 1.0], [-1.0, 0.0, 0.5, 1.0])) == [
+        1.0, 0.75, 0.5, 0.0]
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(0.2, 0.1, 10), rng.normal(0.8, 0.1, 10)
+    low, high = stratified_iqm_ci([a, b])
+    assert low < interquartile_mean(np.concatenate([a, b])) < high
+    # Stratified: each task keeps its own seeds' count in every resample, so two tasks far
+    # apart never collapse onto one: the interval stays between them, narrower than a
+    # bootstrap of the pooled scores that ignores which task each came from.
+    pooled = iqm_ci(np.concatenate([a, b]))
+    assert 0.2 < low and high < 0.8 and high - low < pooled[1] - pooled[0]
+    assert stratified_iqm_ci([a, b]) == (low, high)  # seeded: the same every time
+    assert np.isnan(stratified_iqm_ci([a, b[:3]])[0])
+
+
+def test_a_profile_line_aggregates_its_runs(tmp_path):
+    data = tmp_path / "data"
+    shutil.copytree(DATA / "field", data / "field")
+    names = ["hopper-noisy-expert", "walker2d-noisy-expert"]
+    (data / "field" / pages.TEMPLATE).write_text(
+        "# p\n\n<!-- run hopper-noisy-expert -->\n\n<!-- profile 10 " + " ".join(names)
+        + " -->\n")
+    text = pages.render_page(data / "field", config_of_command, tmp_path / "figures")
+    assert (tmp_path / "figures" / "field" / "profiles" / "profile-10.png").stat().st_size
+    scores = []
+    for name in names:
+        rows = pages.read_run(data / "field" / name, config_of_command).rows
+        scores.append([float(r["normalized_score"]) for r in rows
+                       if r["method"] == "dwbc" and r["n_pairs"] == "10"])
+    iqm = float(interquartile_mean([s for v in scores for s in v]))
+    [line] = [ln for ln in text.splitlines() if ln.startswith("| DWBC | 2 x 10 |")]
+    assert f"| {iqm:.2f} " in line
+    with pytest.raises(MixiocError, match="has no iocfdmq cell at N = 7"):
+        pages.profile_block(data / "field", 7, names, config_of_command, None, ".")
 
 
 def test_bad_folders_are_refused_in_one_line(tmp_path, capsys):

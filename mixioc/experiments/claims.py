@@ -168,8 +168,8 @@ def _comparison_key(entry: dict, cells: list[Cell]) -> tuple:
 def claim_verdict(claim: dict, cells_by_entry: list[list[Cell]]) -> str:
     """The claim's verdict word (the module doc). Evidence entries with the same comparison
     at the same N under the same protocol (`Cell.protocol`) in different runs are reruns of
-    each other (the same command again, or on another CPU, or on searched settings): where one meets the claim at
-    a cell and another does not, the claim is not robust."""
+    each other (the same command again, or on another CPU, or on searched settings): where
+    one meets the claim at a cell and another does not, the claim is not robust."""
     expect = claim["expect"]
     counted = [(entry, cells)
                for entry, cells in zip(claim["evidence"], cells_by_entry, strict=True)

@@ -16,6 +16,10 @@ each such line replaced by a block:
 * the figures, drawn afresh from the recomputed summary: the returns, the paired
   differences, and where the sweep learned dynamics their error (Fig. 2a).
 
+A line `<!-- profile N RUN RUN ... -->` stands for several of the page's runs at one N:
+each method's interquartile mean over all their seeds with a stratified bootstrap interval,
+and its performance profile (`profile_block`).
+
 Where the command on this code gives a sweep digest other than the run's (`sweep.json`), the
 block says so: the run's settings are no longer the code's, and the run should be made again.
 The expert controls' RMS at the held-out states (a property of the task's pools, which are not
@@ -36,13 +40,16 @@ from mixioc.core.io import atomic_write_text
 from mixioc.core.methods import get_method
 from mixioc.experiments.config import SweepConfig
 from mixioc.experiments.paired import (
+    FAILING_SCORE,
     MIN_SEEDS,
     improvement_ci,
     interquartile_mean,
     interval_text,
     iqm_ci,
+    performance_profile,
     probability_of_improvement,
     scores_of,
+    stratified_iqm_ci,
 )
 from mixioc.experiments.records import RUNS
 from mixioc.experiments.report import markdown_table, summarise
@@ -50,6 +57,14 @@ from mixioc.experiments.task_protocols import outputs
 
 RUN_MARKER = re.compile(r"^<!-- run (?P<name>[A-Za-z0-9._-]+) -->$", re.MULTILINE)
 """A template's line that stands for one run folder's block."""
+
+PROFILE_MARKER = re.compile(r"^<!-- profile (?P<n>[0-9]+) (?P<runs>[A-Za-z0-9._ -]+) -->$",
+                            re.MULTILINE)
+"""A template's line that stands for the performance profiles of several of its runs at one
+N (`profile_block`)."""
+
+THRESHOLDS = tuple(round(-0.25 + 0.01 * i, 2) for i in range(141))
+"""The profiles' tau, from -0.25 to 1.15."""
 
 TEMPLATE = "page.md"
 """Each page's template, in its data folder."""
@@ -283,6 +298,49 @@ def run_block(folder: Path, config_of: ConfigOf, figures: Path | None,
                       robust_tables(run).rstrip("\n")]) + "\n"
 
 
+def profile_block(data: Path, n: int, names: list[str], config_of: ConfigOf,
+                  figures: Path | None, figure_link: str) -> str:
+    """Markdown for several runs of one page at one N: per method, its scores over every
+    run's seeds pooled, the interquartile mean with rliable's stratified bootstrap interval
+    (each run's seeds resampled within the run), the fraction of runs above
+    `FAILING_SCORE`, and the performance profile (the fraction above each tau) drawn into
+    `figures` (None: not drawn) as profile-N.png."""
+    scores: dict = {}
+    for name in names:
+        run = read_run(data / name, config_of)
+        for method in run.config.methods:
+            by_key = {key: v for key, v in scores_of(run.rows, method).items() if key[1] == n}
+            if not by_key:
+                raise MixiocError(f"{data / name} has no {method} cell at N = {n}")
+            for (share, _), by_seed in sorted(by_key.items()):
+                label = (get_method(method).label if len(by_key) == 1
+                         else get_method(method).display(share))
+                scores.setdefault(label, []).append(list(by_seed.values()))
+    axis = run.config.axis
+    text = [f"At {axis} = {n}, each method's scores over the runs' seeds "
+            f"pooled ({', '.join(names)}): the interquartile mean with its 95% stratified "
+            "bootstrap interval (each run's seeds resampled within the run), and the share "
+            f"of runs at or above {FAILING_SCORE} of the expert:", "",
+            "| method | runs x seeds | IQM [95% interval] | share at or above "
+            f"{FAILING_SCORE} |", "|---|---|---|---|"]
+    for label, per_run in scores.items():
+        pooled = [s for values in per_run for s in values]
+        low, high = stratified_iqm_ci(per_run)
+        text.append(f"| {label} | {len(per_run)} x {len(per_run[0])} | "
+                    f"{float(interquartile_mean(pooled)):.2f} {interval_text((low, high))} | "
+                    f"{sum(s >= FAILING_SCORE for s in pooled) / len(pooled):.2f} |")
+    figure = f"profile-{n}.png"
+    if figures is not None:
+        from mixioc.experiments.plots import plot_profile  # matplotlib here only
+
+        figures.mkdir(parents=True, exist_ok=True)
+        curves = {label: performance_profile([s for v in per_run for s in v], THRESHOLDS)
+                  for label, per_run in scores.items()}
+        plot_profile(curves, THRESHOLDS, figures / figure,
+                     f"Performance profiles at {axis} = {n}, {len(names)} runs")
+    return "\n".join([f"![{figure}]({figure_link}/{figure})", "", *text]) + "\n"
+
+
 def render_page(data: Path, config_of: ConfigOf, figures: Path | None = None,
                 figure_link: str = FIGURE_LINK, shown_as: str | None = None) -> str:
     """The page of the data folder `data`: its template with every run marker replaced (the
@@ -306,7 +364,13 @@ def render_page(data: Path, config_of: ConfigOf, figures: Path | None = None,
                          None if figures is None else figures / where,
                          f"{figure_link}/{where}").rstrip("\n")
 
-    return header + RUN_MARKER.sub(block, text)
+    def profile(match):
+        where = f"{data.name}/profiles"
+        return profile_block(data, int(match["n"]), match["runs"].split(), config_of,
+                             None if figures is None else figures / where,
+                             f"{figure_link}/{where}").rstrip("\n")
+
+    return header + PROFILE_MARKER.sub(profile, RUN_MARKER.sub(block, text))
 
 
 def build_pages(data: Path, pages: Path, config_of: ConfigOf, figures: Path | None = None,

@@ -79,6 +79,29 @@ def iqm_ci(values, confidence: float = 0.95, resamples: int = 2000) -> tuple[flo
     return _bootstrapped(interquartile_mean, (values,), confidence, resamples, paired=False)
 
 
+def stratified_iqm_ci(tasks: list, confidence: float = 0.95, resamples: int = 2000
+                      ) -> tuple[float, float]:
+    """The interquartile mean over several tasks' scores pooled, with rliable's stratified
+    percentile bootstrap interval: each task's seeds resampled within that task. `tasks`:
+    one array of seed scores per task. NaN where a task has fewer than `MIN_SEEDS` seeds."""
+    tasks = [np.asarray(values, np.float64) for values in tasks]
+    if not tasks or min(len(values) for values in tasks) < MIN_SEEDS:
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(0)
+    draws = np.concatenate([values[rng.integers(0, len(values), (resamples, len(values)))]
+                            for values in tasks], axis=1)
+    statistics = interquartile_mean(draws, axis=1)
+    tail = (1 - confidence) / 2
+    return (float(np.quantile(statistics, tail)), float(np.quantile(statistics, 1 - tail)))
+
+
+def performance_profile(scores, thresholds) -> np.ndarray:
+    """The fraction of `scores` (every task's seeds pooled) above each threshold tau
+    (rliable's score distribution, the run-score performance profile)."""
+    scores = np.asarray(scores, np.float64)
+    return np.mean(scores[None, :] > np.asarray(thresholds, np.float64)[:, None], axis=1)
+
+
 def probability_of_improvement(ours, theirs, axis: int = -1):
     """P(X > Y) + P(X = Y) / 2 for X one of `ours` and Y one of `theirs` (along `axis`), over
     every pair of runs (rliable's probability of improvement, the Mann-Whitney U statistic

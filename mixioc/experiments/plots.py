@@ -1,5 +1,6 @@
 """Figures: a sweep's returns against N (the paper's Fig. 1 and 2b), the dynamics' error (Fig.
-2a), and one fitted model's training curve with its value and policy over the state box."""
+2a), performance profiles over several runs, and one fitted model's training curve with its
+value and policy over the state box."""
 
 from __future__ import annotations
 
@@ -131,6 +132,22 @@ def plot_dynamics_error(summary: dict, path) -> None:
     figure.suptitle(f"{summary['task']}: dynamic network prediction error, mean ± std over "
                     f"{len(summary['seeds'])} seeds", fontsize=11)
     figure.tight_layout()
+    _save(figure, path)
+
+
+def plot_profile(curves: dict, thresholds, path, title: str) -> None:
+    """Performance profiles: for each method (label -> fractions), the fraction of its runs
+    (tasks x seeds) whose normalised score is above tau, against tau."""
+    figure, axis = plt.subplots(figsize=(6.5, 4.2), constrained_layout=True)
+    for label, fractions in curves.items():
+        axis.plot(thresholds, fractions, label=label)
+    axis.axvline(1.0, color="black", linestyle="--", linewidth=0.8)
+    axis.set_xlabel("normalised score tau (expert 1, random policy 0)")
+    axis.set_ylabel("fraction of runs with score > tau")
+    axis.set_ylim(-0.02, 1.02)
+    axis.grid(alpha=0.3)
+    axis.legend(fontsize=8)
+    _suptitle(figure, title)
     _save(figure, path)
 
 
