@@ -26,6 +26,7 @@ nav:
   - Results:
       - The claims: claims.md
       - The pendulum (Fig. 1): results/pendulum.md
+      - MuJoCo with learned dynamics (Fig. 2): results/mujoco.md
       - The model-free ladder: results/ladder.md
       - Mixed data as a user records it: results/user-mixes.md
       - The field's protocols: results/field.md

@@ -43,9 +43,15 @@ def test_each_verdict_word_follows_its_rule():
     assert claim_verdict({**claim, "qualification": "on one task"}, [[_cell(0.1, 0.2)]]
                          ) == "holds with a qualification: on one task"
     assert claim_verdict(claim, [[_cell(-0.1, 0.2)]]) == "does not reproduce"
-    two = {"expect": "ahead", "evidence": [entry, {**entry, "n": [300]}]}
-    assert claim_verdict(two, [[_cell(0.1, 0.2)], [_cell(-0.1, 0.2, run="b")]]) == (
-        "holds with a qualification: at 1 of its 2 cells (the table's last column)")
+    three = {"expect": "ahead", "evidence": [entry, {**entry, "n": [300]},
+                                              {**entry, "n": [1000]}]}
+    assert claim_verdict(three, [[_cell(0.1, 0.2)], [_cell(0.1, 0.2, run="c")],
+                                 [_cell(-0.1, 0.2, run="b")]]) == (
+        "holds with a qualification: at 2 of its 3 cells, the table's last column")
+    # At half of the cells or fewer it does not reproduce, however many it holds at.
+    assert claim_verdict(three, [[_cell(0.1, 0.2)], [_cell(-0.1, 0.2, run="c")],
+                                 [_cell(-0.1, 0.2, run="b")]]) == (
+        "does not reproduce (it holds at 1 of its 3 cells only, the table's last column)")
     # The same comparison in two runs of one task that disagree: not robust, either way.
     rerun = {"expect": "ahead", "evidence": [entry, dict(entry)]}
     for first, second in ((0.1, -0.1), (-0.1, 0.1)):
@@ -53,7 +59,7 @@ def test_each_verdict_word_follows_its_rule():
                              ) == "not robust"
     # ... but two protocols that differ are a qualification, not a disagreement.
     assert claim_verdict(rerun, [[_cell(0.1, 0.2)], [_cell(-0.1, 0.2, run="b", protocol="u")]]
-                         ).startswith("holds with a qualification")
+                         ).startswith("does not reproduce (it holds at 1 of its 2 cells")
     # Fewer than ten seeds carry no verdict: such an entry is left out, and alone it gives none.
     assert claim_verdict(claim, [[_cell(0.1, 0.2, seeds=5)]]).startswith("no verdict")
     assert claim_verdict(rerun, [[_cell(0.1, 0.2)], [_cell(-0.1, 0.2, seeds=5)]]) == "holds"

@@ -16,7 +16,8 @@ under `DATA` (`pages.read_run`: every number recomputed from the per-seed rows):
   run or another: `baseline_run`), or a dynamics error against the optimal pairs', at some
   N. Each claim
   gets one verdict word (`claim_verdict`): *holds*, *holds with a qualification* (its own, or
-  the cells where it does not hold), *does not reproduce*, *not robust* (two runs of the same
+  that it holds at most cells but not all), *does not reproduce* (it holds at half of the
+  cells or fewer), *not robust* (two runs of the same
   comparison disagree: a rerun, another CPU), or *no verdict* (fewer than `VERDICT_SEEDS`
   seeds);
 * a **headline** spec (`"kind": "headline"`) lists rows, each a run and an N, and the methods
@@ -183,13 +184,14 @@ def claim_verdict(claim: dict, cells_by_entry: list[list[Cell]]) -> str:
     if any(len(set(patterns)) > 1 for patterns in by_comparison.values()):
         return "not robust"
     met = [c.meets(expect) for _, cells in counted for c in cells]
-    if not any(met):
-        return "does not reproduce"
-    if not all(met):
-        return (f"holds with a qualification: at {sum(met)} of its {len(met)} cells (the "
-                "table's last column)")
-    if claim.get("qualification"):
-        return f"holds with a qualification: {claim['qualification']}"
+    where = f"at {sum(met)} of its {len(met)} cells"
+    if 2 * sum(met) <= len(met):
+        return "does not reproduce" + (f" (it holds {where} only, the table's last column)"
+                                       if any(met) else "")
+    qualifications = ([f"{where}, the table's last column"] if not all(met) else []) + (
+        [claim["qualification"]] if claim.get("qualification") else [])
+    if qualifications:
+        return "holds with a qualification: " + "; ".join(qualifications)
     return "holds"
 
 
