@@ -28,6 +28,7 @@ nav:
       - The pendulum (Fig. 1): results/pendulum.md
       - MuJoCo with learned dynamics (Fig. 2): results/mujoco.md
       - The model-free ladder: results/ladder.md
+      - Range readings and images: results/observations.md
       - Mixed data as a user records it: results/user-mixes.md
       - The field's protocols: results/field.md
       - What each result cost: performance.md
