@@ -199,7 +199,7 @@ def _claims(spec: dict, runs: Runs, where: str) -> str:
     claims = spec.get("claims")
     if not isinstance(claims, list) or not claims:
         raise MixiocError(f"{where}: a claims spec needs a non-empty list 'claims'")
-    text, records = [], {}
+    text, records, glance = [], {}, []
     for number, claim in enumerate(claims, 1):
         at = f"{where}, claim {number}"
         if claim.get("expect") not in EXPECTATIONS:
@@ -209,9 +209,13 @@ def _claims(spec: dict, runs: Runs, where: str) -> str:
             raise MixiocError(f"{at}: a claim needs its text ('claim') and 'evidence'")
         cells = [evidence_cells(entry, runs, at) for entry in claim["evidence"]]
         by = {"paper": "the paper's claim", "mixioc": "our claim"}.get(claim.get("by"), "")
+        word = claim_verdict(claim, cells)
+        glance.append(f"| {number} | {claim['claim']} | "
+                      f"{ {'paper': 'paper', 'mixioc': 'ours'}.get(claim.get('by'), '')} | "
+                      f"{word.split(' (')[0].split(':')[0]} |")
         text += [f"### {number}. {claim['claim']}", "",
                  f"{by.capitalize() + '; ' if by else ''}expected: {claim['expect']}. "
-                 f"**Verdict: {claim_verdict(claim, cells)}.**", "",
+                 f"**Verdict: {word}.**", "",
                  "| run | paired difference | N | seeds | mean [95% interval] | holds here |",
                  "|---|---|---|---|---|---|"]
         for cell in (c for group in cells for c in group):
@@ -224,6 +228,7 @@ def _claims(spec: dict, runs: Runs, where: str) -> str:
         if claim.get("note"):
             text += ["", claim["note"]]
         text.append("")
+    text = ["| | claim | by | verdict |", "|---|---|---|---|", *glance, ""] + text
     text += ["Runs:", ""]
     text += [f"- {name}: commit {meta.get('commit', '?')}; {meta.get('date', '?')}; "
              f"{meta.get('cpu', 'CPU not recorded')}" for name, meta in sorted(records.items())]
