@@ -1,5 +1,6 @@
 """DWBC and ISW-BC (mixioc.core.methods.weighted): their objectives by hand, their reduction to
-behaviour cloning on a separable expert set, which pairs they read, and a small fit."""
+behaviour cloning on a separable expert set, which pairs they read, and a small fit; and the
+likelihood BC they build on."""
 
 import dataclasses
 import math
@@ -13,13 +14,14 @@ import pytest
 import mixioc
 from mixioc.core.errors import MixiocError
 from mixioc.core.fit import make_batch, stratified_rows
-from mixioc.core.methods import BC_ALL, DWBC, IOCFDMQ, ISWBC
+from mixioc.core.methods import BC_ALL, BC_LIKELIHOOD, DWBC, IOCFDMQ, ISWBC
 from mixioc.core.methods.weighted import (
     dwbc_loss,
     gradient_penalty,
     initial_policy,
     iswbc_loss,
     likelihood,
+    likelihood_cloning_loss,
     weighted_mean,
 )
 from mixioc.core.value import make_input_map
@@ -107,6 +109,19 @@ def test_iswbc_objective_matches_a_hand_computation(lq_problem):
     assert float(parts["policy"]) == pytest.approx(policy, rel=1e-5)
     assert float(parts["penalty"]) == pytest.approx(1.0, abs=1e-5)  # a flat c: ||grad|| = 0
     assert float(total) == pytest.approx(policy + discriminator + 2.0, rel=1e-5)
+
+
+def test_the_likelihood_bc_objective_matches_a_hand_computation(lq_problem):
+    system = _system(lq_problem)
+    model = _model(system, TINY_STATES, False, [*MEAN, *RAW_LOG_STD], 0.0)
+    demos = mixioc.Demonstrations(TINY_STATES, TINY_CONTROLS, np.array([True, True, False]))
+    pairs = BC_LIKELIHOOD.training_pairs(demos)  # D+ alone: the third pair is not given
+    assert pairs.n == 2 and pairs.optimal.all()
+    total, parts = likelihood_cloning_loss(model, system, make_batch(
+        system, pairs, BC_LIKELIHOOD, 1.0), mixioc.FitConfig())
+    nll = _by_hand(TINY_CONTROLS, MEAN, RAW_LOG_STD)
+    assert float(total) == pytest.approx(nll[:2].mean(), rel=1e-5)
+    assert float(parts["cloning"]) == float(total)
 
 
 def test_the_gradient_penalty_interpolates_each_row_with_its_partners():
@@ -227,7 +242,7 @@ def test_both_recover_the_expert_where_cloning_every_pair_fails_and_save_and_loa
     error = lambda model: float(np.sqrt(np.mean((model.policy(test) - truth) ** 2)))  # noqa
     settings = dict(max_steps=600, batch_size=128, patience=100)
     every = error(mixioc.fit(system, demos.relabelled_optimal(), "bc", **settings))
-    for method in ("dwbc", "iswbc"):
+    for method in ("dwbc", "iswbc", "bc-likelihood"):
         model = mixioc.fit(system, demos, method, seed=0, **settings)
         assert error(model) < 0.5 * every, (method, error(model), every)
         path = tmp_path / f"{method}.npz"

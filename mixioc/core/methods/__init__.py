@@ -12,11 +12,11 @@ from mixioc.core.methods.bc import BC, BC_ALL, BC_TRAINER, BC_TUNED
 from mixioc.core.methods.iocfdmq import IOCFDMQ, VALUE_TRAINER
 from mixioc.core.methods.iocfod import IOCFOD, LABEL_BLIND
 from mixioc.core.methods.kernel import IOCFOD_KERNEL, KERNEL_TRAINER, fit_kernel, kernel_design
-from mixioc.core.methods.weighted import DWBC, ISWBC
+from mixioc.core.methods.weighted import BC_LIKELIHOOD, DWBC, ISWBC
 
 METHODS: dict[str, Method] = {
     method.name: method for method in (IOCFDMQ, IOCFOD, IOCFOD_KERNEL, LABEL_BLIND, BC,
-                                        BC_TUNED, BC_ALL, DWBC, ISWBC)
+                                        BC_TUNED, BC_ALL, DWBC, ISWBC, BC_LIKELIHOOD)
 }
 """Name -> `Method`. Searches follow this order (a method after the one it builds on); tables
 and figures list methods by name."""
@@ -32,6 +32,7 @@ def get_method(name) -> Method:
     return METHODS[name]
 
 
-__all__ = ["BC", "BC_ALL", "BC_TRAINER", "BC_TUNED", "DWBC", "IOCFDMQ", "IOCFOD", "IOCFOD_KERNEL",
-           "ISWBC", "KERNEL_TRAINER", "LABEL_BLIND", "METHODS", "VALUE_TRAINER", "Method",
-           "Trainer", "fit_kernel", "get_method", "kernel_design", "product_grid"]
+__all__ = ["BC", "BC_ALL", "BC_LIKELIHOOD", "BC_TRAINER", "BC_TUNED", "DWBC", "IOCFDMQ",
+           "IOCFOD", "IOCFOD_KERNEL", "ISWBC", "KERNEL_TRAINER", "LABEL_BLIND", "METHODS",
+           "VALUE_TRAINER", "Method", "Trainer", "fit_kernel", "get_method", "kernel_design",
+           "product_grid"]

@@ -1,5 +1,6 @@
 """Discriminator-weighted behaviour cloning: DWBC and ISW-BC, the offline imitation methods a
-practitioner with mixed-quality demonstrations would pick instead of inverse optimal control.
+practitioner with mixed-quality demonstrations would pick instead of inverse optimal control,
+and the likelihood BC they both build on (`BC_LIKELIHOOD`: their policy on D+ alone).
 
 Both train a tanh-Gaussian policy and a discriminator together (`TanhGaussianPolicy`), read
 the labelled expert pairs as D_E (a pair's D+ weight) and every other pair as unlabelled, and
@@ -177,6 +178,17 @@ def iswbc_loss(model, system, batch, settings):
                    "cloning": jax.lax.stop_gradient(weighted_mean(nll, expert))}
 
 
+def likelihood_cloning_loss(model, system, batch, settings):
+    """Behaviour cloning by likelihood: the tanh-Gaussian policy's shifted negative
+    log-likelihood (`likelihood`) on D+ alone, what DWBC and ISW-BC weight; part 'cloning'."""
+    nll, _ = likelihood(model, batch.states, batch.controls)
+    loss = weighted_mean(nll, batch.positive_weight)
+    return loss, {"cloning": jax.lax.stop_gradient(loss)}
+
+
+LIKELIHOOD_TRAINER = Trainer("bc-likelihood", "policy", initial=initial_policy(extra=False),
+                             loss=likelihood_cloning_loss, criterion="cloning")
+
 DWBC_TRAINER = Trainer("dwbc", "policy", initial=initial_policy(extra=True), loss=dwbc_loss,
                        paired_batches="other", criterion="cloning", union_normaliser=True)
 ISWBC_TRAINER = Trainer("iswbc", "policy", initial=initial_policy(extra=False),
@@ -212,6 +224,20 @@ DWBC = Discriminated(
     search_grid=SEARCH,
     plot_style=(0, (5, 2)),
 )
+
+BC_LIKELIHOOD = Method(
+    name="bc-likelihood",
+    label="BC (likelihood)",
+    summary="a tanh-Gaussian policy (two layers of 256) by maximum likelihood on D+: the "
+            "policy and loss DWBC and ISW-BC weight, without their discriminators",
+    trainer=LIKELIHOOD_TRAINER,
+    uses_suboptimal=False,
+    labels=True,
+    search_grid=SEARCH,
+    plot_style=(0, (2, 1)),
+)
+"""Where DWBC's lead over `bc` comes from its policy rather than its discriminator, this is
+the baseline that tells: the same network and likelihood on the expert pairs alone."""
 
 ISWBC = Discriminated(
     name="iswbc",
