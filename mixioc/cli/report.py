@@ -10,7 +10,7 @@ from pathlib import Path
 
 from mixioc.cli.common import HelpFormatter
 from mixioc.core.errors import MixiocError
-from mixioc.experiments.claims import DOCUMENTS, fill_document
+from mixioc.experiments.claims import DOCUMENTS, Runs, fill_document
 from mixioc.experiments.pages import DATA, FIGURES, TEMPLATE, build_pages
 
 
@@ -68,11 +68,12 @@ def run(args) -> int:
         raise MixiocError(f"{data} is not a folder")
     pages = build_pages(data, Path(args.pages), config_of_command, Path(args.figures),
                         check=args.check)
+    runs = Runs(data, config_of_command)  # each run folder read once for all documents
     for document in map(Path, args.documents):
         if not document.is_file():
             raise MixiocError(f"{document} does not exist (run from the repository root, or "
                               "name the documents with --documents)")
-        if fill_document(document, data, config_of_command, check=args.check):
+        if fill_document(document, data, config_of_command, check=args.check, runs=runs):
             pages.append(document)
     if args.check:
         for page in pages:
