@@ -18,10 +18,12 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "docs" / "results" / "data"
 
 
-@pytest.mark.parametrize("document", claims.DOCUMENTS, ids=str)
-def test_the_committed_documents_are_what_their_data_give(document):
-    assert not claims.fill_document(ROOT / document, DATA, config_of_command, check=True), (
-        f"run `mixioc report` and commit {document}")
+def test_the_committed_documents_are_what_their_data_give():
+    runs = claims.Runs(DATA, config_of_command)  # each run read once, as `mixioc report` does
+    stale = [str(document) for document in claims.DOCUMENTS
+             if claims.fill_document(ROOT / document, DATA, config_of_command, check=True,
+                                     runs=runs)]
+    assert stale == [], "run `mixioc report` and commit these"
 
 
 def _cell(low, high, seeds=10, run="a", protocol="t"):
@@ -70,6 +72,7 @@ def _copy(tmp_path):
     shutil.copytree(DATA / "pendulum", data / "pendulum")
     spec = {"kind": "claims", "claims": [{
         "claim": "the 10% mix ahead of IOCfOD", "by": "paper", "expect": "ahead",
+        "qualification": "on the pendulum only",
         "evidence": [{"run": "pendulum/fig1", "method": "iocfdmq", "share": 0.1,
                       "baseline": "iocfod", "n": [50]}]}]}
     (data / "claims.json").write_text(json.dumps(spec))
@@ -83,7 +86,8 @@ def test_a_changed_row_changes_the_verdict(tmp_path):
     data, document, _ = _copy(tmp_path)
     assert claims.fill_document(document, data, config_of_command)
     text = document.read_text()
-    assert "**Verdict: holds.**" in text and text.endswith("\ntext after\n")
+    assert ("**Verdict: holds with a qualification: on the pendulum only.**" in text
+            and text.endswith("\ntext after\n"))
     assert not claims.fill_document(document, data, config_of_command, check=True)
     results = data / "pendulum" / "fig1" / "results.csv"
     lines = results.read_text().splitlines()
@@ -99,7 +103,10 @@ def test_a_changed_row_changes_the_verdict(tmp_path):
     results.write_text("\n".join([lines[0], *changed]) + "\n")
     assert claims.fill_document(document, data, config_of_command, check=True)
     claims.fill_document(document, data, config_of_command)
-    assert "**Verdict: does not reproduce.**" in document.read_text()
+    text = document.read_text()
+    # The claim's own qualification stays on the page whatever the verdict.
+    assert "**Verdict: does not reproduce.**" in text
+    assert "Beside the verdict: on the pendulum only." in text
 
 
 def test_a_headline_table_holds_each_rows_means(tmp_path):

@@ -10,8 +10,8 @@ from pathlib import Path
 
 from mixioc.cli.common import HelpFormatter
 from mixioc.core.errors import MixiocError
-from mixioc.experiments.claims import DOCUMENTS, Runs, fill_document
-from mixioc.experiments.pages import DATA, FIGURES, TEMPLATE, build_pages
+from mixioc.experiments.claims import DOCUMENTS, fill_document
+from mixioc.experiments.pages import DATA, FIGURES, TEMPLATE, Runs, build_pages
 
 
 def add_parser(commands) -> None:
@@ -66,9 +66,9 @@ def run(args) -> int:
     data = Path(args.data)
     if not data.is_dir():
         raise MixiocError(f"{data} is not a folder")
+    runs = Runs(data, config_of_command)  # each run folder read once for pages and documents
     pages = build_pages(data, Path(args.pages), config_of_command, Path(args.figures),
-                        check=args.check)
-    runs = Runs(data, config_of_command)  # each run folder read once for all documents
+                        check=args.check, runs=runs)
     for document in map(Path, args.documents):
         if not document.is_file():
             raise MixiocError(f"{document} does not exist (run from the repository root, or "

@@ -1,25 +1,26 @@
 """Claims and headline tables, written into hand-written documents from the committed runs.
 
-One concept: a region of a document (README.md, docs/claims.md) that `mixioc report`
-rebuilds. The document's own text stays as written; between the lines
+One concept: a region of a document (README.md, docs/claims.md, docs/performance.md) that
+`mixioc report` rebuilds. The document's own text stays as written; between the lines
 
     <!-- generated NAME -->
     <!-- end generated NAME -->
 
 `fill_document` puts what the spec `DATA/NAME.json` gives, computed from the run folders
-under `DATA` (`pages.read_run`: every number recomputed from the per-seed rows):
+under `DATA` (`pages.Runs`, `pages.read_run`: every number recomputed from the per-seed
+rows):
 
 * a **claims** spec (`"kind": "claims"`) lists claims, each with what it expects of a paired
   difference ("ahead", "behind", "level", "not behind": the interval's lower end above
   -`LEVEL`, or "not ahead": its upper end below `LEVEL`) and its evidence: cells of
   committed runs, each a method (at a share) against a baseline (at a share, in the same
   run or another: `baseline_run`), or a dynamics error against the optimal pairs', at some
-  N. Each claim
-  gets one verdict word (`claim_verdict`): *holds*, *holds with a qualification* (its own, or
-  that it holds at most cells but not all), *does not reproduce* (it holds at half of the
-  cells or fewer), *not robust* (two runs of the same
+  N. Each claim gets one verdict word (`claim_verdict`): *holds*, *holds with a
+  qualification* (its own, or that it holds at most cells but not all), *does not
+  reproduce* (it holds at half of the cells or fewer), *not robust* (two runs of the same
   comparison disagree: a rerun, another CPU), or *no verdict* (fewer than `VERDICT_SEEDS`
-  seeds);
+  seeds). A claim's own qualification qualifies a claim that holds; the page shows it
+  whatever the verdict;
 * a **headline** spec (`"kind": "headline"`) lists rows, each a run and an N, and the methods
   as columns: each cell the mean normalised score over seeds with its 95% interval;
 * a **costs** spec (`"kind": "costs"`) lists every committed run with its command, seeds,
@@ -36,7 +37,7 @@ from pathlib import Path
 from mixioc.core.errors import MixiocError
 from mixioc.core.io import atomic_write_text
 from mixioc.core.methods import get_method
-from mixioc.experiments.pages import LEVEL, ConfigOf, Run, read_run
+from mixioc.experiments.pages import LEVEL, TEMPLATE, ConfigOf, Run, Runs
 from mixioc.experiments.paired import interval_text, paired_differences
 
 VERDICT_SEEDS = 10
@@ -51,21 +52,6 @@ REGION = re.compile(r"(?P<open><!-- generated (?P<name>[A-Za-z0-9_-]+) -->\n)(?P
 DOCUMENTS = (Path("README.md"), Path("docs/claims.md"), Path("docs/performance.md"))
 """The documents with generated regions (`mixioc report`'s default), from the repository
 root."""
-
-
-class Runs:
-    """The run folders under `data`, each read once (`pages.read_run`)."""
-
-    def __init__(self, data: Path, config_of: ConfigOf):
-        self.data, self.config_of, self._read = Path(data), config_of, {}
-
-    def __call__(self, name: str) -> Run:
-        if name not in self._read:
-            folder = self.data / name
-            if not folder.is_dir():
-                raise MixiocError(f"{folder} does not exist (a spec names run {name!r})")
-            self._read[name] = read_run(folder, self.config_of)
-        return self._read[name]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -225,6 +211,8 @@ def _claims(spec: dict, runs: Runs, where: str) -> str:
                         f"| {cell.mean:+.3f} {interval_text(cell.ci, signed=True, digits=3)} "
                         f"| {here} |")
             records[cell.run] = runs(cell.run).meta
+        if claim.get("qualification") and not word.startswith("holds"):
+            text += ["", f"Beside the verdict: {claim['qualification']}."]
         if claim.get("note"):
             text += ["", claim["note"]]
         text.append("")
@@ -265,8 +253,6 @@ def _headline(spec: dict, runs: Runs, where: str) -> str:
 def _costs(spec: dict, runs: Runs, where: str) -> str:
     """Every run folder of every page: its command, CPU, dates and wall minutes, and the
     total (the compute that the committed results cost)."""
-    from mixioc.experiments.pages import TEMPLATE
-
     names = sorted(f"{page.name}/{folder.name}" for page in runs.data.iterdir()
                    if (page / TEMPLATE).is_file()
                    for folder in page.iterdir() if (folder / "sweep.json").is_file())
